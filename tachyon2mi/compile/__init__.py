@@ -1,0 +1,282 @@
+"""Scene model → Mitsuba scene + the ``tachyon`` integrator.
+
+The compiler decides how each primitive kind is represented (spec-driven choices are
+documented in :mod:`tachyon2mi.compile.geometry`) and fills the tables the integrator
+gathers from. It needs a Mitsuba variant to be set (see :mod:`tachyon2mi.render`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+import numpy as np
+
+from .. import model
+from ..errors import SceneError
+from .geometry import K_LIGHT, K_SPHERE, build as build_geometry
+from .materials import TextureTable, build_table
+
+
+class NotSupported(SceneError):
+    """A feature the scene uses that this version cannot render yet."""
+
+
+@dataclass
+class Compiled:
+    scene: object                # mi.Scene
+    integrator: object           # TachyonIntegrator
+    bsdf: object                 # TachyonBSDF (the one texture table)
+    table: TextureTable
+    width: int
+    height: int
+    spp: int
+    shapes: int
+    primitives: int
+    origin: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def _unsupported(scene: model.Scene, volume_mode: str):
+    """Features this build cannot render yet, with the location of the first use."""
+    s = scene.settings
+    out = []
+    if s.ao is not None:
+        out.append(("ambient occlusion (AMBIENT_OCCLUSION / SKY_LIGHT / -add_skylight)", None))
+    if scene.geometry.volumes:
+        v = scene.geometry.volumes[0]
+        out.append(("SCALARVOL volumes", v.loc))
+    return out
+
+
+def _texfunc_evaluators(table: TextureTable, scene: model.Scene, warn):
+    """Build the Dr.Jit evaluators of the non-constant texture functions."""
+    if not table.functions:
+        return []
+    try:
+        from .. import texfuncs
+    except ImportError as e:          # pragma: no cover - the module ships with the package
+        raise NotSupported(f"texture functions are not available in this build ({e})")
+    images = {im.name: im for im in scene.images}
+    out = []
+    for k, tex in enumerate(table.functions, start=1):
+        image = None
+        if tex.texfunc in (7, 8, 9, 10):
+            image = _texture_image(tex, images, warn)
+        out.append((k, texfuncs.build(tex, image)))
+    return out
+
+
+def _texture_image(tex: model.Texture, images: dict, warn):
+    if tex.image in images:
+        data = images[tex.image].data
+        return data if tex.texfunc == 10 else data[0]
+    from .. import images as imgload
+    if tex.image_path is None:
+        return imgload.stand_in()
+    res = imgload.load_texture_image(tex.image_path)
+    if isinstance(res, imgload.StandIn):
+        if warn is not None:
+            warn(res.message, tex.loc)
+        return res.data
+    return res
+
+
+def _lights(scene: model.Scene, origin):
+    from ..plugins.tachyon_integrator import LightSpec
+    out = []
+    for l in scene.lights:
+        if isinstance(l, model.DirectionalLight):
+            out.append(LightSpec("directional", np.asarray(l.direction, np.float64),
+                                 np.asarray(l.color), None, None, 0.0, 0.0))
+        else:
+            att = None
+            if l.attenuation is not None:
+                a = l.attenuation
+                att = (a.constant, a.linear, a.quadratic)
+            deg = 3.1415926 / 180.0
+            out.append(LightSpec("point", np.asarray(l.center, np.float64) - origin,
+                                 np.asarray(l.color), att,
+                                 None if l.spot_direction is None else np.asarray(l.spot_direction),
+                                 l.falloff_start * deg, l.falloff_end * deg))
+    return out
+
+
+def _analytic(scene: model.Scene, origin):
+    from ..plugins.tachyon_integrator import InfCylSpec, PlaneSpec
+    g = scene.geometry
+    planes, icyls = [], []
+    for i in range(len(g.planes)):
+        n = np.asarray(g.planes.normal[i], np.float64)
+        ln = np.linalg.norm(n)
+        if ln == 0:
+            continue
+        n = n / ln
+        c = g.planes.center[i] - origin
+        planes.append(PlaneSpec(n, float(n @ c), int(g.planes.texture[i]), int(g.planes.clip[i])))
+    ic = g.infinite_cylinders
+    for i in range(len(ic)):
+        a = np.asarray(ic.axis[i], np.float64)
+        ln = np.linalg.norm(a)
+        if ln == 0 or ic.radius[i] <= 0:
+            continue
+        icyls.append(InfCylSpec(ic.center[i] - origin, a / ln, float(ic.radius[i]),
+                                int(ic.texture[i]), int(ic.clip[i])))
+    return planes, icyls
+
+
+def _scapes(scene: model.Scene):
+    if not scene.geometry.scapes:
+        return []
+    from .. import scape as scape_mod
+    out = []
+    for s in scene.geometry.scapes:
+        V, N, F = scape_mod.scape_mesh(s)
+        if len(F) == 0:
+            continue
+        out.append((V[F], N[F], s.texture, s.clip))
+    return out
+
+
+def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
+                  volume_mode: str = "tachyon", weight_cutoff: float = 0.5 / 255) -> Compiled:
+    import drjit as dr
+    import mitsuba as mi
+    from ..plugins.tachyon_bsdf import TachyonBSDF
+    from ..plugins.tachyon_camera import camera_frame
+    from ..plugins.tachyon_integrator import TachyonIntegrator
+
+    missing = _unsupported(scene, volume_mode)
+    if missing:
+        what, loc = missing[0]
+        raise NotSupported(f"{what} not supported yet by the renderer (use --check to parse only)", loc,
+                           file=scene.path)
+
+    W, H = scene.resolution
+    cam = scene.camera
+    frame = camera_frame(cam, W, H)
+    table = build_table(scene.textures)
+    bsdf = TachyonBSDF(mi.Properties())
+    bsdf.set_table(dict(ambient=table.ambient, diffuse=table.diffuse, specular=table.specular,
+                        opacity=table.opacity, phong=table.phong, phong_size=table.phong_size,
+                        metal=table.metal, r3d=table.r3d, outline=table.outline,
+                        outline_width=table.outline_width, color=table.color))
+    bsdf.texfuncs = _texfunc_evaluators(table, scene, warn)
+
+    ortho = cam.projection == "orthographic"
+    px_world = frame.py / H
+    built = build_geometry(scene, table.opacity, px_world, ortho, extra_triangles=_scapes(scene))
+    origin = built.origin
+
+    # ---------------------------------------------------------------- shapes
+    shapes = {"type": "scene"}
+    parts = []          # (shape id, kind array, tex, clip, aux)
+    sph_tex = scene.geometry.spheres.texture
+    sph_clip = scene.geometry.spheres.clip
+    for j, i in enumerate(built.single_spheres):
+        key = f"sphere_{j}"
+        shapes[key] = {"type": "sphere", "center": [float(x) for x in built.sphere_center[i]],
+                       "radius": float(built.sphere_radius[i]), "bsdf": bsdf}
+        parts.append((key, K_SPHERE, [sph_tex[i]], [sph_clip[i]], [i]))
+    light_colors = []
+    for j, (c, rad, li) in enumerate(built.light_spheres):
+        key = f"light_{j}"
+        shapes[key] = {"type": "sphere", "center": [float(x) for x in c], "radius": float(rad), "bsdf": bsdf}
+        parts.append((key, K_LIGHT, [0], [-1], [j]))
+        light_colors.append(scene.lights[li].color)
+    mesh = built.mesh
+    if mesh is not None:
+        m = mi.Mesh("tachyon_mesh", vertex_count=len(mesh.positions), face_count=len(mesh.faces),
+                    has_vertex_normals=False, props=mi.Properties())
+        mp = mi.traverse(m)
+        mp["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.positions, np.float32).ravel())
+        mp["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
+        mp.update()
+        m.set_bsdf(bsdf)
+        shapes["mesh"] = m
+        parts.append(("mesh", mesh.kind, mesh.tex, mesh.clip, mesh.aux))
+    shapes["sensor"] = {"type": "perspective", "fov": 2 * math.degrees(math.atan(0.5 / cam.zoom)),
+                        "fov_axis": "y",
+                        "film": {"type": "hdrfilm", "width": W, "height": H, "pixel_format": "rgb",
+                                 "rfilter": {"type": "box"}}}
+    integrator = TachyonIntegrator(mi.Properties())
+    integrator.weight_cutoff = weight_cutoff
+    shapes["integrator"] = integrator
+    mscene = mi.load_dict(shapes)
+
+    # ---------------------------------------------------------------- tables
+    from .geometry import PrimTable
+    prim = PrimTable()
+    by_id = {s.id(): s for s in mscene.shapes()}
+    bases = {}
+    for key, kind, tex, clip, aux in parts:
+        bases[key] = prim.add(kind, tex, clip, aux)
+    max_id = 0
+    ids = {}
+    for key in bases:
+        sh = by_id[key]
+        sid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(sh))[0])
+        ids[key] = sid
+        max_id = max(max_id, sid)
+    shape_base = np.zeros(max_id + 1, np.uint32)
+    for key, sid in ids.items():
+        shape_base[sid] = bases[key]
+    kind_col, tex_col, clip_col, aux_col = prim.columns()
+
+    F = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())
+    # 3-vectors are stored interleaved (x y z x y z ...): dr.gather(mi.Point3f, table, i)
+    P3 = lambda a: F(a) if len(a) else mi.Float([0.0, 0.0, 0.0])
+    V3 = P3
+    tm = mesh.kind if mesh is not None else np.zeros(0)
+    tables = {
+        "shape_base": mi.UInt32(shape_base), "kind": mi.UInt32(kind_col), "tex": mi.UInt32(tex_col),
+        "clip": mi.Int32(clip_col), "aux": mi.UInt32(aux_col),
+        "slot": mi.UInt32(table.slot.astype(np.uint32)),
+        "has_spheres": len(built.sphere_center) > 0,
+        "sphere_center": P3(built.sphere_center),
+        "sphere_radius": F(built.sphere_radius if len(built.sphere_radius) else [0.0]),
+        "has_tris": len(built.tri_ng) > 0,
+        "tri_ng": V3(built.tri_ng), "tri_n": V3(built.tri_n.reshape(-1, 3)),
+        "tri_c": P3(built.tri_c.reshape(-1, 3)),
+        "has_vcstri": bool(np.any(scene.geometry.triangles.kind == model.VCSTRI)),
+        "has_cyls": len(built.cyl_base) > 0,
+        "cyl_base": P3(built.cyl_base), "cyl_axis": V3(built.cyl_axis),
+        "has_boxes": len(built.box_center) > 0, "box_center": P3(built.box_center),
+        "has_rings": len(built.ring_center) > 0,
+        "ring_center": P3(built.ring_center), "ring_normal": V3(built.ring_normal),
+        "ring_inner": F(built.ring_inner if len(built.ring_inner) else [0.0]),
+        "ring_outer": F(built.ring_outer if len(built.ring_outer) else [0.0]),
+        "light_sphere_color": P3(np.asarray(light_colors, np.float64).reshape(-1, 3)),
+        "has_outline": bool(np.any(table.outline > 0)),
+        "has_r3d": bool(np.any(table.r3d > 0)),
+    }
+    g = scene.geometry
+    if len(built.opaque_spheres) > 1:
+        from .geometry import sphere_neighbours
+        nb_start, nb_index = sphere_neighbours(g.spheres.center, g.spheres.radius)
+        # only opaque (proxied) spheres can hide a ray's first hit; keep those partners
+        if len(nb_index):
+            tables["has_neighbours"] = True
+            tables["nb_start"] = mi.UInt32(nb_start.astype(np.uint32))
+            tables["nb_index"] = mi.UInt32(nb_index.astype(np.uint32))
+    tables["sphere_tex"] = mi.UInt32(g.spheres.texture.astype(np.uint32) if len(g.spheres) else [0])
+    tables["sphere_clip"] = mi.Int32(g.spheres.clip.astype(np.int32) if len(g.spheres) else [-1])
+    bsdf.prim_tex = mi.UInt32(tex_col)
+    bsdf.shape_base = mi.UInt32(shape_base)
+
+    planes, icyls = _analytic(scene, origin)
+    clip_planes = []
+    for cg in scene.clip_groups:
+        pl = np.asarray(cg.planes, np.float64).reshape(-1, 4)
+        loc = [(float(a), float(b), float(c), float(d - (a * origin[0] + b * origin[1] + c * origin[2])))
+               for a, b, c, d in pl]
+        clip_planes.append(loc)
+    nspp = int(spp) if spp else int(cam.antialiasing) + 1
+    bb = scene.bounding_box()
+    scale_len = float(np.max(np.abs(np.concatenate(bb) - np.concatenate([origin, origin])))) if bb else 1.0
+    integrator.setup(bsdf=bsdf, cam=frame, raydepth=cam.raydepth, spp=nspp, settings=scene.settings,
+                     lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
+                     origin=origin, tables=tables, light_spheres=built.light_spheres, scale_len=scale_len)
+    nprims = int(kind_col.size if prim.count else 0) + len(planes) + len(icyls)
+    return Compiled(scene=mscene, integrator=integrator, bsdf=bsdf, table=table, width=W, height=H,
+                    spp=nspp, shapes=len(parts), primitives=nprims, origin=origin, info=built.stats)

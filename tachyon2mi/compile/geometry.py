@@ -1,0 +1,391 @@
+"""Bounded primitives → numpy buffers for Mitsuba shapes, plus the per-primitive tables
+the integrator reads (all host-side; nothing here imports Mitsuba).
+
+Every hit is resolved to a *global primitive id* ``g = base[shape] + prim_index``; the
+tables below are indexed by ``g``:
+
+* ``kind``: how the shading normal is computed (see the ``K_*`` constants),
+* ``tex``: index into the texture table, ``clip``: clip group (-1: none),
+* ``aux``: index into the kind-specific arrays (sphere centres, triangle normals, ...).
+
+Positions are re-centred on the camera (``origin``) in float64 before they become
+float32, so precision does not depend on where the scene sits.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+import numpy as np
+
+from .. import model
+
+# Primitive kinds, as seen by the integrator.
+K_SPHERE, K_LIGHT, K_TRI, K_STRI, K_VCSTRI, K_CYL, K_BOX, K_RING = range(8)
+
+OPAQUE = 0.99999       # a texture casts shadows only if opacity >= this (spec §6.5)
+
+
+@dataclass
+class PrimTable:
+    """Per-global-primitive columns, filled shape by shape in the order shapes are made."""
+    kind: List[np.ndarray] = field(default_factory=list)
+    tex: List[np.ndarray] = field(default_factory=list)
+    clip: List[np.ndarray] = field(default_factory=list)
+    aux: List[np.ndarray] = field(default_factory=list)
+    count: int = 0
+
+    def add(self, kind, tex, clip, aux) -> int:
+        n = len(aux)
+        base = self.count
+        self.kind.append(np.broadcast_to(np.asarray(kind, np.uint32), (n,)))
+        self.tex.append(np.asarray(tex, np.uint32).reshape(n))
+        self.clip.append(np.asarray(clip, np.int32).reshape(n))
+        self.aux.append(np.asarray(aux, np.uint32).reshape(n))
+        self.count += n
+        return base
+
+    def columns(self):
+        cat = lambda xs, dt: (np.concatenate(xs).astype(dt) if xs else np.zeros(1, dt))
+        return (cat(self.kind, np.uint32), cat(self.tex, np.uint32),
+                cat(self.clip, np.int32), cat(self.aux, np.uint32))
+
+
+@dataclass
+class MeshPart:
+    """The one scene mesh: indexed triangles with per-face columns."""
+    positions: np.ndarray    # (V, 3) float64, re-centred
+    faces: np.ndarray        # (F, 3) int
+    kind: np.ndarray         # (F,)
+    tex: np.ndarray
+    clip: np.ndarray
+    aux: np.ndarray
+
+
+# Octahedron around a unit sphere: its faces are tangent to the sphere, so every ray
+# that meets the sphere crosses the octahedron first (or last, from inside).
+_OCTA_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float64)
+_OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
+                    [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+OCTA_INFLATE = np.sqrt(3.0) * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
+
+
+def sphere_proxies(center, radius):
+    """Octahedra enclosing the spheres: positions (6N,3) and faces (8N,3).
+
+    Mitsuba's ``ellipsoids`` shape loses hits on small spheres seen from far away
+    (measured: 40 % of the rays at distance/radius ≈ 70 with radius 0.017), so spheres
+    are found through these proxies and intersected exactly by the integrator."""
+    n = len(center)
+    pos = center[:, None, :] + (radius[:, None, None] * OCTA_INFLATE + 1e-7 * (1 + np.abs(center[:, None, :]))) * _OCTA_V[None]
+    faces = _OCTA_F[None] + 6 * np.arange(n)[:, None, None]
+    return pos.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+@dataclass
+class Built:
+    """Everything the Mitsuba side needs, as numpy."""
+    origin: np.ndarray                           # world position of the local frame's origin
+    sphere_center: np.ndarray                    # (S,3) float32, local frame (opaque + transparent)
+    sphere_radius: np.ndarray
+    opaque_spheres: np.ndarray                   # indices into sphere arrays -> one ellipsoids shape
+    single_spheres: np.ndarray                   # indices -> individual sphere shapes (inside is seen)
+    light_spheres: list                          # (center_local, rad, light index)
+    mesh: Optional[MeshPart]
+    tri_ng: np.ndarray                           # (T,3) unit winding normal (V1-V0)x(V2-V0)
+    tri_n: np.ndarray                            # (T,9) vertex normals as written
+    tri_c: np.ndarray                            # (T,9) vertex colours
+    cyl_base: np.ndarray                         # (C,3) local
+    cyl_axis: np.ndarray                         # (C,3) unit
+    box_center: np.ndarray
+    ring_center: np.ndarray
+    ring_normal: np.ndarray
+    ring_inner: np.ndarray
+    ring_outer: np.ndarray
+    stats: dict
+
+
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(a, np.float64), dtype=np.float32)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(n > 0, v / np.where(n > 0, n, 1), 0.0)
+    return u
+
+
+def _perp_frame(axis: np.ndarray):
+    """Two unit vectors perpendicular to each (unit) axis."""
+    a = np.where(np.abs(axis[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    u = _unit(np.cross(axis, a))
+    v = np.cross(axis, u)
+    return u, v
+
+
+def segments_for(radius, distance, px_world, max_error_px=0.05, lo=8, hi=256):
+    """Polygon sides so that a tube of ``radius`` seen at ``distance`` deviates from the
+    true circle by at most ``max_error_px`` pixels.
+
+    The polygon's vertex radius is 2r/(1+cos(π/n)), which splits the error evenly
+    between vertices (outside) and edge midpoints (inside): r·tan²(π/2n).
+    """
+    tol = max_error_px * px_world * np.maximum(distance, 1e-9) / np.maximum(radius, 1e-30)
+    n = np.pi / (2.0 * np.arctan(np.sqrt(np.maximum(tol, 1e-12))))
+    return np.clip(np.ceil(n), lo, hi).astype(np.int64)
+
+
+def tube_triangles(base, axis_vec, radius, nseg):
+    """Capless tessellated tubes; each cylinder i gets 2·nseg[i] triangles.
+    Returns (F,3,3) vertices and the cylinder index of each face."""
+    faces, owner = [], []
+    length_axis = axis_vec
+    unit_axis = _unit(axis_vec)
+    u, v = _perp_frame(unit_axis)
+    for n in np.unique(nseg):
+        sel = np.nonzero(nseg == n)[0]
+        ang = 2 * np.pi * np.arange(n + 1) / n
+        rv = 2 * radius[sel] / (1 + np.cos(np.pi / n))
+        ring = (np.cos(ang)[None, :, None] * u[sel, None, :] + np.sin(ang)[None, :, None] * v[sel, None, :])
+        ring = ring * rv[:, None, None]                      # (k, n+1, 3)
+        b = base[sel, None, :] + ring
+        t = b + length_axis[sel, None, :]
+        b0, b1, t0, t1 = b[:, :-1], b[:, 1:], t[:, :-1], t[:, 1:]
+        f = np.stack([np.stack([b0, b1, t1], 2), np.stack([b0, t1, t0], 2)], 2)  # (k, n, 2, 3, 3)
+        faces.append(f.reshape(-1, 3, 3))
+        owner.append(np.repeat(sel, 2 * n))
+    if not faces:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
+    return np.concatenate(faces), np.concatenate(owner)
+
+
+def ring_triangles(center, normal, inner, outer, nseg=96):
+    """Annulus meshes that *cover* the exact annulus (outer polygon circumscribed, inner
+    inscribed); the integrator rejects hits outside INNER < |p-c| < OUTER (spec §7.2)."""
+    faces, owner = [], []
+    nrm = _unit(normal)
+    u, v = _perp_frame(nrm)
+    n = nseg
+    ang = 2 * np.pi * np.arange(n + 1) / n
+    cs = np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :]
+    ro = (outer / np.cos(np.pi / n))[:, None, None]
+    ri = inner[:, None, None]
+    o = center[:, None, :] + cs * ro
+    i = center[:, None, :] + cs * ri
+    o0, o1, i0, i1 = o[:, :-1], o[:, 1:], i[:, :-1], i[:, 1:]
+    f = np.stack([np.stack([i0, o0, o1], 2), np.stack([i0, o1, i1], 2)], 2)
+    faces = f.reshape(-1, 3, 3)
+    owner = np.repeat(np.arange(len(center)), 2 * n)
+    return faces, owner
+
+
+_BOX_FACES = np.array([
+    [0, 2, 3], [0, 3, 1], [4, 5, 7], [4, 7, 6], [0, 1, 5], [0, 5, 4],
+    [2, 6, 7], [2, 7, 3], [0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5]])
+
+
+def box_triangles(bmin, bmax):
+    lo, hi = np.minimum(bmin, bmax), np.maximum(bmin, bmax)
+    corners = np.stack([np.where(np.array([(k >> 2) & 1, (k >> 1) & 1, k & 1]) == 1, hi, lo)
+                        for k in range(8)], 1)          # (B, 8, 3)
+    faces = corners[:, _BOX_FACES]                       # (B, 12, 3, 3)
+    return faces.reshape(-1, 3, 3), np.repeat(np.arange(len(lo)), 12)
+
+
+def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
+          ortho: bool, extra_triangles=()) -> Built:
+    """Lay out the bounded geometry of ``scene``.
+
+    ``textures_opacity`` (T,) decides which spheres need their inside (transparent ones
+    become individual sphere shapes, spec §6.5); ``px_world`` is the size of one pixel
+    at distance 1 (perspective) or in world units (orthographic) for tessellation.
+    ``extra_triangles``: iterable of (vertices (F,3,3), normals (F,3,3), tex, clip) meshes
+    generated elsewhere (SCAPE), shaded as STRI.
+    """
+    g = scene.geometry
+    origin = np.array(scene.camera.center, np.float64)
+    stats = {}
+
+    # ---- spheres
+    sc = g.spheres.center - origin
+    sr = g.spheres.radius.astype(np.float64)
+    stex = g.spheres.texture.astype(np.int64)
+    transparent = textures_opacity[stex] < OPAQUE if len(stex) else np.zeros(0, bool)
+    keep = sr > 0
+    opaque_idx = np.nonzero(keep & ~transparent)[0]
+    single_idx = np.nonzero(keep & transparent)[0]
+
+    lights = []
+    for li, l in enumerate(scene.lights):
+        if isinstance(l, model.PointLight) and l.rad > 0:
+            lights.append((np.asarray(l.center, np.float64) - origin, float(l.rad), li))
+
+    # ---- everything with a mesh representation goes into one indexed mesh
+    parts_v, parts_kind, parts_tex, parts_clip, parts_aux = [], [], [], [], []
+    parts_p, parts_f = [], []
+    if len(opaque_idx):
+        pp, ff = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
+        parts_p.append(pp); parts_f.append(ff)
+        parts_kind.append(np.full(len(ff), K_SPHERE)); parts_tex.append(np.repeat(stex[opaque_idx], 8))
+        parts_clip.append(np.repeat(g.spheres.clip[opaque_idx], 8)); parts_aux.append(np.repeat(opaque_idx, 8))
+    t = g.triangles
+    tri_v = t.vertices - origin if len(t) else np.zeros((0, 3, 3))
+    tri_n = t.normals.reshape(-1, 9) if len(t) else np.zeros((0, 9))
+    tri_c = t.colors.reshape(-1, 9) if len(t) else np.zeros((0, 9))
+    tri_kind = t.kind.astype(np.int64) if len(t) else np.zeros(0, np.int64)
+    tri_tex = t.texture.astype(np.int64) if len(t) else np.zeros(0, np.int64)
+    tri_clip = t.clip.astype(np.int64) if len(t) else np.zeros(0, np.int64)
+    for (ev, en, etex, eclip) in extra_triangles:
+        tri_v = np.concatenate([tri_v, ev - origin])
+        tri_n = np.concatenate([tri_n, en.reshape(-1, 9)])
+        tri_c = np.concatenate([tri_c, np.zeros((len(ev), 9))])
+        tri_kind = np.concatenate([tri_kind, np.full(len(ev), model.STRI)])
+        tri_tex = np.concatenate([tri_tex, np.full(len(ev), etex)])
+        tri_clip = np.concatenate([tri_clip, np.full(len(ev), eclip)])
+    if len(tri_v):
+        e0 = tri_v[:, 1] - tri_v[:, 0]
+        e1 = tri_v[:, 2] - tri_v[:, 0]
+        e2 = tri_v[:, 2] - tri_v[:, 1]
+        eps = 1e-9
+        # Tachyon drops a triangle with any edge shorter than EPSILON (spec §7.2)
+        good = ((np.linalg.norm(e0, axis=1) > eps) & (np.linalg.norm(e1, axis=1) > eps)
+                & (np.linalg.norm(e2, axis=1) > eps))
+        ng = _unit(np.cross(e0, e1))
+        good &= np.linalg.norm(ng, axis=1) > 0
+        kmap = np.array([K_TRI, K_STRI, K_VCSTRI])
+        idx = np.nonzero(good)[0]
+        parts_v.append(tri_v[idx]); parts_kind.append(kmap[tri_kind[idx]])
+        parts_tex.append(tri_tex[idx]); parts_clip.append(tri_clip[idx]); parts_aux.append(idx)
+        stats["triangles_dropped"] = int(len(tri_v) - len(idx))
+    else:
+        ng = np.zeros((0, 3))
+
+    # ---- capless cylinders as tessellated tubes with analytic normals
+    cyl = g.cylinders
+    cyl_base = cyl.base - origin if len(cyl) else np.zeros((0, 3))
+    cyl_vec = (cyl.apex - cyl.base) if len(cyl) else np.zeros((0, 3))
+    if len(cyl):
+        ok = (np.linalg.norm(cyl_vec, axis=1) > 0) & (cyl.radius > 0)
+        sel = np.nonzero(ok)[0]
+        if ortho:
+            dist = np.ones(len(sel))
+        else:
+            d0 = np.linalg.norm(cyl_base[sel], axis=1)
+            d1 = np.linalg.norm(cyl_base[sel] + cyl_vec[sel], axis=1)
+            dist = np.maximum(np.minimum(d0, d1) - cyl.radius[sel], 1e-6 * (1 + np.maximum(d0, d1)))
+        nseg = segments_for(cyl.radius[sel], dist, px_world)
+        faces, owner = tube_triangles(cyl_base[sel], cyl_vec[sel], cyl.radius[sel], nseg)
+        owner = sel[owner]
+        parts_v.append(faces); parts_kind.append(np.full(len(faces), K_CYL))
+        parts_tex.append(cyl.texture[owner]); parts_clip.append(cyl.clip[owner]); parts_aux.append(owner)
+        stats["cylinder_segments_max"] = int(nseg.max()) if len(nseg) else 0
+
+    # ---- boxes
+    bx = g.boxes
+    box_center = np.zeros((0, 3))
+    if len(bx):
+        bmin, bmax = bx.min - origin, bx.max - origin
+        box_center = 0.5 * (bmin + bmax)
+        faces, owner = box_triangles(bmin, bmax)
+        parts_v.append(faces); parts_kind.append(np.full(len(faces), K_BOX))
+        parts_tex.append(bx.texture[owner]); parts_clip.append(bx.clip[owner]); parts_aux.append(owner)
+
+    # ---- rings
+    rg = g.rings
+    ring_center = rg.center - origin if len(rg) else np.zeros((0, 3))
+    ring_normal = _unit(rg.normal) if len(rg) else np.zeros((0, 3))
+    if len(rg):
+        ok = (rg.outer > rg.inner) & (rg.outer > 0) & (np.linalg.norm(rg.normal, axis=1) > 0)
+        sel = np.nonzero(ok)[0]
+        faces, owner = ring_triangles(ring_center[sel], ring_normal[sel],
+                                      np.maximum(rg.inner[sel], 0), rg.outer[sel])
+        owner = sel[owner]
+        parts_v.append(faces); parts_kind.append(np.full(len(faces), K_RING))
+        parts_tex.append(rg.texture[owner]); parts_clip.append(rg.clip[owner]); parts_aux.append(owner)
+
+    for fv in parts_v:                       # unshared triangles -> indexed
+        parts_p.append(fv.reshape(-1, 3))
+        parts_f.append(np.arange(3 * len(fv)).reshape(-1, 3))
+    mesh = None
+    if parts_p:
+        offs = np.cumsum([0] + [len(p) for p in parts_p[:-1]])
+        faces = np.concatenate([f + o for f, o in zip(parts_f, offs)])
+        mesh = MeshPart(np.concatenate(parts_p), faces, np.concatenate(parts_kind),
+                        np.concatenate(parts_tex), np.concatenate(parts_clip),
+                        np.concatenate(parts_aux))
+        if len(mesh.kind) == 0:
+            mesh = None
+
+    return Built(
+        origin=origin,
+        sphere_center=_f32(sc.reshape(-1, 3)), sphere_radius=_f32(sr),
+        opaque_spheres=opaque_idx, single_spheres=single_idx, light_spheres=lights,
+        mesh=mesh,
+        tri_ng=_f32(ng.reshape(-1, 3)), tri_n=_f32(tri_n), tri_c=_f32(tri_c),
+        cyl_base=_f32(cyl_base), cyl_axis=_f32(_unit(cyl_vec)),
+        box_center=_f32(box_center),
+        ring_center=_f32(ring_center), ring_normal=_f32(ring_normal),
+        ring_inner=_f32(rg.inner if len(rg) else np.zeros(0)),
+        ring_outer=_f32(rg.outer if len(rg) else np.zeros(0)),
+        stats=stats)
+
+
+def sphere_neighbours(center: np.ndarray, radius: np.ndarray, reach: float = OCTA_INFLATE):
+    """For each sphere A, the spheres B ≠ A whose proxy can contain a point of A's surface
+    (|c_A − c_B| < r_A + reach·r_B), as CSR arrays (start (N+1,), index (M,)).
+
+    A ray leaving A may start inside B's proxy; it then meets B's sphere before any face of
+    B's proxy, so the integrator tests these B analytically first."""
+    n = len(radius)
+    if n < 2:
+        return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
+    ext = radius * reach                          # proxy bounding radius
+    # spheres much larger than typical are few: pair them by brute force; the rest go
+    # through a grid whose cell is the largest reach between two of them
+    typical = float(np.median(radius + ext))
+    big = np.nonzero(radius + ext > 4 * typical)[0]
+    small = np.nonzero(radius + ext <= 4 * typical)[0]
+    pairs_a, pairs_b = [], []
+    if len(small) > 1:
+        h = max(float(radius[small].max() + ext[small].max()), 1e-30)
+        cs = center[small]
+        cells = np.floor((cs - cs.min(0)) / h).astype(np.int64)
+        dims = cells.max(0) + 3
+        key = ((cells[:, 0] + 1) * dims[1] + (cells[:, 1] + 1)) * dims[2] + (cells[:, 2] + 1)
+        order = np.argsort(key, kind="stable")
+        skey = key[order]
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    k2 = key + (dx * dims[1] + dy) * dims[2] + dz
+                    lo = np.searchsorted(skey, k2, "left")
+                    cnt = np.searchsorted(skey, k2, "right") - lo
+                    tot = int(cnt.sum())
+                    if tot == 0:
+                        continue
+                    a = np.repeat(np.arange(len(small)), cnt)
+                    b = order[np.repeat(lo - np.cumsum(np.r_[0, cnt[:-1]]), cnt) + np.arange(tot)]
+                    A, B = small[a], small[b]
+                    ok = (A != B) & (np.linalg.norm(center[A] - center[B], axis=1) < radius[A] + ext[B])
+                    pairs_a.append(A[ok]); pairs_b.append(B[ok])
+    # pairs with a big sphere on either side: brute force against everything
+    for L in big:
+        d = np.linalg.norm(center - center[L], axis=1)
+        bs = np.nonzero(d < radius + ext[L])[0]           # A = any, B = L
+        pairs_a.append(bs); pairs_b.append(np.full(len(bs), L))
+        as_ = np.nonzero(d < radius[L] + ext)[0]          # A = L, B = any
+        pairs_a.append(np.full(len(as_), L)); pairs_b.append(as_)
+    if not pairs_a:
+        return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
+    A = np.concatenate(pairs_a); B = np.concatenate(pairs_b)
+    keep = A != B
+    A, B = A[keep], B[keep]
+    d = np.linalg.norm(center[A] - center[B], axis=1)
+    keep = d < radius[A] + ext[B]
+    A, B = A[keep], B[keep]
+    pair = np.unique(A * n + B)
+    A, B = pair // n, pair % n
+    start = np.zeros(n + 1, np.int64)
+    np.add.at(start, A + 1, 1)
+    return np.cumsum(start), B

@@ -1,0 +1,227 @@
+"""Numbers read the way Tachyon reads them: C ``strtof`` (float32, correctly rounded) and ``%d``.
+
+Tachyon scans every float with ``%f`` into a C ``float`` (spec §2), so each value is the
+decimal rounded *once* to float32.  Python's ``float()`` rounds to float64 and a second
+rounding to float32 can then differ: that happens only when the float64 value lands exactly
+on a float32 midpoint (e.g. Sage's ``1.0000000596046448``, which strtof reads as
+``1.00000012`` = 0x3f800001).  Those cases are detected and redone with exact rationals.
+
+Two entry points:
+
+* :func:`parse_float` / :func:`parse_int` — one token, exact, ``None`` when the token is not
+  a complete number of that kind (the caller reports the location);
+* :func:`bulk_floats` — many tokens at once through ``np.fromstring`` plus a vectorised
+  midpoint fix-up; it returns the index of the first bad token instead of raising, so the
+  parser can report it with a location.
+
+Known difference: glibc's strtof rounds a few *subnormal hexadecimal* inputs (e.g.
+``0x1d4ec.a9p-145``) one ulp low; we round those correctly.  Decimal input, subnormal or
+not, matches glibc bit for bit (tests/test_numbers.py).
+
+Deliberate narrowing of strtof: ``inf``/``nan`` and values that overflow float32 are
+refused (Tachyon would go on with a non-finite value and render garbage).
+"""
+from __future__ import annotations
+
+import re
+from fractions import Fraction
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+# strtof's accepted syntax minus inf/nan; the whole token must match (a trailing remainder
+# would be the next fscanf token in Tachyon and a syntax error there).
+_DEC = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_HEX = re.compile(r"([+-]?)0[xX]([0-9a-fA-F]*)(?:\.([0-9a-fA-F]*))?(?:[pP]([+-]?\d+))?\Z")
+_INT = re.compile(r"[+-]?\d+\Z")
+_NONFINITE = re.compile(r"[+-]?(?:inf(?:inity)?|nan(?:\([0-9A-Za-z_]*\))?)\Z", re.IGNORECASE)
+
+F32_MAX = float(np.finfo(np.float32).max)
+# Decimals at or above FLT_MAX + half an ulp round to infinity (strtof: ERANGE).
+_OVERFLOW = 2.0**128 - 2.0**103
+_TWO = Fraction(2)
+INT_MIN, INT_MAX = -2**31, 2**31 - 1
+
+# Characters that can occur in a plain decimal token; anything else (x, p, i, n, ...) sends
+# a bulk conversion to the exact per-token path.
+_DECIMAL_CHARS = b"0123456789+-.eE "
+
+
+def round_fraction_to_f32(x: Fraction) -> float:
+    """``x`` rounded to the nearest float32 (ties to even), as a Python float; may be ±inf."""
+    if x == 0:
+        return 0.0
+    sign = -1.0 if x < 0 else 1.0
+    a = -x if x < 0 else x
+    # exponent e with 2**e <= a < 2**(e+1)
+    e = a.numerator.bit_length() - a.denominator.bit_length()
+    if Fraction(2) ** e > a:
+        e -= 1
+    quantum_exp = max(e, -126) - 23          # float32: 24-bit significand, min normal 2**-126
+    scaled = a / (Fraction(2) ** quantum_exp)
+    n, rem = divmod(scaled.numerator, scaled.denominator)
+    twice = 2 * rem
+    if twice > scaled.denominator or (twice == scaled.denominator and n & 1):
+        n += 1
+    value = Fraction(n) * Fraction(2) ** quantum_exp
+    if value >= Fraction(2) ** 128:
+        return sign * float("inf")
+    return sign * float(value)
+
+
+def _exact_fraction(tok: str) -> Optional[Fraction]:
+    """The exact rational value of a strtof-syntax token, or None if it is not one."""
+    if _DEC.match(tok):
+        return Fraction(tok)
+    m = _HEX.match(tok)
+    if m:
+        sign, ip, fp, ex = m.groups()
+        fp = fp or ""
+        if not ip and not fp:
+            return None
+        mant = int(ip + fp, 16)
+        e = int(ex) if ex else 0
+        if abs(e) > 100000:       # absurd exponents: clamp so Fraction stays small
+            e = 100000 if e > 0 else -100000
+        val = Fraction(mant) * (_TWO ** (e - 4 * len(fp)))
+        return -val if sign == "-" else val
+    return None
+
+
+def parse_float(tok: str) -> Optional[float]:
+    """strtof(tok) if the whole token is a finite float32 number, else None.
+
+    ``-0`` keeps its sign.  Overflow (e.g. ``1e40``), ``inf`` and ``nan`` give None.
+    """
+    if len(tok) > 255:
+        return None
+    if _DEC.match(tok):
+        d = float(tok)
+        if abs(d) >= _OVERFLOW:
+            if abs(d) > _OVERFLOW:
+                return None
+            f = round_fraction_to_f32(Fraction(tok))
+        else:
+            f = float(np.float32(d))      # -0 and underflow keep their sign here
+            if f != d and _is_midpoint(d, f):
+                f = round_fraction_to_f32(Fraction(tok))
+        return None if abs(f) == float("inf") else f
+    fr = _exact_fraction(tok)
+    if fr is None:
+        return None
+    f = round_fraction_to_f32(fr)
+    if abs(f) == float("inf"):
+        return None
+    if f == 0.0 and tok.startswith("-"):
+        return -0.0
+    return f
+
+
+def _is_midpoint(d: float, f: float) -> bool:
+    """Is float64 ``d`` exactly halfway between float32 ``f`` and its neighbour beyond d?"""
+    f32 = np.float32(f)
+    toward = np.float32(np.inf) if d > f else np.float32(-np.inf)
+    with np.errstate(over="ignore"):
+        nb = float(np.nextafter(f32, toward))
+    return (f + nb) * 0.5 == d
+
+
+def is_number_syntax(tok: str) -> bool:
+    """True if ``tok`` is written as a finite strtof number (its value may still overflow)."""
+    return bool(_DEC.match(tok)) or _exact_fraction(tok) is not None
+
+
+def is_nonfinite_word(tok: str) -> bool:
+    """True for the spellings strtof reads as inf/nan (refused here with a clear message)."""
+    return bool(_NONFINITE.match(tok))
+
+
+def parse_int(tok: str) -> Optional[int]:
+    """``%d`` of a whole token: optional sign and decimal digits, within C int range."""
+    if len(tok) <= 255 and _INT.match(tok):
+        v = int(tok)
+        if INT_MIN <= v <= INT_MAX:
+            return v
+    return None
+
+
+def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
+    """Convert many float tokens at once.
+
+    Returns ``(values, bad)``: ``values`` float64 holding float32-rounded numbers, and
+    ``bad`` = -1 when every token is fine, else the index of the first bad token (then
+    ``values`` is meaningless).
+    """
+    n = len(tokens)
+    if n == 0:
+        return np.zeros(0), -1
+    joined = " ".join(tokens)
+    arr = None
+    try:
+        raw = joined.encode("ascii")
+    except UnicodeEncodeError:
+        raw = None
+    if raw is not None and not raw.translate(None, _DECIMAL_CHARS):
+        try:
+            arr = np.fromstring(joined, dtype=np.float64, sep=" ")
+        except ValueError:
+            arr = None
+        if arr is not None and arr.shape[0] != n:
+            arr = None
+    if arr is None:
+        return _slow_floats(tokens)
+    with np.errstate(over="ignore", invalid="ignore"):
+        f32 = arr.astype(np.float32)
+    if not np.isfinite(f32).all():
+        return _slow_floats(tokens)
+    back = f32.astype(np.float64)
+    inexact = np.nonzero(back != arr)[0]
+    if inexact.size:
+        a = arr[inexact]
+        b = back[inexact]
+        toward = np.where(a > b, np.float32(np.inf), np.float32(-np.inf)).astype(np.float32)
+        with np.errstate(over="ignore"):
+            nb = np.nextafter(f32[inexact], toward).astype(np.float64)
+        mids = inexact[(b + nb) * 0.5 == a]
+        for k in mids.tolist():
+            if len(tokens[k]) > 255:       # exact rationals of huge strings: refuse instead
+                return back, k
+            back[k] = round_fraction_to_f32(Fraction(tokens[k]))
+    return back, -1
+
+
+def _slow_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
+    out = np.empty(len(tokens))
+    for k, t in enumerate(tokens):
+        v = parse_float(t)
+        if v is None:
+            return out, k
+        out[k] = v
+    return out, -1
+
+
+def bulk_ints(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
+    """Like :func:`bulk_floats` for ``%d`` tokens; int64 values."""
+    n = len(tokens)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), -1
+    joined = " ".join(tokens)
+    try:
+        raw = joined.encode("ascii")
+    except UnicodeEncodeError:
+        raw = b"x"
+    if not raw.translate(None, b"0123456789 ") and max(map(len, tokens)) <= 9:
+        # digits only (no signs, so "1-2" cannot slip through): safe for fromstring
+        try:
+            arr = np.fromstring(joined, dtype=np.int64, sep=" ")
+        except ValueError:
+            arr = None
+        if arr is not None and arr.shape[0] == n and (arr <= INT_MAX).all():
+            return arr, -1
+    out = np.empty(n, dtype=np.int64)
+    for k, t in enumerate(tokens):
+        v = parse_int(t)
+        if v is None:
+            return out, k
+        out[k] = v
+    return out, -1

@@ -1,0 +1,120 @@
+"""Tachyon's primary rays (spec §5), generated directly in Dr.Jit.
+
+Mitsuba's sensors cannot express Tachyon's camera exactly (its half-pixel offset,
+non-square pixels, off-centre frusta, the latitude/longitude "fisheye", the square
+lens), so the integrator asks this module for rays instead of sampling a sensor.
+All vectors are in the compiler's local frame (camera centre at the origin).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+@dataclass
+class CameraFrame:
+    """Host-side camera set-up, exactly as Tachyon computes it (float64)."""
+    projection: str
+    view: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    left: float
+    rightb: float
+    bottom: float
+    top: float
+    px: float
+    py: float
+    aperture: float
+    width: int
+    height: int
+
+    @property
+    def dx(self):
+        return (self.rightb - self.left) / self.width
+
+    @property
+    def dy(self):
+        return (self.top - self.bottom) / self.height
+
+
+def _normalize(v):
+    v = np.asarray(v, np.float64)
+    n = np.linalg.norm(v)
+    return v / n if n > 0 else v
+
+
+def camera_frame(camera, width: int, height: int) -> CameraFrame:
+    """The frame of spec §5: right = up × view (Tachyon is left-handed), window from
+    zoom/aspect or FRUSTUM. A degenerate UPDIR is replaced by a perpendicular one."""
+    view = _normalize(camera.viewdir)
+    updir = np.asarray(camera.updir, np.float64)
+    right = np.cross(updir, view)
+    if np.linalg.norm(right) < 1e-12 * max(np.linalg.norm(updir), 1e-300):
+        # UPDIR parallel to VIEWDIR: any perpendicular up keeps the image defined
+        alt = np.array([0.0, 1.0, 0.0]) if abs(view[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
+        right = np.cross(alt, view)
+    right = _normalize(right)
+    up = _normalize(np.cross(view, right))
+    px = (width / height) / camera.aspect / camera.zoom
+    py = 1.0 / camera.zoom
+    if camera.frustum is not None:
+        l, r, b, t = camera.frustum
+    else:
+        l, r, b, t = -px / 2, px / 2, -py / 2, py / 2
+    return CameraFrame(camera.projection, view, right, up, l, r, b, t, px, py,
+                       camera.aperture, width, height)
+
+
+def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0):
+    """Rays for every pixel and sample, pixel-major. Returns (pixel index, o, d).
+
+    Sample 0 of each pixel (when ``sample_offset`` is 0) sits on Tachyon's integer lattice
+    point; the others are jittered uniformly in [-½, ½)² (spec §6.10).
+    """
+    W, H = cam.width, cam.height
+    n = W * H * spp
+    idx = dr.arange(mi.UInt32, n)
+    pix = idx // spp
+    s = idx - pix * spp + sample_offset
+    col = pix % W
+    row = pix // W
+    x = mi.Float(col + 1)
+    y = mi.Float(H - row)                 # Tachyon's y counts from the bottom
+    # one PCG32 stream per ray; the seed and the pass (sample_offset) pick the state
+    rng = mi.PCG32(size=n, initstate=mi.UInt64(0x853C49E6748FEA9B + 7919 * seed + 104729 * sample_offset),
+                   initseq=mi.UInt64(idx))
+    jitter = s > 0
+    jx = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
+    jy = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
+    sx = cam.left + (x + jx) * cam.dx
+    sy = cam.bottom + (y + jy) * cam.dy
+    V = mi.Vector3f(*[float(c) for c in cam.view])
+    R = mi.Vector3f(*[float(c) for c in cam.right])
+    U = mi.Vector3f(*[float(c) for c in cam.up])
+    proj = cam.projection
+    if proj == "orthographic":
+        o = mi.Point3f(R * sx + U * sy)
+        d = mi.Vector3f(V)
+        d = dr.zeros(mi.Vector3f, n) + d
+    elif proj == "fisheye":
+        # latitude/longitude: θ horizontal, φ vertical, in radians (spec §5)
+        ct, st = dr.cos(sx), dr.sin(sx)
+        cp, sp = dr.cos(sy), dr.sin(sy)
+        d = dr.normalize(cp * (ct * V + st * R) + sp * U)
+        o = dr.zeros(mi.Point3f, n)
+    elif proj == "perspective_dof" and cam.aperture > 0:
+        # focal plane at distance 1 (FOCALLENGTH is ignored, spec §3.2); rectangular lens
+        lx = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
+        ly = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
+        o = mi.Point3f(R * (lx * cam.aperture * cam.px) + U * (ly * cam.aperture * cam.py))
+        target = V + R * sx + U * sy
+        d = dr.normalize(target - o)
+    else:
+        d = dr.normalize(V + R * sx + U * sy)
+        o = dr.zeros(mi.Point3f, n)
+    return pix, o, d
+
+VARIANT = mi.variant()

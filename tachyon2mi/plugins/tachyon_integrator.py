@@ -1,0 +1,746 @@
+"""The ``tachyon`` integrator: Tachyon's Whitted-style shading (spec §6) on Mitsuba.
+
+It traces Tachyon's whole ray tree breadth first: every level is one wavefront of
+rays; each hit adds its local colour to its pixel and spawns a mirror and/or a
+straight-through child (spec §6.1 ``Reflect``/``Transmit``), so a surface that is both
+reflective and transparent is exact, not sampled. 1 spp is deterministic.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import List, Optional
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..compile.geometry import (K_BOX, K_CYL, K_LIGHT, K_RING, K_SPHERE, K_STRI, K_TRI,
+                                K_VCSTRI, OPAQUE)
+from .tachyon_bsdf import MINCONTRIB
+from .tachyon_camera import CameraFrame, primary_rays
+
+FHUGE = 1e18                   # Tachyon's "infinite" distance for missed rays (fog)
+PI_TACHYON = 3.1415926         # the constant Tachyon's spotlights convert degrees with (spec §6.2)
+NO_SPHERE = 0xFFFFFFFF         # "this ray does not start on a sphere"
+MAX_SKIPS = 64                 # rejected hits (clip planes, ring holes) a ray may pass
+
+
+@dataclass
+class LightSpec:
+    kind: str                  # point | directional
+    position: np.ndarray       # local frame (point) or unit travel direction (directional)
+    color: np.ndarray
+    atten: Optional[tuple]
+    spot_dir: Optional[np.ndarray]
+    spot_start: float          # radians
+    spot_end: float
+
+
+@dataclass
+class PlaneSpec:
+    normal: np.ndarray         # unit
+    dist: float                # n·x = dist in the local frame
+    tex: int
+    clip: int
+
+
+@dataclass
+class InfCylSpec:
+    center: np.ndarray
+    axis: np.ndarray           # unit
+    radius: float
+    tex: int
+    clip: int
+
+
+def _take(x, idx):
+    """x[idx] for flat and 3-vector Dr.Jit arrays (gather needs flat sources)."""
+    if dr.depth_v(x) > 1:
+        return type(x)(*[dr.gather(type(x[k]), x[k], idx) for k in range(len(x))])
+    return dr.gather(type(x), x, idx)
+
+
+def _v3(a):
+    return mi.Vector3f(*[float(x) for x in a])
+
+
+class TachyonIntegrator(mi.CppADIntegrator):
+    r"""
+    .. _integrator-tachyon:
+
+    Tachyon (:monosp:`tachyon`)
+    ---------------------------
+
+    Reproduces Tachyon 0.99's renderer: every light at every hit without falloff
+    (unless ATTENUATION), transparent shadow filtering, the MINCONTRIB gates, mirror and
+    straight-through rays (both where a surface needs both), RAYDEPTH truncation that
+    returns the background, SHADER_MODE FULL/MEDIUM/LOW/LOWEST, fog per ray segment and
+    gradient backgrounds; primary rays follow Tachyon's camera exactly.
+
+    It is built by :func:`tachyon2mi.compile.compile_scene` (it needs the compiled
+    primitive tables), not from a dictionary. ``mi.render(scene, params)`` works and is
+    differentiable with respect to the texture table and the light colours (naive AD:
+    the ray tree is shallow).
+
+    Parameters (set by the compiler):
+
+    * ``weight_cutoff`` — a branch of the ray tree whose accumulated weight is below
+      this is pruned (default 0.5/255: it cannot change an 8-bit pixel by more than ½).
+    """
+
+    def __init__(self, props=None):
+        mi.CppADIntegrator.__init__(self, props if props is not None else mi.Properties())
+        self.weight_cutoff = 0.5 / 255
+
+    # ------------------------------------------------------------ set-up
+    def setup(self, *, bsdf, cam: CameraFrame, raydepth: int, spp: int, settings, lights: List[LightSpec],
+              planes: List[PlaneSpec], icyls: List[InfCylSpec], clip_planes: list, origin: np.ndarray,
+              tables: dict, light_spheres: list, scale_len: float):
+        self.bsdf = bsdf
+        self.cam = cam
+        self.raydepth = int(raydepth)
+        self.spp = int(spp)
+        self.settings = settings
+        self.lights = lights
+        self.planes = planes
+        self.icyls = icyls
+        self.clip_planes = clip_planes          # list (per group) of (k,4) arrays, local frame
+        self.origin = np.asarray(origin, np.float64)
+        self.t = tables                         # Dr.Jit arrays (see compile_scene)
+        self.light_spheres = light_spheres
+        # relative epsilon for spawning rays: float32 needs far more than Tachyon's 1e-9
+        self.eps_scale = 2.0 ** -19
+        self.scale_len = float(scale_len)
+        self.light_color = [mi.Color3f(*[float(c) for c in l.color]) for l in lights]
+        self.light_pos = [_v3(l.position) for l in lights]
+        ls = [float(settings.light_scale)]
+        self.light_scale = mi.Float(ls[0])
+        self.background = mi.Color3f(*[float(c) for c in settings.background])
+        self.fog_color = mi.Color3f(*[float(c) for c in settings.fog.color])
+
+    # ------------------------------------------------------------ helpers
+    def _eps(self, p):
+        return (1.0 + dr.max(dr.abs(p))) * self.eps_scale
+
+    def _clipped(self, p, clip, active):
+        """True where the hit lies on the clipped side of a plane of its group (§3.8)."""
+        out = dr.zeros(mi.Bool, dr.width(p))
+        for k, planes in enumerate(self.clip_planes):
+            m = active & (clip == k)
+            for a, b, c, d in planes:
+                out |= m & (a * p.x + b * p.y + c * p.z > d)
+        return out
+
+    def _analytic(self, o, d, tmax, active):
+        """Nearest plane / infinite cylinder hit (t, which, clipped-rejected loop free).
+
+        Returns (t, index) where index is -1 for none, 0..P-1 planes, P.. cylinders."""
+        n = dr.width(d)
+        best_t = dr.full(mi.Float, dr.inf, n) if not isinstance(tmax, mi.Float) else mi.Float(tmax)
+        best_i = dr.full(mi.Int32, -1, n)
+        for i, pl in enumerate(self.planes):
+            nrm = _v3(pl.normal)
+            den = dr.dot(nrm, d)
+            t = (pl.dist - dr.dot(nrm, o)) / den
+            ok = active & (den != 0) & (t > 0) & (t < best_t)
+            if pl.clip >= 0:
+                ok &= ~self._clipped(o + t * d, mi.Int32(pl.clip), ok)
+            best_t = dr.select(ok, t, best_t)
+            best_i = dr.select(ok, i, best_i)
+        P = len(self.planes)
+        for j, cy in enumerate(self.icyls):
+            a = _v3(cy.axis)
+            oc = o - _v3(cy.center)
+            da, oa = dr.dot(d, a), dr.dot(oc, a)
+            A = dr.dot(d, d) - da * da
+            B = 2.0 * (dr.dot(oc, d) - oa * da)
+            C = dr.dot(oc, oc) - oa * oa - cy.radius * cy.radius
+            disc = B * B - 4 * A * C
+            sq = dr.sqrt(dr.maximum(disc, 0.0))
+            t0 = (-B - sq) / (2 * A)
+            t1 = (-B + sq) / (2 * A)
+            base_ok = active & (disc >= 0) & (A > 0)
+            for t in (t1, t0):          # t0 last so the nearer root wins
+                ok = base_ok & (t > 0) & (t < best_t)
+                if cy.clip >= 0:
+                    ok &= ~self._clipped(o + t * d, mi.Int32(cy.clip), ok)
+                best_t = dr.select(ok, t, best_t)
+                best_i = dr.select(ok, P + j, best_i)
+        return best_t, best_i
+
+    def _prim(self, pi, valid):
+        sid = dr.reinterpret_array(mi.UInt32, pi.shape)
+        base = dr.gather(mi.UInt32, self.t["shape_base"], sid, valid)
+        g = base + pi.prim_index
+        kind = dr.gather(mi.UInt32, self.t["kind"], g, valid)
+        tex = dr.gather(mi.UInt32, self.t["tex"], g, valid)
+        clip = dr.gather(mi.Int32, self.t["clip"], g, valid)
+        aux = dr.gather(mi.UInt32, self.t["aux"], g, valid)
+        return kind, tex, clip, aux
+
+    def _ring_reject(self, p, kind, aux, m):
+        m = m & (kind == K_RING)
+        if not self.t.get("has_rings", False):
+            return dr.zeros(mi.Bool, dr.width(p))
+        c = dr.gather(mi.Point3f, self.t["ring_center"], aux, m)
+        r = dr.norm(p - c)
+        lo = dr.gather(mi.Float, self.t["ring_inner"], aux, m)
+        hi = dr.gather(mi.Float, self.t["ring_outer"], aux, m)
+        return m & ((r <= lo) | (r >= hi))
+
+    # ------------------------------------------------------------ closest hit
+    def _sphere_t(self, o, d, aux, self_sph, self_out, m):
+        """Exact ray/sphere distance along the original ray (robust form: the
+        perpendicular offset, not the raw discriminant). A ray leaving its own sphere
+        outward cannot meet it again; one entering it meets only the far side."""
+        c = dr.gather(mi.Point3f, self.t["sphere_center"], aux, m)
+        r = dr.gather(mi.Float, self.t["sphere_radius"], aux, m)
+        f = o - c
+        b = -dr.dot(f, d)
+        l = f + b * d
+        disc = r * r - dr.squared_norm(l)
+        sq = dr.sqrt(dr.maximum(disc, 0.0))
+        cc = dr.squared_norm(f) - r * r
+        q = b + dr.copysign(sq, b)
+        ta = cc / q
+        tb = q
+        t0 = dr.minimum(ta, tb)
+        t1 = dr.maximum(ta, tb)
+        own = aux == self_sph
+        tiny = 1e-6 * r
+        t = dr.select(t0 > tiny, t0, dr.select(t1 > tiny, t1, dr.inf))
+        t = dr.select(own & self_out, dr.inf, t)
+        t = dr.select(own & ~self_out, dr.select(t1 > 0, t1, dr.inf), t)
+        return dr.select(m & (disc >= 0), t, dr.inf)
+
+    def _neighbours_first(self, o, d, self_sph, active, best, kind, tex, clip, aux):
+        """A ray leaving sphere A may start inside the proxy of a neighbour B and meet B
+        before any proxy face: test A's neighbours (precomputed) analytically first."""
+        T = self.t
+        has = active & (self_sph != NO_SPHERE)
+        j0 = dr.gather(mi.UInt32, T["nb_start"], self_sph, has)
+        j1 = dr.gather(mi.UInt32, T["nb_start"], self_sph + 1, has)
+        has_clip = len(self.clip_planes) > 0
+
+        def cond(j, best, kind, tex, clip, aux):
+            return has & (j < j1)
+
+        def body(j, best, kind, tex, clip, aux):
+            m = has & (j < j1)
+            b = dr.gather(mi.UInt32, T["nb_index"], j, m)
+            ts = self._sphere_t(o, d, b, mi.UInt32(NO_SPHERE), mi.Bool(False), m)
+            cl = dr.gather(mi.Int32, T["sphere_clip"], b, m)
+            ok = m & (ts < best)
+            if has_clip:
+                mc = ok & (cl >= 0)
+                ok &= ~(mc & self._clipped(o + ts * d, cl, mc))
+            best = dr.select(ok, ts, best)
+            kind = dr.select(ok, mi.UInt32(K_SPHERE), kind)
+            tex = dr.select(ok, dr.gather(mi.UInt32, T["sphere_tex"], b, ok), tex)
+            clip = dr.select(ok, cl, clip)
+            aux = dr.select(ok, b, aux)
+            return j + 1, best, kind, tex, clip, aux
+
+        _, best, kind, tex, clip, aux = dr.while_loop((mi.UInt32(j0), best, kind, tex, clip, aux),
+                                                      cond, body, label="tachyon_neighbours")
+        return best, kind, tex, clip, aux
+
+    def closest_hit(self, scene, o, d, self_sph, self_out, active):
+        """Nearest accepted hit along (o, d) (spec §7).
+
+        Mesh hits are exact except sphere proxies, which are refined analytically; the
+        search goes on behind proxies (a nearer sphere may hide behind the next face)
+        and behind rejected hits (clip planes, ring holes; spec §3.8, §7.2)."""
+        n = dr.width(d)
+        has_clip = len(self.clip_planes) > 0
+        has_sph = self.t.get("has_spheres", False)
+
+        def cond(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
+            return live
+
+        def body(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
+            pi = scene.ray_intersect_preliminary(mi.Ray3f(oc, d, dr.maximum(best - tacc, 0.0)),
+                                                 coherent=False, active=live)
+            valid = live & pi.is_valid() & (tacc + pi.t < best)
+            k, tx, cl, ax = self._prim(pi, valid)
+            t_abs = tacc + pi.t
+            p = oc + pi.t * d
+            sph = valid & (k == K_SPHERE)
+            exact = valid & ~sph
+            if has_sph:
+                ts = self._sphere_t(o, d, ax, self_sph, self_out, sph)
+                t_cand = dr.select(sph, ts, t_abs)
+            else:
+                t_cand = t_abs
+            q = o + t_cand * d
+            reject = self._ring_reject(p, k, ax, exact)
+            if has_clip:
+                mc = valid & (cl >= 0) & (t_cand < dr.inf)
+                reject |= mc & self._clipped(q, cl, mc)
+            acc = valid & ~reject & (t_cand < best)
+            best = dr.select(acc, t_cand, best)
+            prim = dr.select(acc, pi.prim_index, prim)
+            uv = dr.select(acc, pi.prim_uv, uv)
+            kind = dr.select(acc, k, kind)
+            tex = dr.select(acc, tx, tex)
+            clip = dr.select(acc, cl, clip)
+            aux = dr.select(acc, ax, aux)
+            # an accepted exact surface is the nearest thing left; anything else: go on
+            step = self._eps(p)
+            cont = valid & ~(acc & exact) & (it < MAX_SKIPS)
+            oc = dr.select(cont, p + d * step, oc)
+            tacc = dr.select(cont, t_abs + step, tacc)
+            return oc, tacc, cont, best, prim, uv, kind, tex, clip, aux, it + 1
+
+        best0 = dr.full(mi.Float, dr.inf, n)
+        kind0 = dr.zeros(mi.UInt32, n)
+        tex0 = dr.zeros(mi.UInt32, n)
+        clip0 = dr.full(mi.Int32, -1, n)
+        aux0 = dr.zeros(mi.UInt32, n)
+        if self.t.get("has_neighbours", False):
+            best0, kind0, tex0, clip0, aux0 = self._neighbours_first(
+                o, d, self_sph, active, best0, kind0, tex0, clip0, aux0)
+        state = (mi.Point3f(o), dr.zeros(mi.Float, n), mi.Bool(active),
+                 best0, dr.zeros(mi.UInt32, n), dr.zeros(mi.Point2f, n),
+                 kind0, tex0, clip0, aux0, dr.zeros(mi.UInt32, n))
+        state = dr.while_loop(state, cond, body, label="tachyon_closest")
+        _, _, _, t_hit, prim, uv, kind, tex, clip, aux, _ = state
+        found = t_hit < dr.inf
+
+        # analytic planes and infinite cylinders (exact horizons, spec §7.2)
+        if self.planes or self.icyls:
+            ta, ia = self._analytic(o, d, t_hit, active)
+            use_a = active & (ia >= 0)
+            found = found | use_a
+            t_hit = dr.select(use_a, ta, t_hit)
+            P = len(self.planes)
+            kind = dr.select(use_a, mi.UInt32(100) + mi.UInt32(ia), kind)
+            for i, pl in enumerate(self.planes):
+                tex = dr.select(use_a & (ia == i), pl.tex, tex)
+            for j, cy in enumerate(self.icyls):
+                tex = dr.select(use_a & (ia == P + j), cy.tex, tex)
+        return found & active, t_hit, uv, kind, tex, aux
+
+    # ------------------------------------------------------------ normals
+    def surface(self, o, d, t, uv, kind, aux, active):
+        """Hit point, shading normal N (facing the ray, or per §7.3 for STRI) and the
+        geometric normal Ng facing the ray (used to offset spawned rays)."""
+        p = o + t * d
+        n = dr.width(d)
+        N = dr.zeros(mi.Vector3f, n)
+        Ng = dr.zeros(mi.Vector3f, n)
+        out = dr.zeros(mi.Vector3f, n)           # outward sphere normal (self-hit rules)
+        T = self.t
+        if T.get("has_spheres", False):
+            m = active & (kind == K_SPHERE)
+            c = dr.gather(mi.Point3f, T["sphere_center"], aux, m)
+            rad = dr.gather(mi.Float, T["sphere_radius"], aux, m)
+            v = dr.normalize(p - c)
+            N = dr.select(m, v, N)
+            out = dr.select(m, v, out)
+            # snap the hit onto the sphere: the ellipsoid solver's t is less precise
+            p = dr.select(m, c + v * rad, p)
+        if T.get("has_tris", False):
+            m = active & ((kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI))
+            g = dr.gather(mi.Vector3f, T["tri_ng"], aux, m)
+            Ng = dr.select(m, g, Ng)
+            N = dr.select(m, g, N)
+            ms = m & (kind != K_TRI)
+            n0 = dr.gather(mi.Vector3f, T["tri_n"], aux * 3 + 0, ms)
+            n1 = dr.gather(mi.Vector3f, T["tri_n"], aux * 3 + 1, ms)
+            n2 = dr.gather(mi.Vector3f, T["tri_n"], aux * 3 + 2, ms)
+            b1, b2 = uv.x, uv.y
+            ni = n0 * (1.0 - b1 - b2) + n1 * b1 + n2 * b2
+            ln = dr.norm(ni)
+            ni = dr.select(ln > 0, ni / ln, g)
+            fix = self.settings.normal_fixup
+            if fix == "flip":
+                neg = dr.dot(g, d) < 0
+            elif fix == "guess":
+                neg = dr.dot(ni, d) > 0
+            else:
+                neg = dr.dot(g, d) > 0
+            ni = dr.select(neg, -ni, ni)
+            N = dr.select(ms, ni, N)
+        if T.get("has_cyls", False):
+            m = active & (kind == K_CYL)
+            b = dr.gather(mi.Point3f, T["cyl_base"], aux, m)
+            a = dr.gather(mi.Vector3f, T["cyl_axis"], aux, m)
+            q = p - b
+            v = dr.normalize(q - dr.dot(q, a) * a)
+            N = dr.select(m, v, N)
+        if T.get("has_boxes", False):
+            m = active & (kind == K_BOX)
+            c = dr.gather(mi.Point3f, T["box_center"], aux, m)
+            q = p - c
+            aq = dr.abs(q)
+            mx = dr.maximum(aq.x, dr.maximum(aq.y, aq.z))
+            # the axis of the largest component of p - centre (diagonal on exact ties, §7.2)
+            v = mi.Vector3f(dr.select(aq.x == mx, dr.sign(q.x), 0.0),
+                            dr.select(aq.y == mx, dr.sign(q.y), 0.0),
+                            dr.select(aq.z == mx, dr.sign(q.z), 0.0))
+            N = dr.select(m, dr.normalize(v), N)
+        if T.get("has_rings", False):
+            m = active & (kind == K_RING)
+            v = dr.gather(mi.Vector3f, T["ring_normal"], aux, m)
+            N = dr.select(m, v, N)
+        P = len(self.planes)
+        for i, pl in enumerate(self.planes):
+            m = active & (kind == 100 + i)
+            N = dr.select(m, _v3(pl.normal), N)
+        for j, cy in enumerate(self.icyls):
+            m = active & (kind == 100 + P + j)
+            a = _v3(cy.axis)
+            q = p - _v3(cy.center)
+            N = dr.select(m, dr.normalize(q - dr.dot(q, a) * a), N)
+        is_tri = (kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI)
+        # every surface is two-sided: face the ray (STRI keeps the §7.3 rule)
+        N = dr.select(~((kind == K_STRI) | (kind == K_VCSTRI)) & (dr.dot(N, d) > 0), -N, N)
+        Ng = dr.select(is_tri, Ng, N)
+        Ng = dr.select(dr.dot(Ng, d) > 0, -Ng, Ng)
+        return p, N, Ng, out
+
+    # ------------------------------------------------------------ shadows
+    def shadow(self, scene, p, Ng, L, dist, self_sph, self_out, active):
+        """(visible, filter) for a shadow ray from p toward a light (spec §6.1, §6.5):
+        opaque hits block, transparent ones multiply by (1 - opacity) at every crossing,
+        light spheres are ignored."""
+        n = dr.width(p)
+        filtering = bool(self.settings.shadow_filter)
+        side = dr.sign(dr.dot(Ng, L))
+        o0 = p + Ng * (side * self._eps(p))
+        opac = self.bsdf.opacity
+        has_clip = len(self.clip_planes) > 0
+        has_sph = self.t.get("has_spheres", False)
+        P = len(self.planes)
+
+        def cond(o, tacc, atten, blocked, live, it):
+            return live
+
+        def body(o, tacc, atten, blocked, live, it):
+            pi = scene.ray_intersect_preliminary(mi.Ray3f(o, L, dr.maximum(dist - tacc, 0.0)),
+                                                 coherent=False, active=live)
+            valid = live & pi.is_valid()
+            t = dr.select(valid, pi.t, dr.inf)
+            k, tx, cl, ax = self._prim(pi, valid)
+            if self.planes or self.icyls:
+                ta, ia = self._analytic(o, L, dr.minimum(t, dist - tacc), live)
+                use_a = live & (ia >= 0)
+                t = dr.select(use_a, ta, t)
+                valid = valid | use_a
+                k = dr.select(use_a, mi.UInt32(100) + mi.UInt32(ia), k)
+                for i, pl in enumerate(self.planes):
+                    tx = dr.select(use_a & (ia == i), pl.tex, tx)
+                    cl = dr.select(use_a & (ia == i), pl.clip, cl)
+                for j, cy in enumerate(self.icyls):
+                    tx = dr.select(use_a & (ia == P + j), cy.tex, tx)
+                    cl = dr.select(use_a & (ia == P + j), cy.clip, cl)
+            valid &= tacc + t < dist
+            q = o + t * L
+            sph = valid & (k == K_SPHERE)
+            real = valid & ~sph
+            if has_sph:
+                # a proxy face: does the ray really cross this sphere before the light?
+                ts = self._sphere_t(p, L, ax, self_sph, self_out, sph)
+                real |= sph & (ts < dist)
+                q = dr.select(sph, p + ts * L, q)
+            op = dr.gather(mi.Float, opac, tx, real)
+            light = real & (k == K_LIGHT)
+            hole = self._ring_reject(q, k, ax, real & (k < 100))
+            clipped = dr.zeros(mi.Bool, n)
+            if has_clip:
+                clipped = real & (cl >= 0) & self._clipped(q, cl, real & (cl >= 0))
+            passing = light | hole
+            opaque = real & ~passing & (op >= OPAQUE)
+            blocked = blocked | (opaque & ~clipped)
+            transp = real & ~passing & (op < OPAQUE)
+            if filtering:
+                # the opacity test comes before the clip test (spec §3.8 quirk)
+                atten = dr.select(transp, atten * (1.0 - op), atten)
+            pf = o + t * L
+            step = self._eps(pf)
+            live = valid & ~blocked & (it < 4 * MAX_SKIPS)
+            o = dr.select(live, pf + L * step, o)
+            tacc = dr.select(live, tacc + t + step, tacc)
+            return o, tacc, atten, blocked, live, it + 1
+
+        state = (mi.Point3f(o0), dr.zeros(mi.Float, n), dr.full(mi.Float, 1.0, n), dr.zeros(mi.Bool, n),
+                 mi.Bool(active), dr.zeros(mi.UInt32, n))
+        _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
+        return active & ~blocked, atten
+
+    # ------------------------------------------------------------ background, fog
+    def background_of(self, o, d):
+        g = self.settings.gradient
+        if g is None:
+            return dr.zeros(mi.Color3f, dr.width(d)) + self.background
+        U = _v3(g.updir)
+        if g.kind == "sky_ortho_plane":
+            x = dr.dot(o + _v3(self.origin), U)
+        else:
+            x = dr.dot(d, U)
+        v = dr.clip((x - g.bottomval) / (g.topval - g.bottomval), 0.0, 1.0)
+        return v * mi.Color3f(*g.topcolor) + (1.0 - v) * mi.Color3f(*g.bottomcolor)
+
+    def fog_factor(self, r):
+        f = self.settings.fog
+        if f.mode == "linear":
+            x = (f.end - r) / (f.end - f.start) if f.end != f.start else dr.select(r < f.end, 1.0, 0.0)
+        elif f.mode == "exp":
+            x = dr.exp(-f.density * (r - f.start))
+        elif f.mode == "exp2":
+            e = f.density * (r - f.start)
+            x = dr.exp(-e * e)
+        else:
+            return None
+        return dr.clip(x, 0.0, 1.0)
+
+    # ------------------------------------------------------------ shading
+    def highlight(self, N, L, d, e):
+        mode = self.settings.highlight
+        if mode == "null":
+            return mi.Float(0.0)
+        if mode == "phong":
+            R = dr.normalize(2.0 * dr.dot(N, L) * N - L)
+            x = -dr.dot(d, R)
+            return dr.select(x > 0, dr.power(dr.maximum(x, 1e-30), e), 0.0)
+        H = L - d
+        nh = dr.dot(N, H)
+        h = nh / dr.norm(H)
+        if mode == "blinn_fast":
+            return dr.select(h > 0, h / (e - e * h + h), 0.0)
+        return dr.select(nh > MINCONTRIB, dr.power(dr.maximum(h, 1e-30), e), 0.0)
+
+    def direct(self, scene, p, N, Ng, d, C, row, self_sph, out, active):
+        """Σ over lights of the diffuse term D and the highlight Ph (spec §6.1–§6.3)."""
+        n = dr.width(p)
+        D = dr.zeros(mi.Color3f, n)
+        Ph = dr.zeros(mi.Color3f, n)
+        kd, phong, e = row["diffuse"], row["phong"], row["phong_size"]
+        gate = active & ((kd > MINCONTRIB) | (phong > MINCONTRIB))
+        want_ph = gate & (phong > MINCONTRIB)
+        metal = row["metal"] > 0.5
+        shadows = self.settings.shader_mode == "full"
+        for li, l in enumerate(self.lights):
+            lc = self.light_color[li]
+            if l.kind == "directional":
+                L = dr.zeros(mi.Vector3f, n) - dr.normalize(self.light_pos[li])
+                dist = mi.Float(dr.inf)
+                att = mi.Float(1.0)
+            else:
+                Lv = self.light_pos[li] - p
+                ln = dr.norm(Lv)
+                L = Lv / ln
+                dist = ln + 1e-9
+                att = mi.Float(1.0)
+                if l.atten is not None:
+                    kc, kl, kq = l.atten
+                    att = 1.0 / (kc + (kl + kq * dist) * dist)
+                if l.spot_dir is not None:
+                    sd = dr.normalize(_v3(l.spot_dir))
+                    gam = dr.acos(dr.clip(-dr.dot(sd, L), -1.0, 1.0))
+                    ramp = 1.0 - (gam - l.spot_start) / (l.spot_end - l.spot_start) \
+                        if l.spot_end != l.spot_start else mi.Float(0.0)
+                    spot = dr.select(gam <= l.spot_start, 1.0, dr.select(gam > l.spot_end, 0.0, ramp))
+                    att = att * spot
+                dist = ln
+            I = self.light_scale * dr.dot(N, L) * att
+            lit = gate & (I > MINCONTRIB)
+            if shadows:
+                vis, filt = self.shadow(scene, p, Ng, L, dist, self_sph, dr.dot(out, L) > 0, lit)
+                lit = vis
+                I = I * filt
+            D = dr.select(lit, D + lc * I, D)
+            h = self.light_scale * self.highlight(N, L, d, e)
+            ph_col = dr.select(metal, C, lc)
+            Ph = dr.select(lit & want_ph, Ph + h * phong * ph_col, Ph)
+        return D, Ph
+
+    # ------------------------------------------------------------ one wavefront level
+    def level(self, scene, w, o, d, depth, tc, optic, ssph, sout, primary, image, pix):
+        """Shade one wavefront; returns the children's state (or None)."""
+        S = self.settings
+        n = dr.width(d)
+        active = dr.full(mi.Bool, True, n)
+        found, t, uv, kind, tex, aux = self.closest_hit(scene, o, d, ssph, sout, active)
+        miss = ~found
+        L = dr.zeros(mi.Color3f, n)
+
+        mode = S.shader_mode
+        if mode == "lowest":
+            L = dr.select(found, mi.Color3f(1.0), mi.Color3f(0.0))
+            self._add(image, pix, w * L, active)
+            return None
+
+        bg = self.background_of(o, d)
+        fog_on = S.fog.mode != "off"
+        miss_col = bg
+        if fog_on and not S.fog_vmd and mode != "low":
+            f_inf = self.fog_factor(mi.Float(FHUGE))
+            miss_col = f_inf * bg + (1.0 - f_inf) * self.fog_color
+        L = dr.select(miss, miss_col, L)
+
+        hit = found
+        p, N, Ng, out = self.surface(o, d, t, uv, kind, aux, hit)
+        my_sph = dr.select(kind == K_SPHERE, aux, mi.UInt32(NO_SPHERE))
+        row = self.bsdf.row(tex, hit)
+        is_light = hit & (kind == K_LIGHT)
+        if self.light_spheres:
+            lcol = dr.gather(mi.Color3f, self.t["light_sphere_color"], aux, is_light)
+            L = dr.select(is_light, lcol, L)
+        surf = hit & ~is_light
+
+        # texture colour (spec §8); VCSTRI colours replace it
+        slot = dr.gather(mi.UInt32, self.t["slot"], tex, surf)
+        C = self.bsdf.texture_color(tex, slot, p + _v3(self.origin),
+                                    optic + t, row["color"], surf)
+        if self.t.get("has_vcstri", False):
+            mv = surf & (kind == K_VCSTRI)
+            c0 = dr.gather(mi.Color3f, self.t["tri_c"], aux * 3 + 0, mv)
+            c1 = dr.gather(mi.Color3f, self.t["tri_c"], aux * 3 + 1, mv)
+            c2 = dr.gather(mi.Color3f, self.t["tri_c"], aux * 3 + 2, mv)
+            C = dr.select(mv, c0 * (1.0 - uv.x - uv.y) + c1 * uv.x + c2 * uv.y, C)
+
+        if mode == "low":
+            L = dr.select(surf, C, L)
+            self._add(image, pix, w * L, active)
+            return None
+
+        opac = row["opacity"]
+        skip = surf & (opac < 1.0) & (tc < 1)        # transparency budget spent: pass through
+        shade = surf & ~skip
+
+        D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade)
+        ndd = dr.dot(N, d)
+        o_fac = mi.Float(1.0)
+        if self.t.get("has_outline", False):
+            q = 1.0 - ndd * ndd
+            edge = 1.0 - dr.power(dr.maximum(q, 0.0), (1.0 - row["outline_width"]) * 32.0)
+            o_fac = dr.select(row["outline"] > 0, (1.0 - row["outline"]) + edge * row["outline"], 1.0)
+        c_loc = C * (row["diffuse"] * o_fac * D + row["ambient"]) + Ph
+
+        ks = row["specular"]
+        want_r = shade & (ks > MINCONTRIB)
+        want_t = shade & (opac < 1.0 - MINCONTRIB)
+        alpha = opac
+        r3d = S.trans_raster3d
+        if r3d or self.t.get("has_r3d", False):
+            a3 = 0.25 * dr.square(1.0 + dr.cos(math.pi * (1.0 - opac) * ndd))
+            use = (row["r3d"] > 0.5) if not r3d else mi.Bool(True)
+            alpha = dr.select(use, a3, opac)
+        vmd = dr.select(want_t, alpha, 1.0) if S.trans_vmd else mi.Float(1.0)
+
+        # fog for this segment (spec §6.7): local + children are blended with the fog colour
+        f = mi.Float(1.0)
+        if fog_on:
+            r = t
+            if S.fog_vmd:
+                r = dr.select(primary, t * dr.dot(d, _v3(self.cam.view)), t)
+            f = self.fog_factor(r)
+            L = dr.select(shade, (1.0 - f) * self.fog_color, L)
+        L = dr.select(shade, L + f * vmd * c_loc, L)
+
+        last = depth <= 1
+        w_r = f * vmd * ks
+        w_t = f * (1.0 - alpha)
+        w_t = dr.select(skip, 1.0, w_t)
+        do_t = want_t | skip
+        R = d - 2.0 * dr.dot(d, N) * N
+        # truncated branches return the unscaled background (spec §6.1)
+        trunc = dr.zeros(mi.Color3f, n)
+        trunc = dr.select(want_r & last, trunc + f * vmd * self.background_of(p, R), trunc)
+        wt_trunc = dr.select(skip, 1.0, f)
+        trunc = dr.select(do_t & last, trunc + wt_trunc * self.background_of(p, d), trunc)
+        L = L + trunc
+        self._add(image, pix, w * L, active)
+
+        # children
+        cut = self.weight_cutoff
+        spawn_r = want_r & ~last & (dr.max(w * w_r) >= cut)
+        spawn_t = do_t & ~last & (dr.max(w * w_t) >= cut)
+        eps = self._eps(p)
+        o_r = p + Ng * eps
+        o_t = p - Ng * eps
+        kids = []
+        for m, oo, dd, ww, tcc in ((spawn_r, o_r, R, w * w_r, tc), (spawn_t, o_t, d, w * w_t, tc - 1)):
+            idx = dr.compress(m)
+            if dr.width(idx) == 0:
+                continue
+            leaving = dr.dot(out, dd) > 0
+            kids.append(tuple(_take(x, idx) for x in (ww, oo, dd, depth - 1, tcc, optic + t,
+                                                      my_sph, leaving, pix)))
+        if not kids:
+            return None
+        if len(kids) == 1:
+            return kids[0]
+        return tuple(dr.concat([a, b]) for a, b in zip(*kids))
+
+    def _add(self, image, pix, value, active):
+        for c in range(3):
+            dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active)
+
+    # ------------------------------------------------------------ whole image
+    def render_image(self, scene, seed=0, spp=None, sample_offset=0):
+        """Sum of the samples' colours per pixel (not yet divided), as a flat Float (H·W·3)."""
+        cam = self.cam
+        spp = self.spp if spp is None else int(spp)
+        W, H = cam.width, cam.height
+        image = dr.zeros(mi.Float, W * H * 3)
+        pix, o, d = primary_rays(cam, spp, seed, sample_offset)
+        n = dr.width(d)
+        state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
+                 dr.full(mi.Int32, self._tc0(), n), dr.zeros(mi.Float, n),
+                 dr.full(mi.UInt32, NO_SPHERE, n), dr.zeros(mi.Bool, n), pix)
+        primary = True
+        levels = 0
+        while state is not None:
+            w, o, d, depth, tc, optic, ssph, sout, pix = state
+            state = self.level(scene, w, o, d, depth, tc, optic, ssph, sout, mi.Bool(primary), image, pix)
+            primary = False
+            levels += 1
+            dr.eval(image)
+            if state is not None:
+                dr.eval(state)
+        self.last_levels = levels
+        return image
+
+    def _tc0(self):
+        m = self.settings.trans_max_surfaces
+        return 2 ** 31 - 1 if m is None else int(m)
+
+    # ------------------------------------------------------------ Mitsuba entry points
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        cam = self.cam
+        n = spp if spp else self.spp
+        img = self.render_image(scene, seed=int(seed) if not isinstance(seed, int) else seed, spp=n)
+        img = img * (1.0 / n)
+        return mi.TensorXf(img, shape=(cam.height, cam.width, 3))
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        with dr.scoped_set_flag(dr.JitFlag.SymbolicLoops, False):
+            with dr.resume_grad():
+                img = self.render(scene, sensor, seed, spp)
+                dr.backward_from(img * grad_in)
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        with dr.scoped_set_flag(dr.JitFlag.SymbolicLoops, False):
+            with dr.resume_grad():
+                img = self.render(scene, sensor, seed, spp)
+                dr.forward_to(img)
+                return dr.grad(img)
+
+    def traverse(self, cb):
+        for i, c in enumerate(self.light_color):
+            cb.put(f"light_{i}_color", c, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys=[]):
+        pass
+
+    def to_string(self):
+        return f"TachyonIntegrator[lights={len(self.lights)}, raydepth={self.raydepth}]"
+
+
+mi.register_integrator("tachyon", lambda props: TachyonIntegrator(props))
+
+VARIANT = mi.variant()

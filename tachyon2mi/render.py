@@ -1,0 +1,154 @@
+"""Rendering a parsed scene: variant choice (with the libLLVM guard), compilation,
+sample passes, progress, timings (``--stats``).
+
+Everything Mitsuba-related is imported here, on first use, so that parsing and
+``--check`` stay free of it.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .compile import NotSupported  # noqa: F401  (re-exported: the CLI catches it)
+from .errors import SceneError
+from .options import RenderOptions
+
+_VARIANT = None
+
+
+@dataclass
+class RenderResult:
+    image: np.ndarray                 # float32 (H, W, 3), linear, row 0 = top
+    alpha: Optional[np.ndarray]
+    stats: dict = field(default_factory=dict)
+
+
+def _cuda_works() -> bool:
+    try:
+        import drjit as dr
+        return bool(dr.has_backend(dr.JitBackend.CUDA))
+    except Exception:
+        return False
+
+
+def select_variant(name: str = "auto", stream=None) -> str:
+    """Set and return the Mitsuba variant. ``auto``: ``cuda_ad_rgb`` when a GPU works,
+    else ``llvm_ad_rgb`` on a libLLVM that drjit can use (never the 14/15 that abort)."""
+    global _VARIANT
+    if name not in ("auto", "llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"):
+        raise SceneError(f"unknown variant '{name}' (expected auto, llvm_ad_rgb, cuda_ad_rgb or scalar_rgb)")
+    if name in ("auto", "llvm_ad_rgb"):
+        from . import llvm
+        try:
+            llvm.ensure_llvm(stream=stream)
+        except SceneError:
+            if name == "llvm_ad_rgb" or not _cuda_works():
+                raise
+    import mitsuba as mi
+    if name == "auto":
+        name = "cuda_ad_rgb" if _cuda_works() and "cuda_ad_rgb" in mi.variants() else "llvm_ad_rgb"
+    if name == "cuda_ad_rgb" and not _cuda_works():
+        raise SceneError("--variant cuda_ad_rgb: no working CUDA device/driver was found "
+                         "(use --variant llvm_ad_rgb for the CPU)")
+    if name == "scalar_rgb":
+        raise NotSupported("--variant scalar_rgb is not supported by the Tachyon integrator "
+                           "(it traces wavefronts of rays); use llvm_ad_rgb")
+    if mi.variant() != name:
+        mi.set_variant(name)
+    # the plugins register themselves for the active variant
+    _register_plugins()
+    _VARIANT = name
+    return name
+
+
+def _register_plugins():
+    """The plugin classes derive from the active variant's ``mi.BSDF``/``mi.Integrator``:
+    (re)import them for the variant now set."""
+    import importlib
+    import mitsuba as mi
+    from .plugins import tachyon_bsdf, tachyon_camera, tachyon_integrator
+    for mod in (tachyon_bsdf, tachyon_camera, tachyon_integrator):
+        if getattr(mod, "VARIANT", None) != mi.variant():
+            importlib.reload(mod)
+
+
+class Progress:
+    """A one-line progress display on a terminal; silent on pipes."""
+
+    def __init__(self, total: int, mode: str, estimate_s: float, stream=None):
+        self.stream = stream or sys.stderr
+        tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.on = (mode == "on") or (mode == "auto" and tty and estimate_s > 2.0)
+        self.total = total
+        self.t0 = time.perf_counter()
+
+    def update(self, done: int):
+        if not self.on:
+            return
+        el = time.perf_counter() - self.t0
+        frac = done / max(self.total, 1)
+        eta = el / frac - el if frac > 0 else 0.0
+        bar = "#" * int(30 * frac)
+        self.stream.write(f"\rrendering [{bar:<30}] {100 * frac:5.1f}%  {el:6.1f}s  eta {eta:6.1f}s")
+        self.stream.flush()
+
+    def close(self):
+        if self.on:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream=None) -> RenderResult:
+    """Render a :class:`tachyon2mi.model.Scene`; returns the linear float image."""
+    stats = {}
+    t0 = time.perf_counter()
+    variant = select_variant(options.variant, stream=stream)
+    import drjit as dr
+    import mitsuba as mi
+    if options.threads:
+        dr.set_thread_count(int(options.threads))
+    from . import memory
+    from .compile import compile_scene
+    W, H = scene.resolution
+    spp = options.spp or (scene.camera.antialiasing + 1)
+    memory.check_scene(scene, options)
+    t1 = time.perf_counter()
+    comp = compile_scene(scene, spp=spp, warn=warn, volume_mode=options.volume,
+                         weight_cutoff=options.weight_cutoff)
+    stats["compile_s"] = time.perf_counter() - t1
+    budget = memory.budget(options.max_memory)
+    plan = memory.passes(W, H, spp, None if budget is None else budget // 2)
+    integ = comp.integrator
+    t2 = time.perf_counter()
+    prog = Progress(len(plan), options.progress, estimate_s=1e-7 * W * H * spp, stream=stream)
+    total = None
+    offset = 0
+    kernel_t = 0.0
+    for i, n in enumerate(plan):
+        img = integ.render_image(comp.scene, seed=options.seed, spp=n, sample_offset=offset)
+        tk = time.perf_counter()
+        dr.sync_thread()
+        kernel_t += time.perf_counter() - tk
+        total = img if total is None else total + img
+        if len(plan) > 1:
+            dr.eval(total)
+        offset += n
+        prog.update(i + 1)
+    prog.close()
+    image = np.array(total * (1.0 / spp), dtype=np.float32).reshape(H, W, 3)
+    stats["render_s"] = time.perf_counter() - t2
+    stats["kernel_s"] = kernel_t
+    if not np.all(np.isfinite(image)):
+        # never let a NaN reach a file: report it as a renderer fault (spec: no NaN pixels)
+        bad = int(np.count_nonzero(~np.isfinite(image)))
+        image = np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0)
+        stats["nonfinite_pixels"] = bad
+    stats.update(spp=spp, variant=variant, shapes=comp.shapes, primitives=comp.primitives,
+                 passes=len(plan), levels=getattr(integ, "last_levels", None))
+    stats["total_render_call_s"] = time.perf_counter() - t0
+    return RenderResult(image=image, alpha=None, stats=stats)
