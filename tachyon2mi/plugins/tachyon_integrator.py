@@ -118,6 +118,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.light_scale = mi.Float(ls[0])
         self.background = mi.Color3f(*[float(c) for c in settings.background])
         self.fog_color = mi.Color3f(*[float(c) for c in settings.fog.color])
+        self.fog_density = mi.Float(float(settings.fog.density))
+        self.ao = None                          # set by the compiler: an object with evaluate(...)
+        self._level = 0
+        self._seed = 0
 
     # ------------------------------------------------------------ helpers
     def _eps(self, p):
@@ -488,9 +492,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if f.mode == "linear":
             x = (f.end - r) / (f.end - f.start) if f.end != f.start else dr.select(r < f.end, 1.0, 0.0)
         elif f.mode == "exp":
-            x = dr.exp(-f.density * (r - f.start))
+            x = dr.exp(-self.fog_density * (r - f.start))
         elif f.mode == "exp2":
-            e = f.density * (r - f.start)
+            e = self.fog_density * (r - f.start)
             x = dr.exp(-e * e)
         else:
             return None
@@ -512,7 +516,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return dr.select(h > 0, h / (e - e * h + h), 0.0)
         return dr.select(nh > MINCONTRIB, dr.power(dr.maximum(h, 1e-30), e), 0.0)
 
-    def direct(self, scene, p, N, Ng, d, C, row, self_sph, out, active):
+    def direct(self, scene, p, N, Ng, d, C, row, self_sph, out, active, rng=None):
         """Σ over lights of the diffuse term D and the highlight Ph (spec §6.1–§6.3)."""
         n = dr.width(p)
         D = dr.zeros(mi.Color3f, n)
@@ -555,6 +559,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
             h = self.light_scale * self.highlight(N, L, d, e)
             ph_col = dr.select(metal, C, lc)
             Ph = dr.select(lit & want_ph, Ph + h * phong * ph_col, Ph)
+        if self.ao is not None and shadows:
+            # ambient occlusion adds to D, so Kd, C and the outline scale it (spec §6.6)
+            D = D + self.ao.evaluate(self, scene, p, N, Ng, self_sph, out, rng, gate)
         return D, Ph
 
     # ------------------------------------------------------------ one wavefront level
@@ -611,7 +618,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         skip = surf & (opac < 1.0) & (tc < 1)        # transparency budget spent: pass through
         shade = surf & ~skip
 
-        D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade)
+        rng = mi.PCG32(size=n, initstate=mi.UInt64(0x2545F4914F6CDD1D + 65537 * self._level
+                                                   + 1000003 * self._seed), initseq=dr.arange(mi.UInt64, n))
+        D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade, rng)
         ndd = dr.dot(N, d)
         o_fac = mi.Float(1.0)
         if self.t.get("has_outline", False):
@@ -694,7 +703,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
                  dr.full(mi.UInt32, NO_SPHERE, n), dr.zeros(mi.Bool, n), pix)
         primary = True
         levels = 0
+        self._seed = int(seed) * 7919 + int(sample_offset)
         while state is not None:
+            self._level = levels
             w, o, d, depth, tc, optic, ssph, sout, pix = state
             state = self.level(scene, w, o, d, depth, tc, optic, ssph, sout, mi.Bool(primary), image, pix)
             primary = False
@@ -731,8 +742,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 return dr.grad(img)
 
     def traverse(self, cb):
+        D = mi.ParamFlags.Differentiable
         for i, c in enumerate(self.light_color):
-            cb.put(f"light_{i}_color", c, mi.ParamFlags.Differentiable)
+            cb.put(f"light_{i}_color", c, D)
+        for i, (l, pos) in enumerate(zip(self.lights, self.light_pos)):
+            # positions are in the compiler's local frame (world minus the camera centre)
+            cb.put(f"light_{i}_" + ("direction" if l.kind == "directional" else "position"), pos,
+                   D | mi.ParamFlags.Discontinuous)
+        cb.put("fog_density", self.fog_density, D)
+        cb.put("fog_color", self.fog_color, D)
+        cb.put("background", self.background, D)
 
     def parameters_changed(self, keys=[]):
         pass
