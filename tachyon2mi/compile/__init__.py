@@ -241,6 +241,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "has_vcstri": bool(np.any(scene.geometry.triangles.kind == model.VCSTRI)),
         "has_cyls": len(built.cyl_base) > 0,
         "cyl_base": P3(built.cyl_base), "cyl_axis": V3(built.cyl_axis),
+        "cyl_len": F(built.cyl_len if len(built.cyl_len) else [0.0]),
+        "cyl_rad": F(built.cyl_rad if len(built.cyl_rad) else [0.0]),
         "has_boxes": len(built.box_center) > 0, "box_center": P3(built.box_center),
         "has_rings": len(built.ring_center) > 0,
         "ring_center": P3(built.ring_center), "ring_normal": V3(built.ring_normal),
@@ -251,14 +253,31 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "has_r3d": bool(np.any(table.r3d > 0)),
     }
     g = scene.geometry
-    if len(built.opaque_spheres) > 1:
-        from .geometry import sphere_neighbours
-        nb_start, nb_index = sphere_neighbours(g.spheres.center, g.spheres.radius)
-        # only opaque (proxied) spheres can hide a ray's first hit; keep those partners
+    # neighbour lists over the proxied primitives: spheres 0..S-1, then cylinders S..S+C-1
+    S, C = len(g.spheres), len(built.cyl_base)
+    if len(built.opaque_spheres) + C > 1:
+        from .geometry import OCTA_INFLATE, proxy_neighbours
+        sr = g.spheres.radius.astype(np.float64)
+        cen = [g.spheres.center]
+        surf = [sr]
+        ext = [sr * OCTA_INFLATE]
+        if C:
+            half = 0.5 * built.cyl_len.astype(np.float64)
+            cen.append(g.cylinders.base + 0.5 * (g.cylinders.apex - g.cylinders.base))
+            rr = built.cyl_rad.astype(np.float64)
+            surf.append(np.hypot(half, rr))
+            ext.append(np.hypot(half, rr * 1.3))
+        nb_start, nb_index = proxy_neighbours(np.concatenate(cen), np.concatenate(surf), np.concatenate(ext))
         if len(nb_index):
+            # store neighbours as "self ids": sphere index, or cylinder index | CYL_SELF
+            from .geometry import CYL_SELF
+            ids = np.where(nb_index >= S, (nb_index - S) | CYL_SELF, nb_index).astype(np.uint32)
             tables["has_neighbours"] = True
             tables["nb_start"] = mi.UInt32(nb_start.astype(np.uint32))
-            tables["nb_index"] = mi.UInt32(nb_index.astype(np.uint32))
+            tables["nb_index"] = mi.UInt32(ids)
+            tables["nb_cyl_base"] = S
+    tables["cyl_tex"] = mi.UInt32(g.cylinders.texture.astype(np.uint32) if C else [0])
+    tables["cyl_clip"] = mi.Int32(g.cylinders.clip.astype(np.int32) if C else [-1])
     tables["sphere_tex"] = mi.UInt32(g.spheres.texture.astype(np.uint32) if len(g.spheres) else [0])
     tables["sphere_clip"] = mi.Int32(g.spheres.clip.astype(np.int32) if len(g.spheres) else [-1])
     bsdf.prim_tex = mi.UInt32(tex_col)

@@ -97,6 +97,8 @@ class Built:
     tri_c: np.ndarray                            # (T,9) vertex colours
     cyl_base: np.ndarray                         # (C,3) local
     cyl_axis: np.ndarray                         # (C,3) unit
+    cyl_len: np.ndarray
+    cyl_rad: np.ndarray
     box_center: np.ndarray
     ring_center: np.ndarray
     ring_normal: np.ndarray
@@ -136,6 +138,9 @@ def segments_for(radius, distance, px_world, max_error_px=0.05, lo=8, hi=256):
     return np.clip(np.ceil(n), lo, hi).astype(np.int64)
 
 
+CYL_SELF = 0x80000000          # "self" ids of cylinders carry this bit (spheres do not)
+
+
 def tube_triangles(base, axis_vec, radius, nseg):
     """Capless tessellated tubes; each cylinder i gets 2·nseg[i] triangles.
     Returns (F,3,3) vertices and the cylinder index of each face."""
@@ -146,7 +151,9 @@ def tube_triangles(base, axis_vec, radius, nseg):
     for n in np.unique(nseg):
         sel = np.nonzero(nseg == n)[0]
         ang = 2 * np.pi * np.arange(n + 1) / n
-        rv = 2 * radius[sel] / (1 + np.cos(np.pi / n))
+        # circumscribed: the facets are tangent to the cylinder, so the prism encloses it
+        # and the integrator refines each facet hit to the exact cylinder
+        rv = radius[sel] / np.cos(np.pi / n) * (1 + 1e-5)
         ring = (np.cos(ang)[None, :, None] * u[sel, None, :] + np.sin(ang)[None, :, None] * v[sel, None, :])
         ring = ring * rv[:, None, None]                      # (k, n+1, 3)
         b = base[sel, None, :] + ring
@@ -280,6 +287,8 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         parts_v.append(faces); parts_kind.append(np.full(len(faces), K_CYL))
         parts_tex.append(cyl.texture[owner]); parts_clip.append(cyl.clip[owner]); parts_aux.append(owner)
         stats["cylinder_segments_max"] = int(nseg.max()) if len(nseg) else 0
+    cyl_len = np.linalg.norm(cyl_vec, axis=1) if len(cyl) else np.zeros(0)
+    cyl_rad = cyl.radius if len(cyl) else np.zeros(0)
 
     # ---- boxes
     bx = g.boxes
@@ -324,6 +333,7 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         mesh=mesh,
         tri_ng=_f32(ng.reshape(-1, 3)), tri_n=_f32(tri_n), tri_c=_f32(tri_c),
         cyl_base=_f32(cyl_base), cyl_axis=_f32(_unit(cyl_vec)),
+        cyl_len=_f32(cyl_len), cyl_rad=_f32(cyl_rad),
         box_center=_f32(box_center),
         ring_center=_f32(ring_center), ring_normal=_f32(ring_normal),
         ring_inner=_f32(rg.inner if len(rg) else np.zeros(0)),
@@ -331,16 +341,17 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats=stats)
 
 
-def sphere_neighbours(center: np.ndarray, radius: np.ndarray, reach: float = OCTA_INFLATE):
-    """For each sphere A, the spheres B ≠ A whose proxy can contain a point of A's surface
-    (|c_A − c_B| < r_A + reach·r_B), as CSR arrays (start (N+1,), index (M,)).
+def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray):
+    """For each proxied primitive A (bounding sphere: centre, radius ``surf`` of its surface),
+    the primitives B ≠ A whose proxy (bounding radius ``ext``) can contain a point of A's
+    surface (|c_A − c_B| < surf_A + ext_B), as CSR arrays (start (N+1,), index (M,)).
 
-    A ray leaving A may start inside B's proxy; it then meets B's sphere before any face of
-    B's proxy, so the integrator tests these B analytically first."""
-    n = len(radius)
+    A ray leaving A may start inside B's proxy; it then meets B before any face of B's
+    proxy, so the integrator tests these B analytically first."""
+    n = len(surf)
+    radius = surf
     if n < 2:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
-    ext = radius * reach                          # proxy bounding radius
     # spheres much larger than typical are few: pair them by brute force; the rest go
     # through a grid whose cell is the largest reach between two of them
     typical = float(np.median(radius + ext))

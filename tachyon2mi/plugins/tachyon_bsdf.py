@@ -6,6 +6,15 @@ import mitsuba as mi
 import numpy as np
 
 MINCONTRIB = 0.001959          # spec §6: contributions below this are skipped
+# the per-texture fields exposed as parameters (tachyon2mi.api: texture.<name>.<field>)
+ROW_FIELDS = ("ambient", "diffuse", "specular", "opacity", "phong", "phong_size", "color")
+
+
+def _ids(v):
+    """(JIT index, AD index) of every component of ``v``: changes when ``v`` is written."""
+    if dr.depth_v(v) > 1:
+        return tuple((v[k].index, v[k].index_ad) for k in range(len(v)))
+    return (v.index, v.index_ad)
 
 
 class TachyonBSDF(mi.BSDF):
@@ -96,9 +105,109 @@ class TachyonBSDF(mi.BSDF):
         self.outline_width = F(cols["outline_width"])
         self.color = F(np.asarray(cols["color"], np.float32).reshape(-1, 3))
         self.rows = len(np.asarray(cols["ambient"]).ravel())
+        # per-texture parameters (tachyon2mi.api): detached base columns, the per-row
+        # variables handed out so far, and the JIT/AD ids the table was assembled from
+        self._base = {f: mi.Float(getattr(self, f)) for f in ROW_FIELDS}
+        self._host = {f: np.asarray(cols[f], np.float32).ravel().copy() for f in ROW_FIELDS}
+        self._rowvars = {f: {} for f in ROW_FIELDS}
+        self._created = {f: {} for f in ROW_FIELDS}
+        self._assembled = {f: {} for f in ROW_FIELDS}
+        self._dirty = set()         # fields written through mark_dirty (ids can be reused)
+        self._touched = {}          # field -> rows written at least once (always scattered)
+        self.sync_hooks = getattr(self, "sync_hooks", [])
+
+    # ------------------------------------------------- per-texture parameters
+    def row_var(self, field: str, row: int):
+        """The user-facing variable of one texture's ``field`` (created on first use).
+
+        ``color`` is an ``mi.Color3f``, the others ``mi.Float`` of width 1. The table
+        columns the integrator gathers from are *assembled* from these variables
+        (:meth:`sync`), so gradients flow from them. They are persistent objects: writing
+        them in place (``dr.enable_grad``, ``mi.set_property``) is seen at the next sync.
+        """
+        if field not in ROW_FIELDS:
+            raise KeyError(field)
+        row = int(row)
+        if not 0 <= row < self.rows:
+            raise IndexError(f"texture row {row} out of range (0..{self.rows - 1})")
+        vs = self._rowvars[field]
+        if row not in vs:
+            v = self._host_value(field, row)
+            vs[row] = v
+            self._created[field][row] = self._assembled[field][row] = _ids(v)
+        return vs[row]
+
+    def mark_dirty(self, field: str, row: int = None) -> None:
+        """Force re-assembly of ``field`` at the next sync (after a write to ``row``):
+        JIT ids of freed variables are reused, so ids alone can miss a write."""
+        self._dirty.add(field)
+        if row is not None:
+            self._touched.setdefault(field, set()).add(int(row))
+
+    def _host_value(self, field, row):
+        h = self._host[field]
+        if field == "color":
+            return mi.Color3f(*[float(x) for x in h[3 * row:3 * row + 3]])
+        return mi.Float(float(h[row]))
+
+    def sync(self) -> None:
+        """Re-assemble the table columns whose per-texture variables changed (new value
+        or gradient tracking switched on/off) since the last assembly. Cheap when nothing
+        changed; called by the integrator through :meth:`row` at every render level."""
+        for hook in self.sync_hooks:
+            hook()
+        for f in ROW_FIELDS:
+            vs = self._rowvars[f]
+            if not vs:
+                continue
+            rec = self._assembled[f]
+            # with gradients on, assemble anew every time: a backward pass clears the
+            # edges of the previous assembly (under dr.suspend_grad nothing is enabled)
+            if f in self._dirty or any(dr.grad_enabled(v) for v in vs.values()) \
+                    or dr.grad_enabled(getattr(self, f)) \
+                    or any(_ids(v) != rec.get(r) for r, v in vs.items()):
+                self._assemble(f)
+
+    def _assemble(self, f):
+        self._dirty.discard(f)
+        vs = self._rowvars[f]
+        base = self._base[f]
+        created = self._created[f]
+        # only rows that differ from the base need a scatter
+        touched = self._touched.get(f, ())
+        rows = sorted(r for r, v in vs.items()
+                      if r in touched or _ids(v) != created[r] or dr.grad_enabled(v))
+        new = mi.Float(base)
+        if not rows:
+            mi.set_property(getattr(self, f), new)
+            self._assembled[f] = {r: _ids(v) for r, v in vs.items()}
+            return
+        if f == "color":
+            idx = mi.UInt32(np.asarray(rows, np.uint32) * 3)
+            for k in range(3):
+                vals = dr.concat([mi.Float(vs[r][k]) for r in rows]) if len(rows) > 1 else mi.Float(vs[rows[0]][k])
+                dr.scatter(new, vals, idx + k)
+        else:
+            vals = dr.concat([vs[r] for r in rows]) if len(rows) > 1 else mi.Float(vs[rows[0]])
+            dr.scatter(new, vals, mi.UInt32(np.asarray(rows, np.uint32)))
+        dr.eval(new)
+        mi.set_property(getattr(self, f), new)   # in place: Mitsuba's raw keys stay valid
+        self._assembled[f] = {r: _ids(v) for r, v in vs.items()}
+
+    def _raw_changed(self, fields):
+        """A raw table column was written (Mitsuba's own keys): it becomes the new base
+        and the per-texture variables handed out so far take its values (detached)."""
+        for f in fields:
+            self._base[f] = mi.Float(dr.detach(getattr(self, f)))
+            self._host[f] = np.array(self._base[f], np.float32).ravel()
+            self._touched.pop(f, None)
+            for r in list(self._rowvars[f]):
+                mi.set_property(self._rowvars[f][r], self._host_value(f, r))
+                self._created[f][r] = self._assembled[f][r] = _ids(self._rowvars[f][r])
 
     def row(self, tex: mi.UInt32, active=True):
         """The texture parameters of row ``tex`` (a dict of gathered arrays)."""
+        self.sync()
         g = lambda a: dr.gather(mi.Float, a, tex, active)
         c = mi.Color3f(dr.gather(mi.Float, self.color, tex * 3 + 0, active),
                        dr.gather(mi.Float, self.color, tex * 3 + 1, active),
@@ -197,7 +306,10 @@ class TachyonBSDF(mi.BSDF):
         cb.put("metal", self.metal, N)
 
     def parameters_changed(self, keys=[]):
-        pass
+        raw = [k for k in keys if k in ROW_FIELDS and not k.startswith("texture.")]
+        if raw:
+            self._raw_changed(raw)
+        self.sync()
 
     def to_string(self):
         return f"TachyonBSDF[rows={self.rows}]"

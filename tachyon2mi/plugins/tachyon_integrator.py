@@ -15,7 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..compile.geometry import (K_BOX, K_CYL, K_LIGHT, K_RING, K_SPHERE, K_STRI, K_TRI,
+from ..compile.geometry import (CYL_SELF, K_BOX, K_CYL, K_LIGHT, K_RING, K_SPHERE, K_STRI, K_TRI,
                                 K_VCSTRI, OPAQUE)
 from .tachyon_bsdf import MINCONTRIB
 from .tachyon_camera import CameraFrame, primary_rays
@@ -59,6 +59,12 @@ def _take(x, idx):
     if dr.depth_v(x) > 1:
         return type(x)(*[dr.gather(type(x[k]), x[k], idx) for k in range(len(x))])
     return dr.gather(type(x), x, idx)
+
+
+def _concat(a, b):
+    if dr.depth_v(a) > 1:
+        return type(a)(*[dr.concat([a[k], b[k]]) for k in range(len(a))])
+    return dr.concat([a, b])
 
 
 def _v3(a):
@@ -218,30 +224,71 @@ class TachyonIntegrator(mi.CppADIntegrator):
         t = dr.select(own & ~self_out, dr.select(t1 > 0, t1, dr.inf), t)
         return dr.select(m & (disc >= 0), t, dr.inf)
 
-    def _neighbours_first(self, o, d, self_sph, active, best, kind, tex, clip, aux):
-        """A ray leaving sphere A may start inside the proxy of a neighbour B and meet B
-        before any proxy face: test A's neighbours (precomputed) analytically first."""
+    def _cyl_t(self, o, d, aux, self_id, self_out, m):
+        """Exact distance to a capless FCYLINDER along the original ray (spec §7.2: a hit
+        counts only if 0 < (p − base)·â < |apex − base|), robust to far origins."""
+        b = dr.gather(mi.Point3f, self.t["cyl_base"], aux, m)
+        a = dr.gather(mi.Vector3f, self.t["cyl_axis"], aux, m)
+        ln = dr.gather(mi.Float, self.t["cyl_len"], aux, m)
+        r = dr.gather(mi.Float, self.t["cyl_rad"], aux, m)
+        oc = o - b
+        dp = d - dr.dot(d, a) * a
+        op = oc - dr.dot(oc, a) * a
+        A = dr.squared_norm(dp)
+        tc = -dr.dot(op, dp) / A
+        l = op + tc * dp
+        disc = r * r - dr.squared_norm(l)
+        half = dr.sqrt(dr.maximum(disc, 0.0) / A)
+        t0, t1 = tc - half, tc + half
+        h0 = dr.dot(oc + t0 * d, a)
+        h1 = dr.dot(oc + t1 * d, a)
+        in0 = (h0 > 0) & (h0 < ln)
+        in1 = (h1 > 0) & (h1 < ln)
+        own = (aux | CYL_SELF) == self_id
+        tiny = 1e-6 * r
+        ok0 = in0 & (t0 > tiny) & ~own
+        ok1 = in1 & (t1 > tiny) & ~(own & self_out)
+        t = dr.select(ok0, t0, dr.select(ok1, t1, dr.inf))
+        return dr.select(m & (disc >= 0) & (A > 0), t, dr.inf)
+
+    def _neighbours_first(self, o, d, self_id, active, best, kind, tex, clip, aux):
+        """A ray leaving a sphere or cylinder A may start inside the proxy of a neighbour B
+        and meet B before any proxy face: test A's neighbours (precomputed) analytically."""
         T = self.t
-        has = active & (self_sph != NO_SPHERE)
-        j0 = dr.gather(mi.UInt32, T["nb_start"], self_sph, has)
-        j1 = dr.gather(mi.UInt32, T["nb_start"], self_sph + 1, has)
+        has = active & (self_id != NO_SPHERE)
+        is_cyl = (self_id & CYL_SELF) != 0
+        u = dr.select(is_cyl, (self_id & ~mi.UInt32(CYL_SELF)) + T["nb_cyl_base"], self_id)
+        j0 = dr.gather(mi.UInt32, T["nb_start"], u, has)
+        j1 = dr.gather(mi.UInt32, T["nb_start"], u + 1, has)
         has_clip = len(self.clip_planes) > 0
+        has_cyl = T.get("has_cyls", False)
+        has_sph = T.get("has_spheres", False)
+        none = mi.UInt32(NO_SPHERE)
 
         def cond(j, best, kind, tex, clip, aux):
             return has & (j < j1)
 
         def body(j, best, kind, tex, clip, aux):
             m = has & (j < j1)
-            b = dr.gather(mi.UInt32, T["nb_index"], j, m)
-            ts = self._sphere_t(o, d, b, mi.UInt32(NO_SPHERE), mi.Bool(False), m)
-            cl = dr.gather(mi.Int32, T["sphere_clip"], b, m)
-            ok = m & (ts < best)
+            e = dr.gather(mi.UInt32, T["nb_index"], j, m)
+            bc = (e & CYL_SELF) != 0
+            b = e & ~mi.UInt32(CYL_SELF)
+            t = dr.full(mi.Float, dr.inf, dr.width(e))
+            if has_sph:
+                t = dr.select(m & ~bc, self._sphere_t(o, d, b, none, mi.Bool(False), m & ~bc), t)
+            if has_cyl:
+                t = dr.select(m & bc, self._cyl_t(o, d, b, none, mi.Bool(False), m & bc), t)
+            cl = dr.select(bc, dr.gather(mi.Int32, T["cyl_clip"], b, m & bc),
+                           dr.gather(mi.Int32, T["sphere_clip"], b, m & ~bc))
+            ok = m & (t < best)
             if has_clip:
                 mc = ok & (cl >= 0)
-                ok &= ~(mc & self._clipped(o + ts * d, cl, mc))
-            best = dr.select(ok, ts, best)
-            kind = dr.select(ok, mi.UInt32(K_SPHERE), kind)
-            tex = dr.select(ok, dr.gather(mi.UInt32, T["sphere_tex"], b, ok), tex)
+                ok &= ~(mc & self._clipped(o + t * d, cl, mc))
+            tx = dr.select(bc, dr.gather(mi.UInt32, T["cyl_tex"], b, ok & bc),
+                           dr.gather(mi.UInt32, T["sphere_tex"], b, ok & ~bc))
+            best = dr.select(ok, t, best)
+            kind = dr.select(ok, dr.select(bc, mi.UInt32(K_CYL), mi.UInt32(K_SPHERE)), kind)
+            tex = dr.select(ok, tx, tex)
             clip = dr.select(ok, cl, clip)
             aux = dr.select(ok, b, aux)
             return j + 1, best, kind, tex, clip, aux
@@ -259,6 +306,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         n = dr.width(d)
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
+        has_cyl = self.t.get("has_cyls", False)
 
         def cond(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
             return live
@@ -271,12 +319,13 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t_abs = tacc + pi.t
             p = oc + pi.t * d
             sph = valid & (k == K_SPHERE)
-            exact = valid & ~sph
+            cyl = valid & (k == K_CYL)
+            exact = valid & ~sph & ~cyl
+            t_cand = t_abs
             if has_sph:
-                ts = self._sphere_t(o, d, ax, self_sph, self_out, sph)
-                t_cand = dr.select(sph, ts, t_abs)
-            else:
-                t_cand = t_abs
+                t_cand = dr.select(sph, self._sphere_t(o, d, ax, self_sph, self_out, sph), t_cand)
+            if has_cyl:
+                t_cand = dr.select(cyl, self._cyl_t(o, d, ax, self_sph, self_out, cyl), t_cand)
             q = o + t_cand * d
             reject = self._ring_reject(p, k, ax, exact)
             if has_clip:
@@ -374,6 +423,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             q = p - b
             v = dr.normalize(q - dr.dot(q, a) * a)
             N = dr.select(m, v, N)
+            out = dr.select(m, v, out)
         if T.get("has_boxes", False):
             m = active & (kind == K_BOX)
             c = dr.gather(mi.Point3f, T["box_center"], aux, m)
@@ -417,6 +467,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         opac = self.bsdf.opacity
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
+        has_cyl = self.t.get("has_cyls", False)
         P = len(self.planes)
 
         def cond(o, tacc, atten, blocked, live, it):
@@ -443,12 +494,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
             valid &= tacc + t < dist
             q = o + t * L
             sph = valid & (k == K_SPHERE)
-            real = valid & ~sph
+            cyl = valid & (k == K_CYL)
+            real = valid & ~sph & ~cyl
+            # a proxy face: does the ray really cross this sphere / cylinder before the light?
             if has_sph:
-                # a proxy face: does the ray really cross this sphere before the light?
                 ts = self._sphere_t(p, L, ax, self_sph, self_out, sph)
                 real |= sph & (ts < dist)
                 q = dr.select(sph, p + ts * L, q)
+            if has_cyl:
+                tcy = self._cyl_t(p, L, ax, self_sph, self_out, cyl)
+                real |= cyl & (tcy < dist)
+                q = dr.select(cyl, p + tcy * L, q)
             op = dr.gather(mi.Float, opac, tx, real)
             light = real & (k == K_LIGHT)
             hole = self._ring_reject(q, k, ax, real & (k < 100))
@@ -590,7 +646,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         hit = found
         p, N, Ng, out = self.surface(o, d, t, uv, kind, aux, hit)
-        my_sph = dr.select(kind == K_SPHERE, aux, mi.UInt32(NO_SPHERE))
+        my_sph = dr.select(kind == K_SPHERE, aux,
+                           dr.select(kind == K_CYL, aux | CYL_SELF, mi.UInt32(NO_SPHERE)))
         row = self.bsdf.row(tex, hit)
         is_light = hit & (kind == K_LIGHT)
         if self.light_spheres:
@@ -683,7 +740,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return None
         if len(kids) == 1:
             return kids[0]
-        return tuple(dr.concat([a, b]) for a, b in zip(*kids))
+        return tuple(_concat(a, b) for a, b in zip(*kids))
 
     def _add(self, image, pix, value, active):
         for c in range(3):

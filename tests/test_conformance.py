@@ -1,0 +1,116 @@
+"""The faithful core against the real Tachyon, scene by scene (``tachyon2mi.conformance``).
+
+For each scene both renderers run at the scene's own resolution (every scene here took
+under 7 s with ours at full size, about 45 s for all of them on a 2-core VM, so nothing
+is reduced) and :func:`tachyon2mi.conformance.check_scene` compares the 8-bit images.
+The bounds of the issue are then checked here once more, explicitly:
+
+* without antialiasing: ``within`` ≥ 99 % and ``mae`` ≤ 0.5/255 over the whole image and
+  over the foreground, and our foreground pixel count within 1 % (or 2 px) of Tachyon's;
+* with antialiasing: ``mae`` ≤ 1.25 × Tachyon's own noise floor + 0.5/255 (whole and
+  foreground).
+
+Scenes that miss them today are ``xfail(strict=True)`` with the measured figures, so the
+suite stays green and a fix shows up as an XPASS.  Run with ``-s`` for one summary line
+per scene (within, mae, foreground figures and both wall times).
+
+Skipped, with the reason, when tachyon-nox, Tachyon's examples or the shared corpus are
+absent.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tachyon2mi import conformance as cf
+
+from conftest import shared_dir
+
+EXAMPLES = ["820spheres", "attenuation", "balls", "dna", "gridtest", "janbadoutput", "lattice",
+            "null", "null2", "polycyl", "smallballs", "spotlight", "teapot", "tetra", "transtest",
+            "trypsin4pti"]
+CORPUS = ["vmd_gammps_DPP", "tbb_trypsin4pti", "sage_g3d_spheres_tube", "sage_g3d_torus_solids",
+          "sage_twisted_cubic"]
+
+# measured on the 2-core VM, full resolution (see the report in the issue)
+XFAIL = {
+    "lattice": ("within 92.59% < 99%, mae 0.695/255 > 0.5, fg_within 91.26%, fg_mae 0.819/255 "
+                "(fg px Tachyon 221525, ours 221276; max err 200): caused by the 1944 FCYLINDERs "
+                "(tessellated tubes): the same scene without them passes (within 99.38%, mae 0.035)"),
+    "polycyl": ("fg_within 95.44% < 99%, fg_mae 1.181/255 > 0.5 (within 99.73%, mae 0.070; fg px Tachyon "
+                "15480, ours 15484; max err 225): dark lines along the tessellated FCYLINDERs, where "
+                "rays slip through the facet seams"),
+    "sage_twisted_cubic": ("our render fails: internal error TypeError in tachyon_integrator.level() "
+                           "'Input array 1 has an incompatible size on axis 1 (23600 vs 5109)' from "
+                           "dr.concat of reflected+transmitted children (texture t2: SPECULAR 0.5, "
+                           "OPACITY 0.7)"),
+}
+# not run at all: our renderer's memory grows quadratically with coincident spheres and
+# the OOM killer ends it (it would take the CI machine down with it)
+NOT_RUN = {
+    "gridtest": ("not run: ours is killed by the OOM killer (SIGKILL after 51 s, max RSS 17.3 GB) on "
+                 "19034 coincident spheres; N coincident spheres cost 0.16/0.24/0.61/2.1 GB at "
+                 "N = 500/1000/2000/4000"),
+    "null2": ("not run: ours is killed by the OOM killer (SIGKILL after 13 s) on 35244 concentric "
+              "spheres (same quadratic growth as gridtest)"),
+}
+
+
+def _params():
+    out = []
+    for kind, names in (("examples", EXAMPLES), ("corpus", CORPUS)):
+        for name in names:
+            marks = []
+            if name in NOT_RUN:
+                marks.append(pytest.mark.xfail(run=False, reason=NOT_RUN[name]))
+            elif name in XFAIL:
+                marks.append(pytest.mark.xfail(strict=True, reason=XFAIL[name]))
+            out.append(pytest.param(kind, name, id=f"{kind}-{name}", marks=marks))
+    return out
+
+
+def _scene(kind: str, name: str, request) -> Path:
+    if kind == "examples":
+        folder = request.getfixturevalue("examples_dir")
+    else:
+        folder = shared_dir() / "corpus"
+    path = folder / f"{name}.dat"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    return path
+
+
+def _line(row: dict) -> str:
+    if "within" not in row:
+        return f"{row['scene']}: {row['status']}: {'; '.join(row['reasons'])}"
+    s = (f"{row['scene']}: {row['status']}  within {100 * row['within']:.2f}%  mae {row['mae']:.3f}  "
+         f"fg within {100 * row['fg_within']:.2f}%  fg mae {row['fg_mae']:.3f}  "
+         f"fg px Tachyon {row['fg_ref']} ours {row['fg_ours']}  max {row['max_err']}")
+    if row.get("floor_mae") is not None:
+        s += f"  floor {row['floor_mae']:.3f}/{row['floor_fg_mae']:.3f}"
+    return s + f"  Tachyon {row['tachyon_s']:.2f} s  ours {row['ours_s']:.2f} s"
+
+
+@pytest.mark.parametrize("kind,name", _params())
+def test_scene_conforms(kind, name, request, tachyon_nox, tmp_path):
+    path = _scene(kind, name, request)
+    opt = cf.Options(tachyon=tachyon_nox, out=str(tmp_path / "cmp"), timeout=600)
+    row = cf.check_scene(str(path), opt, name)
+    line = _line(row)
+    print("\n" + line)
+    assert row["status"] in ("pass", "fail"), line           # error / reference-error
+    b = cf.Bounds()
+    if row["antialiased"]:
+        assert row.get("floor_mae") is not None, f"noise floor not measured: {line}"
+        for key, fkey in (("mae", "floor_mae"), ("fg_mae", "floor_fg_mae")):
+            limit = b.floor_factor * row[fkey] + b.mae
+            assert row[key] <= limit, f"{key} {row[key]:.3f} > {limit:.3f}: {line}"
+    else:
+        for key in ("within", "fg_within"):
+            assert row[key] >= b.within, f"{key} {100 * row[key]:.2f}% < 99%: {line}"
+        for key in ("mae", "fg_mae"):
+            assert row[key] <= b.mae, f"{key} {row[key]:.3f}/255 > 0.5: {line}"
+        slack = max(b.fg_count_rel * row["fg_ref"], b.fg_count_abs)
+        assert abs(row["fg_ours"] - row["fg_ref"]) <= slack, f"foreground count: {line}"
+    assert row["status"] == "pass", f"{'; '.join(row['reasons'])}: {line}"
