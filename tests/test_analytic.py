@@ -47,6 +47,13 @@ def _cyl(base, apex, w=W, h=H) -> Scene:
                  [Light("directional", (1, 1, 1), direction=(0.3, -1, 1))], background=(0.1, 0.1, 0.3))
 
 
+def _thin_cyl(specular: float) -> Scene:
+    return Scene(W, H, Camera(center=(0, 0, -5), zoom=8),
+                 [Cylinder((0, 0, 0), (0, 1, 0.1), 0.05, Tex(0.1, 0.9, specular=specular, color=(0, 1, 0))),
+                  Plane((0, 0, 1), (0, 0, -1), Tex(0.2, 0.8))],
+                 [Light("point", (1, 1, 1), center=(4, 3, -2))], background=BG)
+
+
 CASES = {
     # §6.1/§6.2: Ka·C + Kd·C·(N·L)·colour, L = −normalize(DIRECTION)
     "diffuse_directional": lambda: Scene(
@@ -117,16 +124,11 @@ CASES = {
     # the column x = W/2 has s_x = 0 exactly: its rays lie in the plane x = 0, through
     # the cylinder's axis
     "fcylinder_side_vertical": lambda: _cyl((0, -1.5, 0), (0, 1.5, 0)),
-    # infinite CYLINDER (as Sage writes them), diffuse, lit from the side: shadow rays
-    # leave its surface
-    "cylinder_infinite": lambda: Scene(
-        W, H, CAM, [Cylinder((0.2, 0, 0), (0, 1, 0.1), 0.4, Tex(0.1, 0.8, color=(0.2, 1, 0.2)))],
-        [Light("point", (1, 1, 1), center=(2, 1, -3))], background=BG),
+    # a thin infinite CYLINDER (as Sage writes them: RAD 0.05) in front of a wall, seen
+    # through ZOOM 8; shadow rays leave its surface
+    "cylinder_infinite_thin": lambda: _thin_cyl(0.0),
     # ... and with SPECULAR 0.3 (sage_twisted_cubic's texture t1): reflected rays leave it too
-    "cylinder_infinite_mirror": lambda: Scene(
-        W, H, CAM, [Cylinder((0.2, 0, 0), (0, 1, 0.1), 0.4, Tex(0.1, 0.9, specular=0.3, color=(0, 1, 0))),
-                    Plane((0, -1, 0), (0, 1, 0), Tex(0.2, 0.8, color=(1, 1, 1)))],
-        [Light("point", (1, 1, 1), center=(2, 1, -3))], background=BG),
+    "cylinder_infinite_thin_mirror": lambda: _thin_cyl(0.3),
     # SPECULAR and OPACITY < 1 on one surface: a reflected and a transmitted child ray
     "mirror_and_glass": lambda: Scene(
         32, 24, CAM, [Sphere((0, 0, 0), 1.2, Tex(0.2, 0.6, specular=0.5, opacity=0.7, color=(0.3, 0.3, 1)))],

@@ -41,11 +41,6 @@ def _unsupported(scene: model.Scene, volume_mode: str):
     """Features this build cannot render yet, with the location of the first use."""
     s = scene.settings
     out = []
-    if s.ao is not None:
-        out.append(("ambient occlusion (AMBIENT_OCCLUSION / SKY_LIGHT / -add_skylight)", None))
-    if scene.geometry.volumes:
-        v = scene.geometry.volumes[0]
-        out.append(("SCALARVOL volumes", v.loc))
     return out
 
 
@@ -125,6 +120,14 @@ def _analytic(scene: model.Scene, origin):
     return planes, icyls
 
 
+def _volumes(scene: model.Scene, origin, warn):
+    if not scene.geometry.volumes:
+        return []
+    from ..plugins.tachyon_volume import build_marches
+    from ..volumes import load_volumes
+    return build_marches(load_volumes(scene, warn), origin)
+
+
 def _scapes(scene: model.Scene):
     if not scene.geometry.scapes:
         return []
@@ -146,6 +149,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     from ..plugins.tachyon_camera import camera_frame
     from ..plugins.tachyon_integrator import TachyonIntegrator
 
+    if warn is not None and not callable(warn):
+        warn = warn.warn                    # a WarningSink
     missing = _unsupported(scene, volume_mode)
     if missing:
         what, loc = missing[0]
@@ -267,7 +272,19 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
             rr = built.cyl_rad.astype(np.float64)
             surf.append(np.hypot(half, rr))
             ext.append(np.hypot(half, rr * 1.3))
-        nb_start, nb_index = proxy_neighbours(np.concatenate(cen), np.concatenate(surf), np.concatenate(ext))
+        # only primitives that spawn mirror rays need lists (shadow and AO rays search
+        # their whole length, so they always meet the proxy faces they start inside)
+        refl = table.specular > 0.001959
+        src = [refl[g.spheres.texture] if S else np.zeros(0, bool)]
+        if C:
+            src.append(refl[g.cylinders.texture])
+        try:
+            nb_start, nb_index = proxy_neighbours(np.concatenate(cen), np.concatenate(surf),
+                                                  np.concatenate(ext), np.concatenate(src))
+        except ValueError as e:
+            if warn is not None:
+                warn(f"mirror rays between overlapping spheres may miss close neighbours: {e}", None)
+            nb_start, nb_index = np.zeros(S + C + 1, np.int64), np.zeros(0, np.int64)
         if len(nb_index):
             # store neighbours as "self ids": sphere index, or cylinder index | CYL_SELF
             from .geometry import CYL_SELF
@@ -295,7 +312,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     scale_len = float(np.max(np.abs(np.concatenate(bb) - np.concatenate([origin, origin])))) if bb else 1.0
     integrator.setup(bsdf=bsdf, cam=frame, raydepth=cam.raydepth, spp=nspp, settings=scene.settings,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
-                     origin=origin, tables=tables, light_spheres=built.light_spheres, scale_len=scale_len)
+                     origin=origin, tables=tables, light_spheres=built.light_spheres, scale_len=scale_len,
+                     volumes=_volumes(scene, origin, warn))
+    if scene.settings.ao is not None:
+        from ..plugins.tachyon_ao import AmbientOcclusionTerm
+        integrator.ao = AmbientOcclusionTerm(scene.settings.ao)
     nprims = int(kind_col.size if prim.count else 0) + len(planes) + len(icyls)
     return Compiled(scene=mscene, integrator=integrator, bsdf=bsdf, table=table, width=W, height=H,
                     spp=nspp, shapes=len(parts), primitives=nprims, origin=origin, info=built.stats)

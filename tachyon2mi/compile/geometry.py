@@ -341,14 +341,18 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats=stats)
 
 
-def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray):
+def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sources=None,
+                     max_pairs: int = 20_000_000):
     """For each proxied primitive A (bounding sphere: centre, radius ``surf`` of its surface),
     the primitives B ≠ A whose proxy (bounding radius ``ext``) can contain a point of A's
     surface (|c_A − c_B| < surf_A + ext_B), as CSR arrays (start (N+1,), index (M,)).
 
     A ray leaving A may start inside B's proxy; it then meets B before any face of B's
-    proxy, so the integrator tests these B analytically first."""
+    proxy, so the integrator tests these B analytically first.  Only the A in ``sources``
+    (a boolean mask; default all) get lists: the integrator needs them only for primitives
+    that spawn mirror rays.  More than ``max_pairs`` pairs raise ValueError."""
     n = len(surf)
+    src = np.ones(n, bool) if sources is None else np.asarray(sources, bool)
     radius = surf
     if n < 2:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
@@ -366,16 +370,20 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray):
         key = ((cells[:, 0] + 1) * dims[1] + (cells[:, 1] + 1)) * dims[2] + (cells[:, 2] + 1)
         order = np.argsort(key, kind="stable")
         skey = key[order]
+        asel = np.nonzero(src[small])[0]
+        akey = key[asel]
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
                 for dz in (-1, 0, 1):
-                    k2 = key + (dx * dims[1] + dy) * dims[2] + dz
+                    k2 = akey + (dx * dims[1] + dy) * dims[2] + dz
                     lo = np.searchsorted(skey, k2, "left")
                     cnt = np.searchsorted(skey, k2, "right") - lo
                     tot = int(cnt.sum())
                     if tot == 0:
                         continue
-                    a = np.repeat(np.arange(len(small)), cnt)
+                    if tot > max_pairs:
+                        raise ValueError(f"too many overlapping proxies ({tot} candidate pairs)")
+                    a = np.repeat(asel, cnt)
                     b = order[np.repeat(lo - np.cumsum(np.r_[0, cnt[:-1]]), cnt) + np.arange(tot)]
                     A, B = small[a], small[b]
                     ok = (A != B) & (np.linalg.norm(center[A] - center[B], axis=1) < radius[A] + ext[B])
@@ -383,9 +391,9 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray):
     # pairs with a big sphere on either side: brute force against everything
     for L in big:
         d = np.linalg.norm(center - center[L], axis=1)
-        bs = np.nonzero(d < radius + ext[L])[0]           # A = any, B = L
+        bs = np.nonzero((d < radius + ext[L]) & src)[0]   # A = any source, B = L
         pairs_a.append(bs); pairs_b.append(np.full(len(bs), L))
-        as_ = np.nonzero(d < radius[L] + ext)[0]          # A = L, B = any
+        as_ = np.nonzero(d < radius[L] + ext)[0] if src[L] else np.zeros(0, np.int64)  # A = L
         pairs_a.append(np.full(len(as_), L)); pairs_b.append(as_)
     if not pairs_a:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)

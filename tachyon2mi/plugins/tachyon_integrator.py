@@ -102,7 +102,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
     # ------------------------------------------------------------ set-up
     def setup(self, *, bsdf, cam: CameraFrame, raydepth: int, spp: int, settings, lights: List[LightSpec],
               planes: List[PlaneSpec], icyls: List[InfCylSpec], clip_planes: list, origin: np.ndarray,
-              tables: dict, light_spheres: list, scale_len: float):
+              tables: dict, light_spheres: list, scale_len: float, volumes=()):
         self.bsdf = bsdf
         self.cam = cam
         self.raydepth = int(raydepth)
@@ -115,6 +115,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.origin = np.asarray(origin, np.float64)
         self.t = tables                         # Dr.Jit arrays (see compile_scene)
         self.light_spheres = light_spheres
+        self.volumes = list(volumes)
         # relative epsilon for spawning rays: float32 needs far more than Tachyon's 1e-9
         self.eps_scale = 2.0 ** -19
         self.scale_len = float(scale_len)
@@ -200,7 +201,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return m & ((r <= lo) | (r >= hi))
 
     # ------------------------------------------------------------ closest hit
-    def _sphere_t(self, o, d, aux, self_sph, self_out, m):
+    def _sphere_t(self, o, d, aux, self_sph, self_out, m, both=False):
         """Exact ray/sphere distance along the original ray (robust form: the
         perpendicular offset, not the raw discriminant). A ray leaving its own sphere
         outward cannot meet it again; one entering it meets only the far side."""
@@ -219,12 +220,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
         t1 = dr.maximum(ta, tb)
         own = aux == self_sph
         tiny = 1e-6 * r
-        t = dr.select(t0 > tiny, t0, dr.select(t1 > tiny, t1, dr.inf))
-        t = dr.select(own & self_out, dr.inf, t)
-        t = dr.select(own & ~self_out, dr.select(t1 > 0, t1, dr.inf), t)
-        return dr.select(m & (disc >= 0), t, dr.inf)
+        ok = m & (disc >= 0)
+        n0 = ok & (t0 > tiny) & ~own
+        n1 = ok & (t1 > tiny) & ~(own & self_out)
+        if both:
+            return dr.select(n0, t0, dr.inf), dr.select(n1, t1, dr.inf)
+        return dr.select(n0, t0, dr.select(n1, t1, dr.inf))
 
-    def _cyl_t(self, o, d, aux, self_id, self_out, m):
+    def _cyl_t(self, o, d, aux, self_id, self_out, m, both=False):
         """Exact distance to a capless FCYLINDER along the original ray (spec §7.2: a hit
         counts only if 0 < (p − base)·â < |apex − base|), robust to far origins."""
         b = dr.gather(mi.Point3f, self.t["cyl_base"], aux, m)
@@ -248,8 +251,31 @@ class TachyonIntegrator(mi.CppADIntegrator):
         tiny = 1e-6 * r
         ok0 = in0 & (t0 > tiny) & ~own
         ok1 = in1 & (t1 > tiny) & ~(own & self_out)
-        t = dr.select(ok0, t0, dr.select(ok1, t1, dr.inf))
-        return dr.select(m & (disc >= 0) & (A > 0), t, dr.inf)
+        ok = m & (disc >= 0) & (A > 0)
+        if both:
+            return dr.select(ok & ok0, t0, dr.inf), dr.select(ok & ok1, t1, dr.inf)
+        return dr.select(ok & ok0, t0, dr.select(ok & ok1, t1, dr.inf))
+
+    def _proxy_roots(self, o, d, k, ax, self_id, self_out, valid):
+        """(near, far) exact distances of the sphere / cylinder behind a proxy face."""
+        t0 = dr.full(mi.Float, dr.inf, dr.width(d))
+        t1 = dr.full(mi.Float, dr.inf, dr.width(d))
+        if self.t.get("has_spheres", False):
+            m = valid & (k == K_SPHERE)
+            a, b = self._sphere_t(o, d, ax, self_id, self_out, m, both=True)
+            t0, t1 = dr.select(m, a, t0), dr.select(m, b, t1)
+        if self.t.get("has_cyls", False):
+            m = valid & (k == K_CYL)
+            a, b = self._cyl_t(o, d, ax, self_id, self_out, m, both=True)
+            t0, t1 = dr.select(m, a, t0), dr.select(m, b, t1)
+        return t0, t1
+
+    def _unclipped(self, o, d, t, cl, m):
+        """t, or inf where the point o + t·d is clipped away (spec §3.8)."""
+        if not self.clip_planes:
+            return t
+        mc = m & (cl >= 0) & (t < dr.inf)
+        return dr.select(mc & self._clipped(o + t * d, cl, mc), dr.inf, t)
 
     def _neighbours_first(self, o, d, self_id, active, best, kind, tex, clip, aux):
         """A ray leaving a sphere or cylinder A may start inside the proxy of a neighbour B
@@ -322,14 +348,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
             cyl = valid & (k == K_CYL)
             exact = valid & ~sph & ~cyl
             t_cand = t_abs
-            if has_sph:
-                t_cand = dr.select(sph, self._sphere_t(o, d, ax, self_sph, self_out, sph), t_cand)
-            if has_cyl:
-                t_cand = dr.select(cyl, self._cyl_t(o, d, ax, self_sph, self_out, cyl), t_cand)
+            prox = sph | cyl
+            if has_sph or has_cyl:
+                # near root, or the far one where the near one is clipped away (see inside)
+                r0, r1 = self._proxy_roots(o, d, k, ax, self_sph, self_out, prox)
+                r0 = self._unclipped(o, d, r0, cl, prox)
+                r1 = self._unclipped(o, d, r1, cl, prox)
+                t_cand = dr.select(prox, dr.minimum(r0, r1), t_cand)
             q = o + t_cand * d
             reject = self._ring_reject(p, k, ax, exact)
             if has_clip:
-                mc = valid & (cl >= 0) & (t_cand < dr.inf)
+                mc = exact & (cl >= 0)
                 reject |= mc & self._clipped(q, cl, mc)
             acc = valid & ~reject & (t_cand < best)
             best = dr.select(acc, t_cand, best)
@@ -373,6 +402,13 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 tex = dr.select(use_a & (ia == i), pl.tex, tex)
             for j, cy in enumerate(self.icyls):
                 tex = dr.select(use_a & (ia == P + j), cy.tex, tex)
+        # SCALARVOL boxes: analytic slabs (spec §9.2); kinds 200 + i
+        for i, vm in enumerate(self.volumes):
+            vh, vt = vm.first_hit(o, d, active)
+            use = active & vh & (vt < t_hit)
+            found = found | use
+            t_hit = dr.select(use, vt, t_hit)
+            kind = dr.select(use, mi.UInt32(200 + i), kind)
         return found & active, t_hit, uv, kind, tex, aux
 
     # ------------------------------------------------------------ normals
@@ -495,25 +531,32 @@ class TachyonIntegrator(mi.CppADIntegrator):
             q = o + t * L
             sph = valid & (k == K_SPHERE)
             cyl = valid & (k == K_CYL)
-            real = valid & ~sph & ~cyl
-            # a proxy face: does the ray really cross this sphere / cylinder before the light?
-            if has_sph:
-                ts = self._sphere_t(p, L, ax, self_sph, self_out, sph)
-                real |= sph & (ts < dist)
-                q = dr.select(sph, p + ts * L, q)
-            if has_cyl:
-                tcy = self._cyl_t(p, L, ax, self_sph, self_out, cyl)
-                real |= cyl & (tcy < dist)
-                q = dr.select(cyl, p + tcy * L, q)
+            prox = sph | cyl
+            real = valid & ~prox
+            prox_open = dr.zeros(mi.Bool, n)
+            if has_sph or has_cyl:
+                # a proxy face: does the ray really cross this sphere / cylinder before the
+                # light, and is some crossing not clipped away?
+                r0, r1 = self._proxy_roots(p, L, k, ax, self_sph, self_out, prox)
+                real |= prox & (dr.minimum(r0, r1) < dist)
+                u0 = self._unclipped(p, L, r0, cl, prox)
+                u1 = self._unclipped(p, L, r1, cl, prox)
+                prox_open = prox & ~(dr.minimum(u0, u1) < dist)
+                q = dr.select(prox, p + dr.minimum(r0, r1) * L, q)
             op = dr.gather(mi.Float, opac, tx, real)
             light = real & (k == K_LIGHT)
             hole = self._ring_reject(q, k, ax, real & (k < 100))
             clipped = dr.zeros(mi.Bool, n)
             if has_clip:
-                clipped = real & (cl >= 0) & self._clipped(q, cl, real & (cl >= 0))
+                clipped = real & ~prox & (cl >= 0) & self._clipped(q, cl, real & ~prox & (cl >= 0))
+                clipped |= real & prox_open
             passing = light | hole
             opaque = real & ~passing & (op >= OPAQUE)
             blocked = blocked | (opaque & ~clipped)
+            if filtering:
+                # a volume box blocks all direct light behind it (spec §9.2)
+                for vm in self.volumes:
+                    blocked = blocked | (live & vm.shadow_blocked(o, L, dist - tacc, live))
             transp = real & ~passing & (op < OPAQUE)
             if filtering:
                 # the opacity test comes before the clip test (spec §3.8 quirk)
@@ -654,6 +697,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
             lcol = dr.gather(mi.Color3f, self.t["light_sphere_color"], aux, is_light)
             L = dr.select(is_light, lcol, L)
         surf = hit & ~is_light
+        is_vol = hit & (kind >= 200)
+        vcol = dr.zeros(mi.Color3f, n)
+        vsum = dr.zeros(mi.Float, n)
+        if self.volumes:
+            surf &= ~is_vol
+            for i, vm in enumerate(self.volumes):
+                m = is_vol & (kind == 200 + i)
+                _, _, col, sm = vm.shade(o, d, m)
+                vcol = dr.select(m, col, vcol)
+                vsum = dr.select(m, sm, vsum)
 
         # texture colour (spec §8); VCSTRI colours replace it
         slot = dr.gather(mi.UInt32, self.t["slot"], tex, surf)
@@ -704,14 +757,20 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if S.fog_vmd:
                 r = dr.select(primary, t * dr.dot(d, _v3(self.cam.view)), t)
             f = self.fog_factor(r)
-            L = dr.select(shade, (1.0 - f) * self.fog_color, L)
+            L = dr.select(shade | is_vol, (1.0 - f) * self.fog_color, L)
         L = dr.select(shade, L + f * vmd * c_loc, L)
+        if self.volumes:
+            # the march's colour, then what is behind with weight 1 - sum (spec §9.2)
+            L = dr.select(is_vol, L + f * vcol, L)
 
         last = depth <= 1
         w_r = f * vmd * ks
         w_t = f * (1.0 - alpha)
         w_t = dr.select(skip, 1.0, w_t)
         do_t = want_t | skip
+        if self.volumes:
+            do_t = do_t | (is_vol & (vsum < 1.0))
+            w_t = dr.select(is_vol, f * (1.0 - vsum), w_t)
         R = d - 2.0 * dr.dot(d, N) * N
         # truncated branches return the unscaled background (spec §6.1)
         trunc = dr.zeros(mi.Color3f, n)
@@ -728,6 +787,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         eps = self._eps(p)
         o_r = p + Ng * eps
         o_t = p - Ng * eps
+        if self.volumes:
+            o_t = dr.select(is_vol, p + d * eps, o_t)
         kids = []
         for m, oo, dd, ww, tcc in ((spawn_r, o_r, R, w * w_r, tc), (spawn_t, o_t, d, w * w_t, tc - 1)):
             idx = dr.compress(m)
