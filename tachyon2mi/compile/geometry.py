@@ -150,7 +150,9 @@ def tube_triangles(base, axis_vec, radius, nseg):
     u, v = _perp_frame(unit_axis)
     for n in np.unique(nseg):
         sel = np.nonzero(nseg == n)[0]
-        ang = 2 * np.pi * np.arange(n + 1) / n
+        # the closing vertex is the first one again (bit-identical), or rays slip
+        # through the crack along the seam
+        ang = 2 * np.pi * (np.arange(n + 1) % n) / n
         # circumscribed: the facets are tangent to the cylinder, so the prism encloses it
         # and the integrator refines each facet hit to the exact cylinder
         rv = radius[sel] / np.cos(np.pi / n) * (1 + 1e-5)
@@ -174,7 +176,7 @@ def ring_triangles(center, normal, inner, outer, nseg=96):
     nrm = _unit(normal)
     u, v = _perp_frame(nrm)
     n = nseg
-    ang = 2 * np.pi * np.arange(n + 1) / n
+    ang = 2 * np.pi * (np.arange(n + 1) % n) / n
     cs = np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :]
     ro = (outer / np.cos(np.pi / n))[:, None, None]
     ri = inner[:, None, None]

@@ -790,13 +790,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if self.volumes:
             o_t = dr.select(is_vol, p + d * eps, o_t)
         kids = []
-        for m, oo, dd, ww, tcc in ((spawn_r, o_r, R, w * w_r, tc), (spawn_t, o_t, d, w * w_t, tc - 1)):
+        branches = ((spawn_r, o_r, R, w * w_r, tc), (spawn_t, o_t, d, w * w_t, tc - 1))
+        fields = [(m, (ww, oo, dd, depth - 1, tcc, optic + t, my_sph, dr.dot(out, dd) > 0, pix))
+                  for m, oo, dd, ww, tcc in branches]
+        # one kernel for the whole level: evaluating the masks alone would make every
+        # later gather re-run the intersection and shading from scratch
+        dr.eval(image, [m for m, _ in fields], [f for _, f in fields])
+        for m, f in fields:
             idx = dr.compress(m)
             if dr.width(idx) == 0:
                 continue
-            leaving = dr.dot(out, dd) > 0
-            kids.append(tuple(_take(x, idx) for x in (ww, oo, dd, depth - 1, tcc, optic + t,
-                                                      my_sph, leaving, pix)))
+            kids.append(tuple(_take(x, idx) for x in f))
         if not kids:
             return None
         if len(kids) == 1:
