@@ -492,14 +492,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return p, N, Ng, out
 
     # ------------------------------------------------------------ shadows
-    def shadow(self, scene, p, Ng, L, dist, self_sph, self_out, active):
+    def shadow(self, scene, p, Ng, L, dist, self_sph, self_out, active, exact_self=False):
         """(visible, filter) for a shadow ray from p toward a light (spec §6.1, §6.5):
         opaque hits block, transparent ones multiply by (1 - opacity) at every crossing,
         light spheres are ignored."""
         n = dr.width(p)
         filtering = bool(self.settings.shadow_filter)
         side = dr.sign(dr.dot(Ng, L))
-        o0 = p + Ng * (side * self._eps(p))
+        o0 = p + Ng * (side * dr.select(exact_self, 0.0, self._eps(p)))
         opac = self.bsdf.opacity
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
@@ -615,7 +615,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return dr.select(h > 0, h / (e - e * h + h), 0.0)
         return dr.select(nh > MINCONTRIB, dr.power(dr.maximum(h, 1e-30), e), 0.0)
 
-    def direct(self, scene, p, N, Ng, d, C, row, self_sph, out, active, rng=None):
+    def direct(self, scene, p, N, Ng, d, C, row, self_sph, out, active, rng=None, exact_self=False):
         """Σ over lights of the diffuse term D and the highlight Ph (spec §6.1–§6.3)."""
         n = dr.width(p)
         D = dr.zeros(mi.Color3f, n)
@@ -651,7 +651,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             I = self.light_scale * dr.dot(N, L) * att
             lit = gate & (I > MINCONTRIB)
             if shadows:
-                vis, filt = self.shadow(scene, p, Ng, L, dist, self_sph, dr.dot(out, L) > 0, lit)
+                vis, filt = self.shadow(scene, p, Ng, L, dist, self_sph, dr.dot(out, L) > 0, lit,
+                                        exact_self)
                 lit = vis
                 I = I * filt
             D = dr.select(lit, D + lc * I, D)
@@ -730,7 +731,11 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         rng = mi.PCG32(size=n, initstate=mi.UInt64(0x2545F4914F6CDD1D + 65537 * self._level
                                                    + 1000003 * self._seed), initseq=dr.arange(mi.UInt64, n))
-        D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade, rng)
+        # opaque spheres and cylinders are found through proxies and exclude themselves
+        # analytically, so rays leaving them need no offset (an offset perturbs deep mirror
+        # chains far more than float32 rounding); Mitsuba's own sphere shapes keep one
+        exact_self = (my_sph != NO_SPHERE) & (row["opacity"] >= OPAQUE)
+        D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade, rng, exact_self)
         ndd = dr.dot(N, d)
         o_fac = mi.Float(1.0)
         if self.t.get("has_outline", False):
@@ -784,7 +789,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         cut = self.weight_cutoff
         spawn_r = want_r & ~last & (dr.max(w * w_r) >= cut)
         spawn_t = do_t & ~last & (dr.max(w * w_t) >= cut)
-        eps = self._eps(p)
+        eps = dr.select(exact_self, 0.0, self._eps(p))
         o_r = p + Ng * eps
         o_t = p - Ng * eps
         if self.volumes:

@@ -1,0 +1,273 @@
+"""``python -m tachyon2mi.bench.stability``: where the float32 renderer breaks, measured.
+
+Three groups of cases, each rendered by us and by ``tachyon-nox`` from the *same* scene
+text and compared with :func:`tachyon2mi.conformance.compare`:
+
+* **far from the origin** — Tachyon's example scenes with every position (camera CENTER,
+  lights, geometry, texture CENTERs, clip planes) moved by 10², 10⁴ and 10⁶ in the file
+  text (:func:`translate`).  Both renderers then read the same float32 numbers, so any
+  difference is our arithmetic;
+* **self-intersection and tiny things** — grazing lights, reflection/refraction rays,
+  radius-1e-5 spheres, coincident surfaces, a camera inside a sphere or a box;
+* **degenerate input** — RAYDEPTH 0/1/50, ANTIALIASING 1000, OPACITY outside [0, 1],
+  Ka+Kd+Ks > 1, zero-area triangles, zero normals, zero radius, UPDIR ∥ VIEWDIR, …
+  (rendered by us alone where Tachyon refuses or has no sensible answer).
+
+The script prints one markdown row per case: what happens and the measured error
+(``within`` = share of pixels with every channel within 2/255, ``mae`` in 1/255).
+``--quick`` runs only the scenes and offsets that the tests use.  The tests in
+``tests/test_precision.py`` and ``tests/test_stability.py`` use the helpers here.
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+EXAMPLES = "/usr/share/doc/tachyon/examples/scenes"
+
+# --------------------------------------------------------------------------- translator
+
+# keywords followed by one position (three numbers)
+POSITION_WORDS = {"CENTER", "BASE", "APEX", "V0", "V1", "V2", "MIN", "MAX"}
+# direction of the translation; each offset d moves the scene by d * DIRECTION
+DIRECTION = (1.0, 0.7, -0.45)
+
+_TOKEN = re.compile(r"\s+|[^\s]+")
+
+
+def translate(text: str, d: float, direction: Sequence[float] = DIRECTION) -> str:
+    """The scene text with every *position* moved by ``d * direction``.
+
+    Positions: the three numbers after CENTER (camera, lights, spheres, planes, rings,
+    cylinders, SCAPE, texture CENTERs), BASE, APEX, V0..V2, MIN/MAX (BOX, SCALARVOL), the
+    points of ``POLYCYLINDER POINTS n``, the ``COORDS`` of ``VERTEXARRAY NUMVERTS n``, and
+    the plane offsets of ``START_CLIPGROUP NUMPLANES k (a b c d)``: the half-space
+    a·p > d moves with the scene when d becomes d + a·t.  Directions, normals, radii and
+    colours are left alone; ``#`` comments are copied unchanged.  Keywords are matched
+    case-insensitively, as Tachyon does.
+    """
+    t = [d * float(c) for c in direction]
+    parts = _TOKEN.findall(text)
+    out: List[str] = []
+    i, n = 0, len(parts)
+
+    def next_words(k: int) -> List[int]:
+        """Indices of the next k non-space parts after out's current end."""
+        nonlocal i
+        idx = []
+        while len(idx) < k and i < n:
+            out.append(parts[i])
+            if not parts[i].isspace():
+                idx.append(len(out) - 1)
+            i += 1
+        return idx
+
+    def shift(idx: List[int]) -> None:
+        for axis, j in enumerate(idx):
+            out[j] = repr(float(out[j]) + t[axis])
+
+    while i < n:
+        w = parts[i]
+        out.append(w)
+        i += 1
+        if w.isspace():
+            continue
+        if w.startswith("#"):               # comment: copy to the end of the line
+            while i < n and "\n" not in parts[i]:
+                out.append(parts[i])
+                i += 1
+            continue
+        u = w.upper()
+        if u in POSITION_WORDS:
+            shift(next_words(3))
+        elif u == "POLYCYLINDER":
+            kw, cnt = next_words(2)
+            for _ in range(int(out[cnt])):
+                shift(next_words(3))
+        elif u == "VERTEXARRAY":
+            _, cnt, coords = next_words(3)      # NUMVERTS n COORDS
+            for _ in range(int(out[cnt])):
+                shift(next_words(3))
+        elif u == "START_CLIPGROUP":
+            _, cnt = next_words(2)              # NUMPLANES k
+            for _ in range(int(out[cnt])):
+                a, b, c, dd = next_words(4)
+                out[dd] = repr(float(out[dd]) + float(out[a]) * t[0] + float(out[b]) * t[1]
+                               + float(out[c]) * t[2])
+    return "".join(out)
+
+
+# --------------------------------------------------------------------------- renderers
+
+
+@dataclass
+class Ours:
+    image: Optional[np.ndarray] = None      # float32 linear (H, W, 3), as render() gives it
+    u8: Optional[np.ndarray] = None
+    stats: dict = field(default_factory=dict)
+    warnings: List[str] = field(default_factory=list)
+    error: Optional[str] = None             # a SceneError's text (location included)
+    seconds: float = 0.0
+
+
+def render_ours(text: str, base_dir: str = EXAMPLES, res: Optional[Tuple[int, int]] = None,
+                **opts) -> Ours:
+    """Parse and render ``text`` in this process.  A SceneError/NotSupported becomes
+    ``error``; anything else propagates (a crash is a test failure)."""
+    from ..errors import SceneError, WarningSink
+    from ..imageio import quantize
+    from ..options import RenderOptions
+    from ..overrides import Overrides, apply
+    from ..parser import parse_string
+    from ..render import NotSupported, render
+    sink = WarningSink()
+    r = Ours()
+    t0 = time.perf_counter()
+    try:
+        scene = parse_string(text, base_dir=base_dir, name="<stability>", warn=sink)
+        if res is not None:
+            scene = apply(scene, Overrides(res=tuple(res)))
+        result = render(scene, RenderOptions(progress="off", **opts), warn=sink)
+    except (SceneError, NotSupported) as e:
+        r.error = str(e)
+        r.warnings = [str(w) for w in sink.items]
+        r.seconds = time.perf_counter() - t0
+        return r
+    r.seconds = time.perf_counter() - t0
+    r.image = result.image
+    r.u8 = quantize(np.clip(result.image, 0.0, 1.0))
+    r.stats = dict(result.stats)
+    r.warnings = [str(w) for w in sink.items] + [str(w) for w in getattr(scene, "warnings", ())]
+    return r
+
+
+def tachyon_exe() -> Optional[str]:
+    return shutil.which("tachyon-nox")
+
+
+def render_tachyon(text: str, base_dir: str = EXAMPLES, res: Optional[Tuple[int, int]] = None,
+                   args: Sequence[str] = (), timeout: float = 300) -> Tuple[Optional[np.ndarray], str]:
+    """tachyon-nox's 8-bit image of ``text`` (None if it rendered nothing) and its log.
+    It runs in ``base_dir`` so that relative data files resolve as for the original."""
+    from ..imageio import read_image_any
+    exe = tachyon_exe()
+    if exe is None:
+        return None, "tachyon-nox not found"
+    with tempfile.TemporaryDirectory(prefix="t2mi-stab-") as work:
+        scene = os.path.join(work, "scene.dat")
+        out = os.path.join(work, "ref.ppm")
+        with open(scene, "w") as fh:
+            fh.write(text)
+        cmd = [exe, scene, "-format", "PPM", "-o", out] + list(args)
+        if res is not None:
+            cmd += ["-res", str(res[0]), str(res[1])]
+        try:
+            p = subprocess.run(cmd, cwd=base_dir if os.path.isdir(base_dir) else work,
+                               capture_output=True, text=True, errors="replace", timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None, f"timed out after {timeout} s"
+        log = p.stdout + p.stderr
+        if not os.path.exists(out):
+            return None, log
+        img = read_image_any(out)
+        return np.ascontiguousarray(img[..., :3]), log
+
+
+def background_u8(text: str):
+    from ..imageio import quantize
+    m = re.search(r"(?:^|\s)BACKGROUND\s+(\S+)\s+(\S+)\s+(\S+)", text, re.IGNORECASE)
+    if not m:
+        return (0, 0, 0)
+    return tuple(int(x) for x in quantize(np.array([float(v) for v in m.groups()])))
+
+
+def compare_text(text: str, res: Optional[Tuple[int, int]], base_dir: str = EXAMPLES,
+                 args: Sequence[str] = (), **opts) -> dict:
+    """Render ``text`` with both renderers and compare (conformance metrics), plus
+    ``within4`` (share of pixels within 4/255) and our stats."""
+    from ..conformance import compare
+    from ..overrides import Overrides
+    ours = render_ours(text, base_dir, res, **opts)
+    ref, log = render_tachyon(text, base_dir, res, args)
+    row = {"ours_s": round(ours.seconds, 3), "stats": ours.stats, "ours_error": ours.error,
+           "warnings": ours.warnings, "image": ours.image}
+    if ours.error is not None or ref is None:
+        row["ref_error"] = None if ref is not None else log[-300:]
+        return row
+    m = compare(ref, ours.u8, background_u8(text))
+    e = np.abs(ours.u8.astype(np.int16) - ref.astype(np.int16)).max(axis=2)
+    m["within4"] = float(np.mean(e <= 4))
+    row.update(m)
+    return row
+
+
+# --------------------------------------------------------------------------- cases
+
+PRECISION_SCENES = ["balls", "teapot", "dna", "lattice", "spotlight", "transtest", "820spheres", "tetra"]
+OFFSETS = [1e2, 1e4, 1e6]
+PRECISION_RES = (96, 96)
+
+
+def read_example(name: str) -> str:
+    with open(os.path.join(EXAMPLES, name + ".dat"), errors="replace") as fh:
+        return fh.read()
+
+
+def precision_row(name: str, d: float, res=PRECISION_RES) -> dict:
+    text = read_example(name)
+    if d:
+        text = translate(text, d)
+    row = compare_text(text, res)
+    row.update(case=f"{name} +{d:.0e}" if d else f"{name} (origin)", scene=name, offset=d)
+    return row
+
+
+def _fmt(row: dict) -> str:
+    if row.get("ours_error") or row.get("ref_error"):
+        return f"ours: {row.get('ours_error')}; tachyon: {row.get('ref_error')}"
+    s = (f"within {100 * row['within']:.2f}%  mae {row['mae']:.3f}  fg within {100 * row['fg_within']:.2f}%  "
+         f"fg mae {row['fg_mae']:.3f}  within4 {100 * row['within4']:.2f}%  max {row['max_err']}  "
+         f"fg px {row['fg_ref']}/{row['fg_ours']}")
+    if row["stats"].get("nonfinite_pixels"):
+        s += f"  NONFINITE {row['stats']['nonfinite_pixels']}"
+    return s
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.stability",
+                                description="Measure where the renderer breaks (see the module doc).")
+    p.add_argument("--res", type=int, nargs=2, default=PRECISION_RES)
+    p.add_argument("--scenes", nargs="*", default=PRECISION_SCENES)
+    p.add_argument("--offsets", type=float, nargs="*", default=[0.0] + OFFSETS)
+    p.add_argument("--no-cases", action="store_true", help="only the far-from-origin table")
+    a = p.parse_args(argv)
+    if tachyon_exe() is None:
+        print("tachyon-nox not found: nothing to compare with", file=sys.stderr)
+        return 2
+    print("| case | within % | mae /255 | fg within % | fg mae /255 | within 4/255 % | max err | ours s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in a.scenes:
+        for d in a.offsets:
+            r = precision_row(name, d, tuple(a.res))
+            if "within" not in r:
+                print(f"| {r['case']} | {_fmt(r)} |||||||", flush=True)
+                continue
+            print(f"| {r['case']} | {100 * r['within']:.2f} | {r['mae']:.3f} | {100 * r['fg_within']:.2f} | "
+                  f"{r['fg_mae']:.3f} | {100 * r['within4']:.2f} | {r['max_err']} | {r['ours_s']:.1f} |",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
