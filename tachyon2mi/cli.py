@@ -458,34 +458,140 @@ def _check_one(path: str, args: Args, ov: Overrides, opts: RenderOptions, verbos
     return EXIT_OK
 
 
+class _Batch:
+    """Bookkeeping for several frames (scenes, or -camfile views) in one process.
+
+    Dr.Jit caches compiled kernels for the life of the process, so frames whose traced
+    code is identical (same structure, same literal constants) reuse the first frame's
+    kernels; ``--stats`` reports per frame how many kernels were compiled, found in the
+    in-memory cache or loaded from the on-disk cache.  A progress line ``frame k/N``
+    is drawn on stderr only when it is a terminal (``--progress`` forces it,
+    ``--no-progress`` hides it), never on a pipe.
+    """
+
+    def __init__(self, total: int, mode: str, stats: bool, stream=None):
+        self.total = total
+        self.done = 0
+        self.failed: List[str] = []
+        self.times: List[float] = []
+        self.stats = stats
+        self.stream = stream or sys.stderr
+        self.mode = mode
+        self.t0 = time.perf_counter()
+        self._shown = False
+        self._history = False
+
+    @property
+    def on(self) -> bool:
+        tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        return self.total > 1 and (self.mode == "on" or (self.mode == "auto" and tty))
+
+    # -- progress line
+    def clear(self) -> None:
+        if self._shown:
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+            self._shown = False
+
+    def show(self) -> None:
+        if not self.on:
+            return
+        el = time.perf_counter() - self.t0
+        n = max(self.done, 1)
+        eta = el / n * max(self.total - self.done, 0)
+        bad = f", {len(self.failed)} failed" if self.failed else ""
+        self.stream.write(f"\rframe {self.done}/{self.total} ({100 * self.done / max(self.total, 1):3.0f}%)"
+                          f"  {el:6.1f} s, {el / n:.2f} s/frame, eta {eta:5.1f} s{bad}")
+        self.stream.flush()
+        self._shown = True
+
+    def finish(self) -> None:
+        if self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+    # -- Dr.Jit kernel-cache accounting (only with --stats and the real renderer)
+    def start_history(self, render, opts: RenderOptions) -> None:
+        if not self.stats or self._history or getattr(render, "__module__", "") != "tachyon2mi.render":
+            return
+        from .render import select_variant
+        select_variant(opts.variant)          # idempotent; render() calls it again
+        import drjit as dr
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        self._history = True
+
+    def kernels(self) -> Optional[dict]:
+        """JIT kernels launched since the last call: compiled, memory-cached, disk-cached."""
+        if not self._history:
+            return None
+        import drjit as dr
+        counts = {"compiled": 0, "memory_cache": 0, "disk_cache": 0}
+        for e in dr.kernel_history():
+            if "cache_hit" not in e:
+                continue                      # memset/memcpy/reductions: nothing to compile
+            if not e["cache_hit"]:
+                counts["compiled"] += 1
+            elif e.get("cache_disk"):
+                counts["disk_cache"] += 1
+            else:
+                counts["memory_cache"] += 1
+        return counts
+
+
 def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: RenderOptions,
-                args: Args, verbose: Optional[bool]) -> int:
+                args: Args, verbose: Optional[bool], batch: Optional[_Batch] = None) -> int:
     from . import memory
     from .overrides import frames
+    batch = batch or _Batch(1, "off", bool(args.get("stats")))
     sink = WarningSink(echo=sys.stderr)
     t0 = time.perf_counter()
     with memory.cap(opts.max_memory):
         scene = _parse_scene(path, sink)
     scenes = frames(scene, ov)
+    parse_s = time.perf_counter() - t0
+    if len(scenes) > 1:                       # -camfile: each view is a frame of the batch
+        batch.total += len(scenes) - 1
     render, write_image = _backend()
+    batch.start_history(render, opts)
+    batch.kernels()                           # drop what ran before this frame
     for k, sc in enumerate(scenes):
+        tf = time.perf_counter()
         memory.check_scene(sc, opts)
         result = render(sc, opts, warn=sink)
         target = out if ov.camfile is None else frame_path(out, k)
+        tw = time.perf_counter()
         if spec.save:
             alpha = result.alpha if spec.alpha else None
             if spec.alpha and alpha is None:
                 _err(f"{PROG}: warning: the renderer gave no alpha channel; writing none")
             write_image(target, result.image, spec.fmt, bits=spec.bits, srgb=spec.srgb,
                         alpha=alpha, post=spec.post, gamma=spec.gamma, protect=path)
+        now = time.perf_counter()
+        # the parse belongs to the first view of a -camfile file
+        frame_s = now - tf + (parse_s if k == 0 else 0.0)
+        batch.times.append(frame_s)
+        batch.done += 1
         if args.get("stats"):
             stats = dict(getattr(result, "stats", {}) or {})
+            if k == 0:
+                stats.setdefault("parse_s", parse_s)
+            stats.setdefault("write_s", now - tw)
+            stats["frame_s"] = frame_s
+            if batch.total > 1:
+                stats["frame"] = f"{batch.done}/{batch.total}"
+            kern = batch.kernels()
+            if kern is not None:
+                stats["kernels"] = " ".join(f"{n} {what}" for what, n in kern.items())
             print(f"{target}:")
             for key, val in stats.items():
                 print(f"  {key}: {val}")
         if verbose is not False:
             what = target if spec.save else "(not saved)"
             _err(f"{path} -> {what} ({time.perf_counter() - t0:.2f} s)")
+        batch.show()
+        if batch.on and k + 1 < len(scenes):
+            batch.clear()
     if verbose:
         from .llvm import describe
         _err(f"{PROG}: CPU backend: {describe()}")
@@ -550,13 +656,36 @@ def _run(args: Args) -> int:
             if spec.alpha and not fmt.alpha:
                 raise UsageError(f"--alpha: {fmt.name} has no alpha channel (use PNG or EXR)")
             _check_writable(path, out, str(args.get("output") or ""))
+    # A batch keeps going after a bad frame: the error is printed, the other frames are
+    # still rendered and written, and the exit status is 1.
     status = EXIT_OK
-    for path, out in zip(args.scenes, outs):
-        try:
-            _render_one(path, out, spec, ov, opts, args, verbose)
-        except SceneError as e:           # includes NotSupported and LLVMError
-            _err(e.format())
-            status = EXIT_SCENE
+    batch = _Batch(len(args.scenes), opts.progress, bool(args.get("stats")))
+    try:
+        for path, out in zip(args.scenes, outs):
+            batch.clear()
+            try:
+                _render_one(path, out, spec, ov, opts, args, verbose, batch)
+            except SceneError as e:           # includes NotSupported and LLVMError
+                batch.clear()
+                _err(e.format())
+                status = EXIT_SCENE
+                batch.failed.append(path)
+                batch.done += 1
+                batch.show()
+    finally:
+        batch.finish()
+    if batch.total > 1 and args.get("stats") and batch.times:
+        t = batch.times
+        print("batch:")
+        print(f"  frames: {len(t)}")
+        print(f"  failed: {len(batch.failed)}")
+        print(f"  total_s: {time.perf_counter() - batch.t0}")
+        print(f"  first_frame_s: {t[0]}")
+        if len(t) > 1:
+            print(f"  later_frame_mean_s: {sum(t[1:]) / (len(t) - 1)}")
+    if batch.failed and batch.total > 1:
+        _err(f"{PROG}: {len(batch.failed)} of {batch.total} frames failed: "
+             + ", ".join(batch.failed))
     return status
 
 

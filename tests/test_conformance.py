@@ -1,8 +1,8 @@
 """The faithful core against the real Tachyon, scene by scene (``tachyon2mi.conformance``).
 
-For each scene both renderers run at the scene's own resolution (every scene here took
-under 7 s with ours at full size, about 45 s for all of them on a 2-core VM, so nothing
-is reduced) and :func:`tachyon2mi.conformance.check_scene` compares the 8-bit images.
+For each scene both renderers run at the scene's own resolution (every scene here takes
+under 3 s with ours at full size, about 25-40 s for all of them on a 2-core VM, so
+nothing is reduced) and :func:`tachyon2mi.conformance.check_scene` compares the 8-bit images.
 The bounds of the issue are then checked here once more, explicitly:
 
 * without antialiasing: ``within`` ≥ 99 % and ``mae`` ≤ 0.5/255 over the whole image and
@@ -35,25 +35,10 @@ CORPUS = ["vmd_gammps_DPP", "tbb_trypsin4pti", "sage_g3d_spheres_tube", "sage_g3
 
 # measured on the 2-core VM, full resolution (see the report in the issue)
 XFAIL = {
-    "lattice": ("within 92.59% < 99%, mae 0.695/255 > 0.5, fg_within 91.26%, fg_mae 0.819/255 "
-                "(fg px Tachyon 221525, ours 221276; max err 200): caused by the 1944 FCYLINDERs "
-                "(tessellated tubes): the same scene without them passes (within 99.38%, mae 0.035)"),
-    "polycyl": ("fg_within 95.44% < 99%, fg_mae 1.181/255 > 0.5 (within 99.73%, mae 0.070; fg px Tachyon "
-                "15480, ours 15484; max err 225): dark lines along the tessellated FCYLINDERs, where "
-                "rays slip through the facet seams"),
-    "sage_twisted_cubic": ("our render fails: internal error TypeError in tachyon_integrator.level() "
-                           "'Input array 1 has an incompatible size on axis 1 (23600 vs 5109)' from "
-                           "dr.concat of reflected+transmitted children (texture t2: SPECULAR 0.5, "
-                           "OPACITY 0.7)"),
-}
-# not run at all: our renderer's memory grows quadratically with coincident spheres and
-# the OOM killer ends it (it would take the CI machine down with it)
-NOT_RUN = {
-    "gridtest": ("not run: ours is killed by the OOM killer (SIGKILL after 51 s, max RSS 17.3 GB) on "
-                 "19034 coincident spheres; N coincident spheres cost 0.16/0.24/0.61/2.1 GB at "
-                 "N = 500/1000/2000/4000"),
-    "null2": ("not run: ours is killed by the OOM killer (SIGKILL after 13 s) on 35244 concentric "
-              "spheres (same quadratic growth as gridtest)"),
+    "sage_twisted_cubic": (
+        "within 98.84% < 99%, mae 0.857/255 > 0.5 (fg the same: every pixel is foreground; max "
+        "err 219): speckles on the infinite CYLINDER (RAD 0.05, SPECULAR 0.3): self-shadowing / "
+        "self-reflection acne, see test_analytic.py::cylinder_infinite_thin"),
 }
 
 
@@ -62,9 +47,7 @@ def _params():
     for kind, names in (("examples", EXAMPLES), ("corpus", CORPUS)):
         for name in names:
             marks = []
-            if name in NOT_RUN:
-                marks.append(pytest.mark.xfail(run=False, reason=NOT_RUN[name]))
-            elif name in XFAIL:
+            if name in XFAIL:
                 marks.append(pytest.mark.xfail(strict=True, reason=XFAIL[name]))
             out.append(pytest.param(kind, name, id=f"{kind}-{name}", marks=marks))
     return out

@@ -233,6 +233,108 @@ def precision_row(name: str, d: float, res=PRECISION_RES) -> dict:
     return row
 
 
+
+def scene(body: str, res=(48, 48), camera: str = "", raydepth: int = 6, aa: int = 0,
+          center="0 0 -5", viewdir="0 0 1", updir="0 1 0", zoom="1.0",
+          light: str = "LIGHT CENTER 4 6 -8 RAD 0.1 COLOR 1 1 1",
+          background: str = "BACKGROUND 0.1 0.2 0.3") -> str:
+    """A small complete scene around ``body``."""
+    cam = camera or (f"CAMERA ZOOM {zoom} ASPECTRATIO 1.0 ANTIALIASING {aa} RAYDEPTH {raydepth}\n"
+                     f"  CENTER {center} VIEWDIR {viewdir} UPDIR {updir}\nEND_CAMERA")
+    return (f"BEGIN_SCENE\nRESOLUTION {res[0]} {res[1]}\n{cam}\n{background}\n{light}\n"
+            f"TEXDEF m AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0.0 OPACITY 1.0 PHONG PLASTIC 0.5 PHONG_SIZE 40 "
+            f"COLOR 0.9 0.6 0.3 TEXFUNC 0\n"
+            f"TEXDEF mirror AMBIENT 0.0 DIFFUSE 0.3 SPECULAR 0.7 OPACITY 1.0 COLOR 0.8 0.8 0.9 TEXFUNC 0\n"
+            f"TEXDEF glass AMBIENT 0.0 DIFFUSE 0.2 SPECULAR 0.3 OPACITY 0.4 COLOR 0.5 0.9 0.6 TEXFUNC 0\n"
+            f"TEXDEF blue AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0.0 OPACITY 1.0 COLOR 0.2 0.3 1.0 TEXFUNC 0\n"
+            f"{body}\nEND_SCENE\n")
+
+
+def tex(ka=0.1, kd=0.7, ks=0.0, op=1.0, color="0.9 0.6 0.3") -> str:
+    return (f"TEXTURE AMBIENT {ka} DIFFUSE {kd} SPECULAR {ks} OPACITY {op} COLOR {color} TEXFUNC 0")
+
+
+FLOOR = "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m"
+TREE = (f"{FLOOR}\nSPHERE CENTER -0.8 0 0 RAD 0.9 mirror\nSPHERE CENTER 0.8 0 -0.5 RAD 0.8 glass\n"
+        f"SPHERE CENTER 0.3 0.2 2 RAD 0.9 blue\nBOX MIN -3 -1 3 MAX 3 3 3.5 mirror")
+
+# name -> (scene text, expected outcome); "compare": render and compare with Tachyon;
+# "render": must render (finite, no refusal), Tachyon's image compared where it has one;
+# "error": a SceneError whose text contains the given fragment (the location).
+CASES: Dict[str, Tuple[str, str]] = {
+    # --- self-intersection and tiny things
+    "grazing light on a plane and spheres": (scene(
+        f"{FLOOR}\nSPHERE CENTER 0 -0.3 0 RAD 0.7 m\nSPHERE CENTER 1.5 -0.6 1 RAD 0.4 blue",
+        light="LIGHT CENTER 200 -0.95 5 RAD 0.1 COLOR 1 1 1", center="0 1.5 -5", viewdir="0 -0.35 1"), "compare"),
+    "grazing directional light, large triangles": (scene(
+        "TRI V0 -50 -1 -50 V1 50 -1 -50 V2 0 -1 80 m\nTRI V0 -3 -1 2 V1 3 -1 2 V2 0 2.5 2.2 blue\n"
+        "STRI V0 -2 -1 0 V1 2 -1 0 V2 0 1 0.3 N0 0 0.2 -1 N1 0 0.2 -1 N2 0 1 -0.3 m",
+        light="DIRECTIONAL_LIGHT DIRECTION -1 -0.01 0.2 COLOR 1 1 1", center="0 1 -6", viewdir="0 -0.2 1"), "compare"),
+    "reflection and transmission ray tree": (scene(TREE, raydepth=8), "compare"),
+    "spheres of radius 1e-5 seen from 1e-4": (scene(
+        "SPHERE CENTER 0 0 0 RAD 0.00001 m\nSPHERE CENTER 0.000012 0.000005 0.00002 RAD 0.000004 blue\n"
+        "PLANE CENTER 0 0 0.00004 NORMAL 0 0 -1 m", center="0 0 -0.00004",
+        light="LIGHT CENTER 0.00003 0.00005 -0.00006 RAD 0.000001 COLOR 1 1 1"), "compare"),
+    "radius-1e-5 sphere at the origin inside a scene (island.dat)": (scene(
+        "SPHERE CENTER 0 0 0 RAD 0.00001 m\n" + FLOOR + "\nSPHERE CENTER 0 0 1 RAD 0.5 blue",
+        center="0 0 -3"), "compare"),
+    "2000 coincident tiny spheres inside a sphere (null2.dat, reduced)": (scene(
+        "SPHERE CENTER 0 0 0 RAD 0.1 m\n" + "SPHERE CENTER 0 0 0 RAD 0.001 blue\n" * 2000,
+        center="0 0 -0.5", light="LIGHT CENTER 0 0 -2 RAD 0.05 COLOR 1 1 1"), "compare"),
+    "coincident spheres, planes and triangles": (scene(
+        "SPHERE CENTER -0.7 0 0 RAD 0.6 m\nSPHERE CENTER -0.7 0 0 RAD 0.6 blue\n"
+        "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m\nPLANE CENTER 0 -1 0 NORMAL 0 1 0 blue\n"
+        "TRI V0 0.2 -0.8 0 V1 1.8 -0.8 0 V2 1 0.8 0 m\nTRI V0 0.2 -0.8 0 V1 1.8 -0.8 0 V2 1 0.8 0 blue"),
+        "compare"),
+    "camera inside a sphere": (scene(
+        "SPHERE CENTER 0 0 0 RAD 3 m\nSPHERE CENTER 0 -0.5 2 RAD 0.5 blue",
+        center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1 0 RAD 0.1 COLOR 1 1 1"), "compare"),
+    "camera inside a box": (scene(
+        "BOX MIN -2 -2 -2 MAX 2 2 2 m\nSPHERE CENTER 0 -1 1 RAD 0.5 blue",
+        center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1.5 0 RAD 0.1 COLOR 1 1 1"), "compare"),
+    # --- degenerate and extreme input: must render
+    "RAYDEPTH 0": (scene(TREE, raydepth=0), "render"),
+    "RAYDEPTH 1": (scene(TREE, raydepth=1), "render"),
+    "RAYDEPTH 50": (scene(TREE, raydepth=50), "render"),
+    "OPACITY 1.5 and -0.5": (scene(
+        f"{FLOOR}\nSPHERE CENTER -0.8 0 0 RAD 0.7 {tex(op=1.5)}\nSPHERE CENTER 0.8 0 0 RAD 0.7 {tex(op=-0.5)}\n"
+        f"SPHERE CENTER 0 0.3 2 RAD 0.9 blue"), "render"),
+    "Ka+Kd+Ks > 1": (scene(
+        f"{FLOOR}\nSPHERE CENTER -0.8 0 0 RAD 0.7 {tex(ka=0.8, kd=0.9, ks=0.7)}\n"
+        f"SPHERE CENTER 0.8 0 0 RAD 0.7 {tex(ka=1.5, kd=1.5, ks=0.0)}"), "render"),
+    "zero-area and repeated-vertex triangles": (scene(
+        f"{FLOOR}\nTRI V0 0 0 0 V1 1 1 0 V2 2 2 0 m\nTRI V0 -1 0 0 V1 -1 0 0 V2 0 1 0 m\n"
+        f"TRI V0 0.5 0.5 0 V1 0.5 0.5 0 V2 0.5 0.5 0 m\n"
+        f"STRI V0 -1 -1 0 V1 -1 -1 0 V2 1 -1 0 N0 0 0 -1 N1 0 0 -1 N2 0 0 -1 m\n"
+        f"SPHERE CENTER 0 0 1 RAD 0.5 blue"), "render"),
+    "zero and opposite normals (STRI, PLANE, RING)": (scene(
+        "STRI V0 -1.5 -0.8 0 V1 0 -0.8 0 V2 -0.75 0.8 0 N0 0 0 0 N1 0 0 0 N2 0 0 0 m\n"
+        "STRI V0 0 -0.8 0 V1 1.5 -0.8 0 V2 0.75 0.8 0 N0 0 0 -1 N1 0 0 1 N2 0 0 -1 m\n"
+        "PLANE CENTER 0 -1 0 NORMAL 0 0 0 blue\nRING CENTER 0 1.2 0.5 NORMAL 0 0 0 INNER 0.1 OUTER 0.4 m"),
+        "render"),
+    "zero radius sphere, cylinder, ring": (scene(
+        f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD 0 m\nFCYLINDER BASE -1 0 0 APEX 1 0 0 RAD 0 m\n"
+        f"CYLINDER CENTER 0 0 1 AXIS 0 1 0 RAD 0 m\nRING CENTER 0 0.5 0 NORMAL 0 0 -1 INNER 0 OUTER 0 m\n"
+        f"SPHERE CENTER 0 0 2 RAD 0.6 blue"), "render"),
+    "ray parallel to an infinite cylinder's axis": (scene(
+        "CYLINDER CENTER 0 0 0 AXIS 0 0 1 RAD 0.5 m\nCYLINDER CENTER 1.2 0.3 0 AXIS 0 0 1 RAD 0.3 blue\n"
+        "PLANE CENTER 0 0 10 NORMAL 0 0 -1 m", center="0 0 -5", viewdir="0 0 1"), "render"),
+    "UPDIR parallel to VIEWDIR": (scene(TREE, viewdir="0 0 1", updir="0 0 2"), "render"),
+    "UPDIR zero": (scene(TREE, updir="0 0 0"), "render"),
+    "ANTIALIASING 1000 in passes": (scene(TREE, res=(6, 6), aa=1000), "render"),
+    "RESOLUTION 4096 2 and 2 4096": (scene(TREE, res=(4096, 2)), "render"),
+    # --- clear errors with the location
+    "ZOOM 0": (scene(TREE, zoom="0"), "error"),
+    "RESOLUTION 0 0": (scene(TREE, res=(0, 0)), "error"),
+    "RESOLUTION -5 10": (scene(TREE, res=(-5, 10)), "error"),
+    "zero-length FCYLINDER axis": (scene(f"{FLOOR}\nFCYLINDER BASE 0 0 0 APEX 0 0 0 RAD 0.5 m"), "error"),
+    "zero-length CYLINDER axis": (scene(f"{FLOOR}\nCYLINDER CENTER 0 0 0 AXIS 0 0 0 RAD 0.5 m"), "error"),
+    "nan in a position": (scene(f"{FLOOR}\nSPHERE CENTER nan 0 0 RAD 0.5 m"), "error"),
+    "inf radius": (scene(f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD inf m"), "error"),
+    "1e39 (float32 overflow)": (scene(f"{FLOOR}\nSPHERE CENTER 1e39 0 0 RAD 0.5 m"), "error"),
+}
+
+
 def _fmt(row: dict) -> str:
     if row.get("ours_error") or row.get("ref_error"):
         return f"ours: {row.get('ours_error')}; tachyon: {row.get('ref_error')}"

@@ -23,6 +23,7 @@ from .tachyon_camera import CameraFrame, primary_rays
 FHUGE = 1e18                   # Tachyon's "infinite" distance for missed rays (fog)
 PI_TACHYON = 3.1415926         # the constant Tachyon's spotlights convert degrees with (spec §6.2)
 NO_SPHERE = 0xFFFFFFFF         # "this ray does not start on a sphere"
+ANALYTIC_SELF = 0x40000000     # self ids of planes / infinite cylinders carry this bit
 MAX_SKIPS = 64                 # rejected hits (clip planes, ring holes) a ray may pass
 
 
@@ -143,18 +144,26 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 out |= m & (a * p.x + b * p.y + c * p.z > d)
         return out
 
-    def _analytic(self, o, d, tmax, active):
-        """Nearest plane / infinite cylinder hit (t, which, clipped-rejected loop free).
+    def _analytic(self, o, d, tmax, active, self_id=None, self_out=None):
+        """Nearest plane / infinite cylinder hit along (o, d) before ``tmax``.
 
-        Returns (t, index) where index is -1 for none, 0..P-1 planes, P.. cylinders."""
+        Returns (t, index): index -1 for none, 0..P-1 planes, P.. cylinders. A ray never
+        meets the plane it leaves, nor the outside of the cylinder it leaves outward
+        (``self_id`` = ANALYTIC_SELF | index), so those need no spawn offset."""
         n = dr.width(d)
-        best_t = dr.full(mi.Float, dr.inf, n) if not isinstance(tmax, mi.Float) else mi.Float(tmax)
+        best_t = mi.Float(tmax) if isinstance(tmax, mi.Float) else dr.full(mi.Float, dr.inf, n)
         best_i = dr.full(mi.Int32, -1, n)
+        # coincident copies of the surface a ray leaves must not catch it at t ≈ 0: float32
+        # puts their roots within ~1e-7 of the origin where Tachyon's double puts them
+        # below its EPSILON
+        tmin = self._eps(o)
         for i, pl in enumerate(self.planes):
             nrm = _v3(pl.normal)
             den = dr.dot(nrm, d)
             t = (pl.dist - dr.dot(nrm, o)) / den
-            ok = active & (den != 0) & (t > 0) & (t < best_t)
+            ok = active & (den != 0) & (t > tmin) & (t < best_t)
+            if self_id is not None:
+                ok &= self_id != (ANALYTIC_SELF | i)
             if pl.clip >= 0:
                 ok &= ~self._clipped(o + t * d, mi.Int32(pl.clip), ok)
             best_t = dr.select(ok, t, best_t)
@@ -163,17 +172,19 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for j, cy in enumerate(self.icyls):
             a = _v3(cy.axis)
             oc = o - _v3(cy.center)
-            da, oa = dr.dot(d, a), dr.dot(oc, a)
-            A = dr.dot(d, d) - da * da
-            B = 2.0 * (dr.dot(oc, d) - oa * da)
-            C = dr.dot(oc, oc) - oa * oa - cy.radius * cy.radius
-            disc = B * B - 4 * A * C
-            sq = dr.sqrt(dr.maximum(disc, 0.0))
-            t0 = (-B - sq) / (2 * A)
-            t1 = (-B + sq) / (2 * A)
+            dp = d - dr.dot(d, a) * a
+            op = oc - dr.dot(oc, a) * a
+            A = dr.squared_norm(dp)
+            tc = -dr.dot(op, dp) / A
+            l = op + tc * dp
+            disc = cy.radius * cy.radius - dr.squared_norm(l)
+            half = dr.sqrt(dr.maximum(disc, 0.0) / A)
+            t0, t1 = tc - half, tc + half
             base_ok = active & (disc >= 0) & (A > 0)
-            for t in (t1, t0):          # t0 last so the nearer root wins
-                ok = base_ok & (t > 0) & (t < best_t)
+            own = mi.Bool(False) if self_id is None else (self_id == (ANALYTIC_SELF | (P + j)))
+            leaving = mi.Bool(False) if self_out is None else self_out
+            for t, skip in ((t1, own & leaving), (t0, own)):   # t0 last: the nearer root wins
+                ok = base_ok & (t > tmin) & (t < best_t) & ~skip
                 if cy.clip >= 0:
                     ok &= ~self._clipped(o + t * d, mi.Int32(cy.clip), ok)
                 best_t = dr.select(ok, t, best_t)
@@ -281,7 +292,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         """A ray leaving a sphere or cylinder A may start inside the proxy of a neighbour B
         and meet B before any proxy face: test A's neighbours (precomputed) analytically."""
         T = self.t
-        has = active & (self_id != NO_SPHERE)
+        has = active & ((self_id >> 30) != 3) & ((self_id >> 30) != 1)   # spheres, cylinders
         is_cyl = (self_id & CYL_SELF) != 0
         u = dr.select(is_cyl, (self_id & ~mi.UInt32(CYL_SELF)) + T["nb_cyl_base"], self_id)
         j0 = dr.gather(mi.UInt32, T["nb_start"], u, has)
@@ -392,7 +403,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         # analytic planes and infinite cylinders (exact horizons, spec §7.2)
         if self.planes or self.icyls:
-            ta, ia = self._analytic(o, d, t_hit, active)
+            ta, ia = self._analytic(o, d, t_hit, active, self_sph, self_out)
             use_a = active & (ia >= 0)
             found = found | use_a
             t_hit = dr.select(use_a, ta, t_hit)
@@ -483,7 +494,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
             m = active & (kind == 100 + P + j)
             a = _v3(cy.axis)
             q = p - _v3(cy.center)
-            N = dr.select(m, dr.normalize(q - dr.dot(q, a) * a), N)
+            v = dr.normalize(q - dr.dot(q, a) * a)
+            N = dr.select(m, v, N)
+            out = dr.select(m, v, out)
         is_tri = (kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI)
         # every surface is two-sided: face the ray (STRI keeps the §7.3 rule)
         N = dr.select(~((kind == K_STRI) | (kind == K_VCSTRI)) & (dr.dot(N, d) > 0), -N, N)
@@ -516,7 +529,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t = dr.select(valid, pi.t, dr.inf)
             k, tx, cl, ax = self._prim(pi, valid)
             if self.planes or self.icyls:
-                ta, ia = self._analytic(o, L, dr.minimum(t, dist - tacc), live)
+                ta, ia = self._analytic(o, L, dr.minimum(t, dist - tacc), live, self_sph, self_out)
                 use_a = live & (ia >= 0)
                 t = dr.select(use_a, ta, t)
                 valid = valid | use_a
@@ -692,6 +705,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         p, N, Ng, out = self.surface(o, d, t, uv, kind, aux, hit)
         my_sph = dr.select(kind == K_SPHERE, aux,
                            dr.select(kind == K_CYL, aux | CYL_SELF, mi.UInt32(NO_SPHERE)))
+        is_analytic = (kind >= 100) & (kind < 200)
+        my_sph = dr.select(is_analytic, (kind - 100) | ANALYTIC_SELF, my_sph)
         row = self.bsdf.row(tex, hit)
         is_light = hit & (kind == K_LIGHT)
         if self.light_spheres:
@@ -735,6 +750,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # analytically, so rays leaving them need no offset (an offset perturbs deep mirror
         # chains far more than float32 rounding); Mitsuba's own sphere shapes keep one
         exact_self = (my_sph != NO_SPHERE) & (row["opacity"] >= OPAQUE)
+        exact_self |= is_analytic
         D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade, rng, exact_self)
         ndd = dr.dot(N, d)
         o_fac = mi.Float(1.0)
