@@ -379,8 +379,16 @@ class _Parser:
                     self.expect("FOCALLENGTH", "after PERSPECTIVE_DOF")
                 focal = self.number("FOCALLENGTH")
                 aperture = self.kw_number("APERTURE")
-        zoom = self.kw_number("ZOOM")
-        aspect = self.kw_number("ASPECTRATIO")
+        self.expect("ZOOM")
+        j = self.i
+        zoom = self.number("ZOOM")
+        if zoom == 0:          # the image plane would be infinitely wide (division by zero)
+            self.error("ZOOM must not be 0", j)
+        self.expect("ASPECTRATIO")
+        j = self.i
+        aspect = self.number("ASPECTRATIO")
+        if aspect == 0:
+            self.error("ASPECTRATIO must not be 0", j)
         self.expect("ANTIALIASING")
         aa = self.integer("ANTIALIASING")
         self.expect("RAYDEPTH")
@@ -1055,6 +1063,17 @@ class _Parser:
         v, tex, clip, locs = self.bulk_values("CYLINDER")
         icyl = model.InfiniteCylinders(c(v[:, 0:3]), c(v[:, 3:6]), c(v[:, 6]), tex, clip,
                                        la(locs["src"], locs["tok"]))
+        zero = np.flatnonzero(~(icyl.axis != 0).any(axis=1))
+        if zero.size:          # no direction can be derived from a zero AXIS
+            k = int(zero[0])
+            raise SceneError("CYLINDER AXIS is zero: the cylinder has no direction",
+                             self.sources[int(icyl.loc.source[k])].locate(int(icyl.loc.token[k])))
+        flat = np.flatnonzero((cylinders.base == cylinders.apex).all(axis=1))
+        if flat.size:          # Tachyon draws nothing for these; say so once
+            k = int(flat[0])
+            more = f" (and {flat.size - 1} more)" if flat.size > 1 else ""
+            self.sink.warn(f"FCYLINDER (or POLYCYLINDER segment) with BASE = APEX has no axis and is not drawn{more}",
+                           self.sources[int(cylinders.loc.source[k])].locate(int(cylinders.loc.token[k])))
         v, tex, clip, locs = self.bulk_values("PLANE")
         planes = model.Planes(c(v[:, 0:3]), c(v[:, 3:6]), tex, clip, la(locs["src"], locs["tok"]))
         v, tex, clip, locs = self.bulk_values("RING")

@@ -127,6 +127,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     t2 = time.perf_counter()
     prog = Progress(len(plan), options.progress, estimate_s=1e-7 * W * H * spp, stream=stream)
     total = None
+    coverage = None
     offset = 0
     kernel_t = 0.0
     for i, n in enumerate(plan):
@@ -135,12 +136,15 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         dr.sync_thread()
         kernel_t += time.perf_counter() - tk
         total = img if total is None else total + img
+        cov = integ._coverage
+        coverage = cov if coverage is None else coverage + cov
         if len(plan) > 1:
-            dr.eval(total)
+            dr.eval(total, coverage)
         offset += n
         prog.update(i + 1)
     prog.close()
     image = np.array(total * (1.0 / spp), dtype=np.float32).reshape(H, W, 3)
+    alpha = np.array(coverage * (1.0 / spp), dtype=np.float32).reshape(H, W)
     stats["render_s"] = time.perf_counter() - t2
     stats["kernel_s"] = kernel_t
     if not np.all(np.isfinite(image)):
@@ -151,4 +155,4 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     stats.update(spp=spp, variant=variant, shapes=comp.shapes, primitives=comp.primitives,
                  passes=len(plan), levels=getattr(integ, "last_levels", None))
     stats["total_render_call_s"] = time.perf_counter() - t0
-    return RenderResult(image=image, alpha=None, stats=stats)
+    return RenderResult(image=image, alpha=alpha, stats=stats)

@@ -148,12 +148,6 @@ XFAIL = {
         "a ray passes through the FCYLINDER: row 40 col 31 (s_x = 0, the plane through the axis, "
         "0.36 px above the bottom rim) shows the background (25,25,76) instead of the lit front "
         "(166,133,49), 141/255 off; earlier builds showed the whole column (24 px)"),
-    "cylinder_infinite_thin": (
-        "shadow acne on an infinite CYLINDER of RAD 0.05: 78 of 3072 px show only the ambient "
-        "term (0,25,0) where Tachyon lights them (up to 199/255 off); shadow rays leaving the "
-        "surface hit the cylinder itself (sage_twisted_cubic.dat shows the same speckles)"),
-    "cylinder_infinite_thin_mirror": (
-        "the same acne with SPECULAR 0.3: 97 px up to 219/255 off"),
 }
 
 

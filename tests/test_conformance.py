@@ -33,13 +33,9 @@ EXAMPLES = ["820spheres", "attenuation", "balls", "dna", "gridtest", "janbadoutp
 CORPUS = ["vmd_gammps_DPP", "tbb_trypsin4pti", "sage_g3d_spheres_tube", "sage_g3d_torus_solids",
           "sage_twisted_cubic"]
 
-# measured on the 2-core VM, full resolution (see the report in the issue)
-XFAIL = {
-    "sage_twisted_cubic": (
-        "within 98.84% < 99%, mae 0.857/255 > 0.5 (fg the same: every pixel is foreground; max "
-        "err 219): speckles on the infinite CYLINDER (RAD 0.05, SPECULAR 0.3): self-shadowing / "
-        "self-reflection acne, see test_analytic.py::cylinder_infinite_thin"),
-}
+# Scenes that miss the bounds today: name -> the measured figures (xfail strict).
+# At the last measurement (git f99db29 + the working tree of 12:00 UTC) every scene passed.
+XFAIL: dict = {}
 
 
 def _params():

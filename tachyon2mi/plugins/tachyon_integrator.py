@@ -128,6 +128,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.fog_color = mi.Color3f(*[float(c) for c in settings.fog.color])
         self.fog_density = mi.Float(float(settings.fog.density))
         self.ao = None                          # set by the compiler: an object with evaluate(...)
+        self._coverage = None                   # per-pixel primary-hit count of the last render
         self._level = 0
         self._seed = 0
 
@@ -685,6 +686,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         active = dr.full(mi.Bool, True, n)
         found, t, uv, kind, tex, aux = self.closest_hit(scene, o, d, ssph, sout, active)
         miss = ~found
+        if self._coverage is not None:
+            # alpha: the share of a pixel's primary rays that hit something
+            dr.scatter_reduce(dr.ReduceOp.Add, self._coverage, dr.select(found, 1.0, 0.0), pix, primary)
         L = dr.zeros(mi.Color3f, n)
 
         mode = S.shader_mode
@@ -839,6 +843,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         spp = self.spp if spp is None else int(spp)
         W, H = cam.width, cam.height
         image = dr.zeros(mi.Float, W * H * 3)
+        self._coverage = dr.zeros(mi.Float, W * H)
         pix, o, d = primary_rays(cam, spp, seed, sample_offset)
         n = dr.width(d)
         state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
@@ -853,7 +858,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             state = self.level(scene, w, o, d, depth, tc, optic, ssph, sout, mi.Bool(primary), image, pix)
             primary = False
             levels += 1
-            dr.eval(image)
+            dr.eval(image, self._coverage)
             if state is not None:
                 dr.eval(state)
         self.last_levels = levels
