@@ -394,8 +394,19 @@ class _Parser:
         self.expect("RAYDEPTH")
         depth = self.integer("RAYDEPTH")
         center = self.kw_vec3("CENTER")
-        viewdir = self.kw_vec3("VIEWDIR")
-        updir = self.kw_vec3("UPDIR")
+        self.expect("VIEWDIR")
+        jv = self.i
+        viewdir = self.vec3("VIEWDIR")
+        if not any(viewdir):
+            self.error("VIEWDIR is zero: the camera has no direction", jv)
+        self.expect("UPDIR")
+        ju = self.i
+        updir = self.vec3("UPDIR")
+        v = np.asarray(viewdir, np.float64) / np.linalg.norm(viewdir)
+        u = np.asarray(updir, np.float64)
+        if np.linalg.norm(np.cross(u, v)) < 1e-12 * max(np.linalg.norm(u), 1e-300):
+            self.warn("UPDIR is zero or parallel to VIEWDIR: a perpendicular up direction is used "
+                      "instead (Tachyon's image would be undefined)", ju)
         frustum = None
         if self.peek_upper() == "FRUSTUM":
             self.i += 1

@@ -11,6 +11,9 @@ more than 16 LSB when the ray moves by 1/20 pixel); there float32 (ours) and flo
 (the oracle) may legitimately disagree about the hit.  The number of such mismatches is
 measured and pinned per case (``SILHOUETTE_ALLOWED``), so a growth shows up.
 
+The oracle itself is checked against the real Tachyon (``test_oracle_matches_tachyon``,
+skipped without tachyon-nox): measured identical 8-bit images in every case.
+
 Run with ``-s`` to see the measured maximum difference of every case.
 """
 from __future__ import annotations
@@ -114,6 +117,20 @@ CASES = {
         [Light("point", (1, 0.3, 0.3), center=(1.2, 0.5, 0.5), rad=0.3),
          Light("spot", (0.3, 0.3, 1), center=(0.6, -0.6, 1.2), rad=0.2, direction=(0, 0, 1),
                falloff=(20, 40))]),
+    # §5 with everything non-trivial: VIEWDIR not unit length, UPDIR not perpendicular to
+    # it, ZOOM and ASPECTRATIO != 1 (non-square pixels), a non-square image
+    "camera_oblique": lambda: Scene(
+        56, 40, Camera(center=(1, 2, -4), viewdir=(-0.5, -1, 2.5), updir=(0.3, 1, 0.2), zoom=1.7, aspect=1.3),
+        [Sphere((0, 0, 0), 0.8, Tex(0.1, 0.8, color=(1, 0.7, 0.3))),
+         Sphere((0.9, 0.4, 0.6), 0.4, Tex(0.1, 0.8, color=(0.3, 0.7, 1))),
+         Plane((0, -0.8, 0), (0, 1, 0), Tex(0.1, 0.7, color=(0.8, 0.8, 0.8)))],
+        [Light("directional", (1, 1, 1), direction=(-0.3, -1, 0.4))], background=BG),
+    "camera_oblique_ortho": lambda: Scene(
+        56, 40, Camera(center=(1, 2, -4), viewdir=(-0.5, -1, 2.5), updir=(0.3, 1, 0.2), zoom=0.4, aspect=0.8,
+                       ortho=True),
+        [Sphere((0, 0, 0), 0.8, Tex(0.1, 0.8, color=(1, 0.7, 0.3))),
+         Plane((0, -0.8, 0), (0, 1, 0), Tex(0.1, 0.7, color=(0.8, 0.8, 0.8)))],
+        [Light("directional", (1, 1, 1), direction=(-0.3, -1, 0.4))], background=BG),
     # capless FCYLINDER end-on: no caps, so only the inner wall ring is seen, and the
     # background shows through the middle
     "fcylinder_end_on": lambda: Scene(
@@ -138,15 +155,16 @@ CASES = {
 # silhouette pixels (oracles.sensitive) measured to differ by more than 1/255; each must
 # also be sensitive, and the count may not grow
 SILHOUETTE_ALLOWED = {
-    # measured: 4 px where the lattice ray grazes the far rim (h ≈ |APEX − BASE|); the
-    # oracle hits the inner wall (57,46,17), ours misses it (background 25,25,76)
+    # measured: 4 px (rows 35 and 40, cols 23/39 and 28/34) where the lattice ray grazes the
+    # far rim (h ≈ |APEX − BASE|): the oracle *and Tachyon* hit the inner wall (57,46,17),
+    # ours misses it (background 25,25,76)
     "fcylinder_end_on": 4,
 }
 
 XFAIL = {
     "fcylinder_side_vertical": (
         "a ray passes through the FCYLINDER: row 40 col 31 (s_x = 0, the plane through the axis, "
-        "0.36 px above the bottom rim) shows the background (25,25,76) instead of the lit front "
+        "h = 0.033, 0.35 px above the bottom rim) shows the background (25,25,76) instead of the lit front "
         "(166,133,49), 141/255 off; earlier builds showed the whole column (24 px)"),
 }
 
@@ -200,6 +218,35 @@ def test_analytic_case(name):
         msg += f"; first at row {y} col {x}: oracle {ref[y, x].tolist()} ours {got[y, x].tolist()}"
     assert not (bad & ~sens).any(), msg
     assert int(bad.sum()) <= SILHOUETTE_ALLOWED.get(name, 0), msg
+
+
+# ----------------------------------------------------------------------------- the oracle itself
+
+
+def _read_ppm8(path) -> np.ndarray:
+    data = open(path, "rb").read()
+    magic, w, h, maxval, rest = data.split(maxsplit=4)
+    assert magic == b"P6" and int(maxval) == 255
+    w, h = int(w), int(h)
+    return np.frombuffer(data, np.uint8, offset=len(data) - w * h * 3).reshape(h, w, 3).astype(np.int16)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_oracle_matches_tachyon(name, tachyon_nox, tmp_path):
+    """The oracle is checked against the real Tachyon too (measured: identical 8-bit
+    images in every case), so that the oracle and our renderer cannot share a misreading
+    of the spec."""
+    import subprocess
+    sc = CASES[name]()
+    dat, out = tmp_path / f"{name}.dat", tmp_path / f"{name}.ppm"
+    dat.write_text(sc.dat())
+    p = subprocess.run([tachyon_nox, str(dat), "-format", "PPM", "-o", str(out)], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert out.exists(), p.stdout[-500:]
+    ref = _read_ppm8(out)
+    diff = np.abs(ref - quantize8(O.render(sc))).max(axis=2)
+    print(f"\n{name}: oracle vs Tachyon max |diff| {int(diff.max())}/255, {int((diff > 1).sum())} px > 1")
+    assert int(diff.max()) <= 1, f"{name}: oracle vs Tachyon max |diff| {int(diff.max())}/255"
 
 
 # ----------------------------------------------------------------------------- sanity

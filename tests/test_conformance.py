@@ -1,7 +1,7 @@
 """The faithful core against the real Tachyon, scene by scene (``tachyon2mi.conformance``).
 
 For each scene both renderers run at the scene's own resolution (every scene here takes
-under 3 s with ours at full size, about 25-40 s for all of them on a 2-core VM, so
+under 5 s with ours at full size, 35-70 s for all of them on a contended 2-core VM, so
 nothing is reduced) and :func:`tachyon2mi.conformance.check_scene` compares the 8-bit images.
 The bounds of the issue are then checked here once more, explicitly:
 

@@ -282,15 +282,32 @@ def test_exr_holds_the_float_render(capsys, tmp_path, scene, reference):
     assert d <= 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "render() returns alpha=None (render.py RenderResult), so --alpha prints 'warning: the "
-    "renderer gave no alpha channel; writing none' and the EXR (and PNG) has 3 channels"))
-def test_exr_alpha_channel_is_coverage(capsys, tmp_path, scene):
+def _coverage(reference):
+    """Pixels whose primary ray hits something: in this scene exactly those whose colour is
+    not the background's (the sphere and the plane never shade to the sky colour)."""
+    bg = q(np.array([0.1, 0.2, 0.4]))
+    return (q(reference) != bg).any(axis=2)
+
+
+def test_exr_alpha_channel_is_coverage(capsys, tmp_path, scene, reference):
     arr, err = _exr(capsys, tmp_path, scene)
     assert arr.shape[2] == 4, f"--alpha wrote {arr.shape[2]} channels; stderr: {err.strip()}"
     a = arr[..., 3]
-    # the sky above the plane's horizon is background (alpha 0); the rest hits (alpha 1)
-    assert a[0].max() == 0.0 and a[-1].min() == 1.0
+    cov = _coverage(reference)
+    assert set(np.unique(a)) <= {0.0, 1.0}
+    assert ((a == 1.0) == cov).all()
+    assert a[0].max() == 0.0 and a[-1].min() == 1.0     # sky above the horizon, floor below
+
+
+def test_png_alpha_channel_is_coverage(capsys, tmp_path, scene, reference):
+    out = tmp_path / "a.png"
+    rc, _, err = run(capsys, scene, "-o", out, "--alpha")
+    assert rc == 0, err
+    img, depth = read_png(out)
+    assert depth == 8 and img.shape == (H, W, 4)
+    assert (img[..., :3] == q(reference)).all()
+    assert set(np.unique(img[..., 3])) <= {0, 255}
+    assert ((img[..., 3] == 255) == _coverage(reference)).all()
 
 
 # --------------------------------------------------------------------------- seeds
@@ -371,8 +388,8 @@ STATS_KEYS = {"parse_s", "compile_s", "render_s", "kernel_s", "write_s", "spp", 
 
 @pytest.mark.xfail(strict=True, reason=(
     "cli.py --stats prints '<target>:' and indented 'key: value' lines on stdout, not one JSON "
-    "line on stderr; parse_s, write_s and kernel_cache are missing (render() gives compile_s, "
-    "render_s, kernel_s, spp, variant, shapes, primitives, passes, levels, total_render_call_s)"))
+    "line on stderr; and there is no 'kernel_cache' key (the working tree of 11:45 UTC prints "
+    "'kernels: 1 compiled 0 memory_cache 1 disk_cache'; parse_s and write_s are there)"))
 def test_stats_is_one_json_line_on_stderr(capsys, tmp_path, scene):
     rc, out, err = run(capsys, scene, "-o", tmp_path / "s.png", "--stats")
     assert rc == 0, err

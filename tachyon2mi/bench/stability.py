@@ -15,7 +15,7 @@ text and compared with :func:`tachyon2mi.conformance.compare`:
 
 The script prints one markdown row per case: what happens and the measured error
 (``within`` = share of pixels with every channel within 2/255, ``mae`` in 1/255).
-``--quick`` runs only the scenes and offsets that the tests use.  The tests in
+``--no-cases`` prints only the first table.  The tests in
 ``tests/test_precision.py`` and ``tests/test_stability.py`` use the helpers here.
 """
 from __future__ import annotations
@@ -255,84 +255,174 @@ def tex(ka=0.1, kd=0.7, ks=0.0, op=1.0, color="0.9 0.6 0.3") -> str:
 
 
 FLOOR = "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m"
+# a reflective and transparent ray tree: mirror sphere, glass sphere, blue sphere, floor
 TREE = (f"{FLOOR}\nSPHERE CENTER -0.8 0 0 RAD 0.9 mirror\nSPHERE CENTER 0.8 0 -0.5 RAD 0.8 glass\n"
-        f"SPHERE CENTER 0.3 0.2 2 RAD 0.9 blue\nBOX MIN -3 -1 3 MAX 3 3 3.5 mirror")
+        f"SPHERE CENTER 0.3 0.2 2 RAD 0.9 blue")
 
-# name -> (scene text, expected outcome); "compare": render and compare with Tachyon;
-# "render": must render (finite, no refusal), Tachyon's image compared where it has one;
-# "error": a SceneError whose text contains the given fragment (the location).
-CASES: Dict[str, Tuple[str, str]] = {
+
+def _null2_inside() -> str:
+    """null2.dat (35,244 coincident r=0.001 spheres in an r=0.1 one) with the camera and a
+    small light moved inside the outer sphere, so that the tiny spheres fill the view."""
+    try:
+        t = read_example("null2")
+    except OSError:
+        return ""
+    return (t.replace("CENTER 0.0 0.0 -15.0", "CENTER 0.0 0.0 -0.05")
+             .replace("CENTER 0.0 0.0 -20.0", "CENTER 0.03 0.02 -0.06").replace("RAD     0.2", "RAD 0.002"))
+
+
+@dataclass
+class Case:
+    """One stability case.
+
+    kind ``compare``: rendered by both, compared (``res`` None: the scene's own size);
+    ``render``: must render (finite, no refusal); compared with Tachyon too, for the table;
+    ``error``: must be refused with a SceneError that names the line and column.
+    ``opts``: RenderOptions fields for our render (e.g. ``max_memory``).
+    """
+    text: str
+    kind: str
+    what: str = ""                         # what happens (for the table)
+    opts: dict = field(default_factory=dict)
+    res: Optional[Tuple[int, int]] = None
+
+
+CASES: Dict[str, Case] = {
     # --- self-intersection and tiny things
-    "grazing light on a plane and spheres": (scene(
+    "grazing point light on a plane and spheres": Case(scene(
         f"{FLOOR}\nSPHERE CENTER 0 -0.3 0 RAD 0.7 m\nSPHERE CENTER 1.5 -0.6 1 RAD 0.4 blue",
-        light="LIGHT CENTER 200 -0.95 5 RAD 0.1 COLOR 1 1 1", center="0 1.5 -5", viewdir="0 -0.35 1"), "compare"),
-    "grazing directional light, large triangles": (scene(
+        light="LIGHT CENTER 200 -0.95 5 RAD 0.1 COLOR 1 1 1", center="0 1.5 -5", viewdir="0 -0.35 1"),
+        "compare", "no acne"),
+    "grazing directional light, large triangles and an STRI": Case(scene(
         "TRI V0 -50 -1 -50 V1 50 -1 -50 V2 0 -1 80 m\nTRI V0 -3 -1 2 V1 3 -1 2 V2 0 2.5 2.2 blue\n"
         "STRI V0 -2 -1 0 V1 2 -1 0 V2 0 1 0.3 N0 0 0.2 -1 N1 0 0.2 -1 N2 0 1 -0.3 m",
-        light="DIRECTIONAL_LIGHT DIRECTION -1 -0.01 0.2 COLOR 1 1 1", center="0 1 -6", viewdir="0 -0.2 1"), "compare"),
-    "reflection and transmission ray tree": (scene(TREE, raydepth=8), "compare"),
-    "spheres of radius 1e-5 seen from 1e-4": (scene(
+        light="DIRECTIONAL_LIGHT DIRECTION -1 -0.01 0.2 COLOR 1 1 1", center="0 1 -6", viewdir="0 -0.2 1"),
+        "compare", "no acne"),
+    "BOX lit from the front": Case(scene("BOX MIN -3 -1 3 MAX 3 3 3.5 m", raydepth=0),
+                                   "compare", "scattered shadow acne on the box faces"),
+    "reflection and transmission rays (RAYDEPTH 8)": Case(scene(TREE, raydepth=8), "compare",
+                                                          "matches"),
+    "mirror BOX behind the ray tree": Case(scene(TREE + "\nBOX MIN -3 -0.5 3 MAX 3 3 3.5 mirror",
+                                                 raydepth=8), "compare", "acne of the box, reflected"),
+    "spheres of radius 1e-5 seen from 4e-5": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 0.00001 m\nSPHERE CENTER 0.000012 0.000005 0.00002 RAD 0.000004 blue\n"
         "PLANE CENTER 0 0 0.00004 NORMAL 0 0 -1 m", center="0 0 -0.00004",
-        light="LIGHT CENTER 0.00003 0.00005 -0.00006 RAD 0.000001 COLOR 1 1 1"), "compare"),
-    "radius-1e-5 sphere at the origin inside a scene (island.dat)": (scene(
+        light="LIGHT CENTER 0.00003 0.00005 -0.00006 RAD 0.000001 COLOR 1 1 1"), "compare", "matches"),
+    "radius-1e-5 sphere at the origin of a scene (as in island.dat)": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 0.00001 m\n" + FLOOR + "\nSPHERE CENTER 0 0 1 RAD 0.5 blue",
-        center="0 0 -3"), "compare"),
-    "2000 coincident tiny spheres inside a sphere (null2.dat, reduced)": (scene(
-        "SPHERE CENTER 0 0 0 RAD 0.1 m\n" + "SPHERE CENTER 0 0 0 RAD 0.001 blue\n" * 2000,
-        center="0 0 -0.5", light="LIGHT CENTER 0 0 -2 RAD 0.05 COLOR 1 1 1"), "compare"),
-    "coincident spheres, planes and triangles": (scene(
+        center="0 0 -3"), "compare", "matches"),
+    "null2.dat as is": Case(read_example("null2") if os.path.isdir(EXAMPLES) else "", "compare", "matches"),
+    "null2.dat, camera inside the outer sphere": Case(_null2_inside(), "compare", "matches", res=(64, 64)),
+    "coincident spheres, planes and triangles": Case(scene(
         "SPHERE CENTER -0.7 0 0 RAD 0.6 m\nSPHERE CENTER -0.7 0 0 RAD 0.6 blue\n"
         "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m\nPLANE CENTER 0 -1 0 NORMAL 0 1 0 blue\n"
         "TRI V0 0.2 -0.8 0 V1 1.8 -0.8 0 V2 1 0.8 0 m\nTRI V0 0.2 -0.8 0 V1 1.8 -0.8 0 V2 1 0.8 0 blue"),
-        "compare"),
-    "camera inside a sphere": (scene(
+        "compare", "the other surface of each coincident pair wins"),
+    "camera inside a sphere": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 3 m\nSPHERE CENTER 0 -0.5 2 RAD 0.5 blue",
-        center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1 0 RAD 0.1 COLOR 1 1 1"), "compare"),
-    "camera inside a box": (scene(
+        center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1 0 RAD 0.1 COLOR 1 1 1"), "compare", "matches"),
+    "camera inside a box": Case(scene(
         "BOX MIN -2 -2 -2 MAX 2 2 2 m\nSPHERE CENTER 0 -1 1 RAD 0.5 blue",
-        center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1.5 0 RAD 0.1 COLOR 1 1 1"), "compare"),
+        center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1.5 0 RAD 0.1 COLOR 1 1 1"), "compare", "matches"),
+    "camera inside a light's RAD sphere that encloses a sphere": Case(scene(
+        "SPHERE CENTER 0 0 0 RAD 0.1 m", center="0 0 -0.05",
+        light="LIGHT CENTER 0.03 0.02 -0.06 RAD 0.2 COLOR 1 1 1", res=(32, 32)),
+        "compare", "a diamond of light colour over the sphere"),
     # --- degenerate and extreme input: must render
-    "RAYDEPTH 0": (scene(TREE, raydepth=0), "render"),
-    "RAYDEPTH 1": (scene(TREE, raydepth=1), "render"),
-    "RAYDEPTH 50": (scene(TREE, raydepth=50), "render"),
-    "OPACITY 1.5 and -0.5": (scene(
+    "RAYDEPTH 0": Case(scene(TREE, raydepth=0), "render", "as RAYDEPTH 1, as Tachyon"),
+    "RAYDEPTH 1": Case(scene(TREE, raydepth=1), "render", "primary shading only, as Tachyon"),
+    "RAYDEPTH 50": Case(scene(TREE, raydepth=50), "render", "as Tachyon"),
+    "OPACITY 1.5 and -0.5": Case(scene(
         f"{FLOOR}\nSPHERE CENTER -0.8 0 0 RAD 0.7 {tex(op=1.5)}\nSPHERE CENTER 0.8 0 0 RAD 0.7 {tex(op=-0.5)}\n"
-        f"SPHERE CENTER 0 0.3 2 RAD 0.9 blue"), "render"),
-    "Ka+Kd+Ks > 1": (scene(
+        f"SPHERE CENTER 0 0.3 2 RAD 0.9 blue"), "render", "used as given, as Tachyon"),
+    "Ka+Kd+Ks > 1": Case(scene(
         f"{FLOOR}\nSPHERE CENTER -0.8 0 0 RAD 0.7 {tex(ka=0.8, kd=0.9, ks=0.7)}\n"
-        f"SPHERE CENTER 0.8 0 0 RAD 0.7 {tex(ka=1.5, kd=1.5, ks=0.0)}"), "render"),
-    "zero-area and repeated-vertex triangles": (scene(
+        f"SPHERE CENTER 0.8 0 0 RAD 0.7 {tex(ka=1.5, kd=1.5, ks=0.0)}"), "render", "used as given, as Tachyon"),
+    "zero-area and repeated-vertex triangles": Case(scene(
         f"{FLOOR}\nTRI V0 0 0 0 V1 1 1 0 V2 2 2 0 m\nTRI V0 -1 0 0 V1 -1 0 0 V2 0 1 0 m\n"
         f"TRI V0 0.5 0.5 0 V1 0.5 0.5 0 V2 0.5 0.5 0 m\n"
         f"STRI V0 -1 -1 0 V1 -1 -1 0 V2 1 -1 0 N0 0 0 -1 N1 0 0 -1 N2 0 0 -1 m\n"
-        f"SPHERE CENTER 0 0 1 RAD 0.5 blue"), "render"),
-    "zero and opposite normals (STRI, PLANE, RING)": (scene(
-        "STRI V0 -1.5 -0.8 0 V1 0 -0.8 0 V2 -0.75 0.8 0 N0 0 0 0 N1 0 0 0 N2 0 0 0 m\n"
-        "STRI V0 0 -0.8 0 V1 1.5 -0.8 0 V2 0.75 0.8 0 N0 0 0 -1 N1 0 0 1 N2 0 0 -1 m\n"
+        f"SPHERE CENTER 0 0 1 RAD 0.5 blue"), "render", "not drawn, as Tachyon"),
+    "STRI with zero vertex normals": Case(scene(
+        "STRI V0 -1.5 -0.8 0 V1 0 -0.8 0 V2 -0.75 0.8 0 N0 0 0 0 N1 0 0 0 N2 0 0 0 m"), "render",
+        "shaded with the face normal (as a TRI); Tachyon: ambient only (NaN normal)"),
+    "STRI with opposite vertex normals": Case(scene(
+        "STRI V0 0 -0.8 0 V1 1.5 -0.8 0 V2 0.75 0.8 0 N0 0 0 -1 N1 0 0 1 N2 0 0 -1 m"), "render",
+        "as Tachyon"),
+    "PLANE and RING with zero normal": Case(scene(
         "PLANE CENTER 0 -1 0 NORMAL 0 0 0 blue\nRING CENTER 0 1.2 0.5 NORMAL 0 0 0 INNER 0.1 OUTER 0.4 m"),
-        "render"),
-    "zero radius sphere, cylinder, ring": (scene(
-        f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD 0 m\nFCYLINDER BASE -1 0 0 APEX 1 0 0 RAD 0 m\n"
-        f"CYLINDER CENTER 0 0 1 AXIS 0 1 0 RAD 0 m\nRING CENTER 0 0.5 0 NORMAL 0 0 -1 INNER 0 OUTER 0 m\n"
-        f"SPHERE CENTER 0 0 2 RAD 0.6 blue"), "render"),
-    "ray parallel to an infinite cylinder's axis": (scene(
+        "render", "not drawn, as Tachyon"),
+    "zero radius SPHERE and RING": Case(scene(
+        f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD 0 m\nRING CENTER 0 0.5 0 NORMAL 0 0 -1 INNER 0 OUTER 0 m"),
+        "render", "not drawn, as Tachyon"),
+    "zero radius FCYLINDER and CYLINDER": Case(scene(
+        f"{FLOOR}\nFCYLINDER BASE -1 0 0 APEX 1 0 0 RAD 0 m\nCYLINDER CENTER 0 0 1 AXIS 0 1 0 RAD 0 m"),
+        "render", "not drawn; Tachyon draws an ambient-coloured line where a pixel's ray meets the axis exactly"),
+    "zero-length FCYLINDER (BASE = APEX)": Case(scene(f"{FLOOR}\nFCYLINDER BASE 0 0 0 APEX 0 0 0 RAD 0.5 m"),
+                                                "render", "not drawn, with a warning; as Tachyon"),
+    "rays parallel to an infinite CYLINDER's axis": Case(scene(
         "CYLINDER CENTER 0 0 0 AXIS 0 0 1 RAD 0.5 m\nCYLINDER CENTER 1.2 0.3 0 AXIS 0 0 1 RAD 0.3 blue\n"
-        "PLANE CENTER 0 0 10 NORMAL 0 0 -1 m", center="0 0 -5", viewdir="0 0 1"), "render"),
-    "UPDIR parallel to VIEWDIR": (scene(TREE, viewdir="0 0 1", updir="0 0 2"), "render"),
-    "UPDIR zero": (scene(TREE, updir="0 0 0"), "render"),
-    "ANTIALIASING 1000 in passes": (scene(TREE, res=(6, 6), aa=1000), "render"),
-    "RESOLUTION 4096 2 and 2 4096": (scene(TREE, res=(4096, 2)), "render"),
+        "PLANE CENTER 0 0 10 NORMAL 0 0 -1 m"), "render", "as Tachyon"),
+    "UPDIR parallel to VIEWDIR": Case(scene(TREE, viewdir="0 0 1", updir="0 0 2"), "render",
+                                      "warning; a perpendicular up is used. Tachyon: one flat colour"),
+    "UPDIR zero": Case(scene(TREE, updir="0 0 0"), "render",
+                       "warning; a perpendicular up is used. Tachyon: one flat colour"),
+    "ANTIALIASING 1000, 4x4, --max-memory 2M": Case(scene(TREE, res=(4, 4), aa=1000), "render",
+                                                    "1001 spp in 5 passes", opts={"max_memory": 2 << 20}),
+    "RESOLUTION 4096 2": Case(scene(TREE, res=(4096, 2)), "render", "as Tachyon"),
+    "RESOLUTION 2 4096": Case(scene(TREE, res=(2, 4096)), "render", "as Tachyon"),
     # --- clear errors with the location
-    "ZOOM 0": (scene(TREE, zoom="0"), "error"),
-    "RESOLUTION 0 0": (scene(TREE, res=(0, 0)), "error"),
-    "RESOLUTION -5 10": (scene(TREE, res=(-5, 10)), "error"),
-    "zero-length FCYLINDER axis": (scene(f"{FLOOR}\nFCYLINDER BASE 0 0 0 APEX 0 0 0 RAD 0.5 m"), "error"),
-    "zero-length CYLINDER axis": (scene(f"{FLOOR}\nCYLINDER CENTER 0 0 0 AXIS 0 0 0 RAD 0.5 m"), "error"),
-    "nan in a position": (scene(f"{FLOOR}\nSPHERE CENTER nan 0 0 RAD 0.5 m"), "error"),
-    "inf radius": (scene(f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD inf m"), "error"),
-    "1e39 (float32 overflow)": (scene(f"{FLOOR}\nSPHERE CENTER 1e39 0 0 RAD 0.5 m"), "error"),
+    "RESOLUTION 20000 20000 over --max-memory 1G": Case(scene(TREE, res=(20000, 20000)), "error",
+                                                        "refused before allocating", opts={"max_memory": 1 << 30}),
+    "SCALARVOL DIM 2000^3 over --max-memory 1G": Case(scene(
+        "SCALARVOL MIN -1 -1 -1 MAX 1 1 1 DIM 2000 2000 2000 FILE none.vol m"), "error",
+        "refused before reading the file", opts={"max_memory": 1 << 30}),
+    "ZOOM 0": Case(scene(TREE, zoom="0"), "error", "error at the number"),
+    "ASPECTRATIO 0": Case(scene(TREE).replace("ASPECTRATIO 1.0", "ASPECTRATIO 0"), "error", "error at the number"),
+    "VIEWDIR 0 0 0": Case(scene(TREE, viewdir="0 0 0"), "error", "error at the vector"),
+    "RESOLUTION 0 0": Case(scene(TREE, res=(0, 0)), "error", "error at the number"),
+    "RESOLUTION -5 10": Case(scene(TREE, res=(-5, 10)), "error", "error at the number"),
+    "CYLINDER AXIS 0 0 0": Case(scene(f"{FLOOR}\nCYLINDER CENTER 0 0 0 AXIS 0 0 0 RAD 0.5 m"), "error",
+                                "error at the statement"),
+    "nan in a position": Case(scene(f"{FLOOR}\nSPHERE CENTER nan 0 0 RAD 0.5 m"), "error", "error at the number"),
+    "inf radius": Case(scene(f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD inf m"), "error", "error at the number"),
+    "1e39 (over the float32 range)": Case(scene(f"{FLOOR}\nSPHERE CENTER 1e39 0 0 RAD 0.5 m"), "error",
+                                          "error at the number"),
 }
+
+_LOCATED = re.compile(r"^<stability>:\d+:\d+: error: ", re.MULTILINE)
+
+
+def run_case(name: str) -> dict:
+    """Run one case: ``outcome`` is ``rendered`` / ``refused`` (with ``error``), plus the
+    comparison with Tachyon where both rendered, ``finite`` and our stats/warnings."""
+    c = CASES[name]
+    row = compare_text(c.text, c.res, **c.opts)
+    row["case"] = name
+    row["kind"] = c.kind
+    row["what"] = c.what
+    img = row.pop("image", None)
+    row["finite"] = None if img is None else bool(np.isfinite(img).all())
+    row["outcome"] = "refused" if row.get("ours_error") else "rendered"
+    row["located"] = bool(row.get("ours_error") and _LOCATED.search(row["ours_error"]))
+    return row
+
+
+def case_line(row: dict) -> str:
+    if row["outcome"] == "refused":
+        first = row["ours_error"].splitlines()[0]
+        return f"| {row['case']} | refused: `{first}` | located: {row['located']} |"
+    m = (f"within {100 * row['within']:.2f}%, mae {row['mae']:.3f}, fg within {100 * row['fg_within']:.2f}%, "
+         f"fg mae {row['fg_mae']:.3f}, max {row['max_err']}" if "within" in row else
+         f"Tachyon rendered nothing")
+    extra = []
+    if row["stats"].get("passes", 1) > 1:
+        extra.append(f"{row['stats']['passes']} passes")
+    if row["stats"].get("nonfinite_pixels"):
+        extra.append(f"{row['stats']['nonfinite_pixels']} NaN/inf pixels")
+    if row["warnings"]:
+        extra.append(f"warning: {row['warnings'][0].split(': warning: ')[-1]}")
+    return f"| {row['case']} | {row['what']} | {m}{'; ' if extra else ''}{'; '.join(extra)} |"
 
 
 def _fmt(row: dict) -> str:
@@ -368,6 +458,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"| {r['case']} | {100 * r['within']:.2f} | {r['mae']:.3f} | {100 * r['fg_within']:.2f} | "
                   f"{r['fg_mae']:.3f} | {100 * r['within4']:.2f} | {r['max_err']} | {r['ours_s']:.1f} |",
                   flush=True)
+    if not a.no_cases:
+        print()
+        print("| case | what happens | measured (vs tachyon-nox) |")
+        print("|---|---|---|")
+        for name in CASES:
+            print(case_line(run_case(name)), flush=True)
     return 0
 
 

@@ -24,6 +24,7 @@ FHUGE = 1e18                   # Tachyon's "infinite" distance for missed rays (
 PI_TACHYON = 3.1415926         # the constant Tachyon's spotlights convert degrees with (spec §6.2)
 NO_SPHERE = 0xFFFFFFFF         # "this ray does not start on a sphere"
 ANALYTIC_SELF = 0x40000000     # self ids of planes / infinite cylinders carry this bit
+FLAT_SELF = 0xC0000000         # self ids of mesh triangles (global primitive id | this)
 MAX_SKIPS = 64                 # rejected hits (clip planes, ring holes) a ray may pass
 
 
@@ -200,6 +201,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         tex = dr.gather(mi.UInt32, self.t["tex"], g, valid)
         clip = dr.gather(mi.Int32, self.t["clip"], g, valid)
         aux = dr.gather(mi.UInt32, self.t["aux"], g, valid)
+        self._last_g = g
         return kind, tex, clip, aux
 
     def _ring_reject(self, p, kind, aux, m):
@@ -354,6 +356,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                                                  coherent=False, active=live)
             valid = live & pi.is_valid() & (tacc + pi.t < best)
             k, tx, cl, ax = self._prim(pi, valid)
+            gid = self._last_g
             t_abs = tacc + pi.t
             p = oc + pi.t * d
             sph = valid & (k == K_SPHERE)
@@ -369,12 +372,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 t_cand = dr.select(prox, dr.minimum(r0, r1), t_cand)
             q = o + t_cand * d
             reject = self._ring_reject(p, k, ax, exact)
+            # a ray never meets the flat primitive it leaves (no spawn offset needed)
+            reject |= exact & ((gid | FLAT_SELF) == self_sph)
             if has_clip:
                 mc = exact & (cl >= 0)
                 reject |= mc & self._clipped(q, cl, mc)
             acc = valid & ~reject & (t_cand < best)
             best = dr.select(acc, t_cand, best)
-            prim = dr.select(acc, pi.prim_index, prim)
+            prim = dr.select(acc, gid, prim)
             uv = dr.select(acc, pi.prim_uv, uv)
             kind = dr.select(acc, k, kind)
             tex = dr.select(acc, tx, tex)
@@ -421,6 +426,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             found = found | use
             t_hit = dr.select(use, vt, t_hit)
             kind = dr.select(use, mi.UInt32(200 + i), kind)
+        self._hit_g = prim
         return found & active, t_hit, uv, kind, tex, aux
 
     # ------------------------------------------------------------ normals
@@ -529,6 +535,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             valid = live & pi.is_valid()
             t = dr.select(valid, pi.t, dr.inf)
             k, tx, cl, ax = self._prim(pi, valid)
+            own_flat = valid & ((self._last_g | FLAT_SELF) == self_sph) & (k != K_SPHERE) & (k != K_CYL)
             if self.planes or self.icyls:
                 ta, ia = self._analytic(o, L, dr.minimum(t, dist - tacc), live, self_sph, self_out)
                 use_a = live & (ia >= 0)
@@ -564,7 +571,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if has_clip:
                 clipped = real & ~prox & (cl >= 0) & self._clipped(q, cl, real & ~prox & (cl >= 0))
                 clipped |= real & prox_open
-            passing = light | hole
+            passing = light | hole | (own_flat & (k < 100))
             opaque = real & ~passing & (op >= OPAQUE)
             blocked = blocked | (opaque & ~clipped)
             if filtering:
@@ -711,6 +718,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
                            dr.select(kind == K_CYL, aux | CYL_SELF, mi.UInt32(NO_SPHERE)))
         is_analytic = (kind >= 100) & (kind < 200)
         my_sph = dr.select(is_analytic, (kind - 100) | ANALYTIC_SELF, my_sph)
+        is_flat = (kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI) | (kind == K_BOX) | (kind == K_RING)
+        my_sph = dr.select(hit & is_flat, self._hit_g | FLAT_SELF, my_sph)
         row = self.bsdf.row(tex, hit)
         is_light = hit & (kind == K_LIGHT)
         if self.light_spheres:
@@ -754,7 +763,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # analytically, so rays leaving them need no offset (an offset perturbs deep mirror
         # chains far more than float32 rounding); Mitsuba's own sphere shapes keep one
         exact_self = (my_sph != NO_SPHERE) & (row["opacity"] >= OPAQUE)
-        exact_self |= is_analytic
+        exact_self |= is_analytic | is_flat
         D, Ph = self.direct(scene, p, N, Ng, d, C, row, my_sph, out, shade, rng, exact_self)
         ndd = dr.dot(N, d)
         o_fac = mi.Float(1.0)

@@ -1,0 +1,162 @@
+"""``python -m tachyon2mi.bench``: tachyon2mi against tachyon-nox, side by side in one run.
+
+Parts (``--parts``, comma-separated; default all):
+
+* ``scenes``   per scene: tachyon-nox whole process (2 threads), our whole process
+  (``python -m tachyon2mi SCENE -o ... --stats``), our ``render_s``, the ratios and the
+  conformance error (:mod:`tachyon2mi.bench.scenes`);
+* ``accuracy`` error against a converged reference versus time (:mod:`.accuracy`);
+* ``scaling``  parse time, render_s and peak memory against the primitive count (:mod:`.scaling`);
+* ``minimal``  features used / compiled per scene and the cost of one feature forced on
+  (:mod:`.minimal`);
+* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`).
+
+Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
+Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
+each part writes ``DIR/<part>.csv``, ``.json`` and a PNG chart (when matplotlib is
+installed; without it the data is still written and the run says so), and
+``DIR/report.md`` collects the markdown tables.  The load average is printed with each
+part: other processes on the machine skew the times.
+
+Quick run: ``python -m tachyon2mi.bench --parts scenes --scenes fog,2balls --repeat 1``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from . import common as C
+
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames")
+
+
+def _res(s: str):
+    try:
+        w, h = s.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH, e.g. 128x128, found {s!r}") from None
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m tachyon2mi.bench", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated: {', '.join(PARTS)}")
+    p.add_argument("--scenes", default=None,
+                   help="comma-separated scene names or paths for 'scenes' and 'minimal' "
+                        "(default: every Tachyon example)")
+    p.add_argument("--exclude", default="", help="comma-separated scene names to leave out")
+    p.add_argument("--corpus", action="store_true", help="add the scenes of ../shared/corpus")
+    p.add_argument("--out", type=Path, default=None, help="folder for CSV/JSON/PNG and report.md")
+    p.add_argument("--repeat", type=int, default=3, help="median of N (default 3)")
+    p.add_argument("--res", type=_res, default=None, help="-res WxH for the 'scenes' part (default: the scene's)")
+    p.add_argument("--accuracy-scenes", default=",".join(__import__(
+        "tachyon2mi.bench.accuracy", fromlist=["x"]).DEFAULT_SCENES))
+    p.add_argument("--accuracy-res", type=_res, default=(128, 128))
+    p.add_argument("--ref-aa", type=int, default=255, help="reference -aasamples (default 255: 256 spp)")
+    p.add_argument("--max-samples", type=int, default=64, help="largest samples/pixel on the curves")
+    p.add_argument("--max-n", type=float, default=1e6, help="cap on the scaling sizes (default 1e6)")
+    p.add_argument("--kinds", default="spheres,cylinders,triangles")
+    p.add_argument("--scaling-res", type=_res, default=(256, 256))
+    p.add_argument("--minimal-res", type=_res, default=(256, 256),
+                   help="resolution of the 'minimal' renders (default 256x256)")
+    p.add_argument("--frames-src", type=Path, default=C.CORPUS / "vmd_gammps_DPP.dat")
+    p.add_argument("--frames", type=int, default=50)
+    p.add_argument("--frames-res", type=_res, default=None)
+    p.add_argument("--timeout", type=float, default=600, help="seconds per render")
+    return p
+
+
+def _scene_list(a) -> list:
+    if a.scenes:
+        out = []
+        for name in a.scenes.split(","):
+            p = C.find_scene(name.strip())
+            if p is None:
+                raise SystemExit(f"bench: no scene {name!r} (not a file, not an example or corpus name)")
+            out.append(p)
+    else:
+        out = C.example_scenes()
+    if a.corpus:
+        out += C.corpus_scenes()
+    skip = {s.strip() for s in a.exclude.split(",") if s.strip()}
+    return [p for p in out if p.stem not in skip]
+
+
+def main(argv=None) -> int:
+    a = parser().parse_args(argv)
+    parts = [s.strip() for s in a.parts.split(",") if s.strip()]
+    bad = [s for s in parts if s not in PARTS]
+    if bad:
+        print(f"bench: unknown part(s) {', '.join(bad)}; choose from {', '.join(PARTS)}", file=sys.stderr)
+        return 2
+    if shutil.which(C.TACHYON) is None:
+        print(f"bench: {C.TACHYON} not found (apt-get install tachyon-bin-nox)", file=sys.stderr)
+        return 2
+    if a.out:
+        a.out.mkdir(parents=True, exist_ok=True)
+        if C.pyplot() is None:
+            print("bench: " + C.NO_MPL)
+    report = [f"# tachyon2mi benchmark\n\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+              f"{C.load()}, repeat {a.repeat}\n"]
+
+    def section(title, body):
+        text = f"\n## {title}\n\n({C.load()})\n\n{body}\n"
+        print(text, flush=True)
+        report.append(text)
+
+    t_all = time.perf_counter()
+    if "scenes" in parts:
+        from . import scenes
+        print(f"== scenes ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = scenes.run(_scene_list(a), a.repeat, a.res, a.out, a.timeout)
+        section(f"Per scene ({'res ' + 'x'.join(map(str, a.res)) if a.res else 'scene resolution'}, "
+                f"median of {a.repeat}, {time.perf_counter() - t:.0f} s)",
+                C.markdown(rows, scenes.COLS))
+    if "accuracy" in parts:
+        from . import accuracy
+        print(f"== accuracy ({C.load()})", flush=True)
+        t = time.perf_counter()
+        paths = [C.find_scene(s.strip()) for s in a.accuracy_scenes.split(",") if s.strip()]
+        rows = accuracy.run([p for p in paths if p], a.accuracy_res, a.ref_aa, a.out, 1,
+                            a.max_samples, a.timeout)
+        section(f"Speed against accuracy ({'x'.join(map(str, a.accuracy_res))}; reference: tachyon-nox "
+                f"-aasamples {a.ref_aa}; {time.perf_counter() - t:.0f} s)", C.markdown(rows, accuracy.COLS))
+    if "scaling" in parts:
+        from . import scaling
+        print(f"== scaling ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = scaling.run([k.strip() for k in a.kinds.split(",") if k.strip()], int(a.max_n),
+                           a.scaling_res, a.out, max(a.timeout, 900))
+        section(f"Scaling ({'x'.join(map(str, a.scaling_res))}, 1 spp, one fresh process each; "
+                f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, scaling.COLS))
+    if "minimal" in parts:
+        from . import minimal
+        print(f"== minimal ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = minimal.run(_scene_list(a), a.repeat, a.minimal_res, a.out, a.timeout)
+        section(f"Minimal models ({'x'.join(map(str, a.minimal_res))}, scene spp, median of {a.repeat}; "
+                f"{time.perf_counter() - t:.0f} s)", C.markdown(minimal.table_rows(rows), minimal.COLS))
+    if "frames" in parts:
+        from . import frames
+        print(f"== frames ({C.load()})", flush=True)
+        t = time.perf_counter()
+        res = frames.run(a.frames_src, a.frames, a.frames_res, a.out)
+        s = res["summary"]
+        body = "\n".join(f"* {k}: {C.fmt(v) if not isinstance(v, list) else json.dumps(v, default=str)}"
+                         for k, v in s.items())
+        section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
+    report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
+    if a.out:
+        (a.out / "report.md").write_text("".join(report))
+        print(f"wrote {a.out}/report.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,119 @@
+"""A batch of frames: ``tachyon2mi frames/*.dat -o DIR/ --stats`` in one process against
+one tachyon-nox process per frame.
+
+The frames come from ``scenes/gen_frames.py`` (atoms of one scene jittered per frame,
+everything else byte-identical).  Reported: our first frame and the mean of the later
+ones (``frame_s`` and ``render_s`` from ``--stats``), how many Dr.Jit kernels each frame
+compiled or found in a cache, the batch's wall time per frame, the mean tachyon-nox
+process per frame (2 threads), and the conformance check of three frames
+(:func:`tachyon2mi.conformance.check_scene`, with Tachyon's noise floor).
+"""
+from __future__ import annotations
+
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import List, Optional
+
+from . import common as C
+
+
+def _frames_module():
+    sys.path.insert(0, str(C.REPO / "scenes"))
+    try:
+        import gen_frames
+    finally:
+        sys.path.pop(0)
+    return gen_frames
+
+
+def parse_stats(text: str) -> List[dict]:
+    """The per-frame blocks of ``--stats`` (``TARGET:`` then indented ``key: value``)."""
+    frames, cur = [], None
+    for line in text.splitlines():
+        if line and not line[0].isspace() and line.endswith(":"):
+            cur = {"target": line[:-1]}
+            frames.append(cur)
+        elif cur is not None and line.startswith("  ") and ": " in line:
+            k, v = line.strip().split(": ", 1)
+            cur[k] = C.conf._number(v)
+    return frames
+
+
+def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int = 1,
+        check: int = 3, timeout: float = 1800) -> dict:
+    gf = _frames_module()
+    with tempfile.TemporaryDirectory(prefix="t2mi-frames-") as d:
+        paths = gf.write_frames(str(src), n, d + "/in", seed)
+        extra = ["-res", str(res[0]), str(res[1])] if res else []
+        cmd = [sys.executable, "-m", "tachyon2mi", *paths, "-o", d + "/out/", "-format", "PPM",
+               "--stats", "-V", "--threads", "2"] + extra
+        t = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True, env=C.conf._package_env(),
+                           timeout=timeout)
+        batch_s = time.perf_counter() - t
+        blocks = [b for b in parse_stats(p.stdout) if b["target"] != "batch"]
+        tach = []
+        for path in paths:
+            w = C.Work(Path(path))
+            try:
+                r = w.tachyon(extra, timeout)
+                tach.append(r.wall_s)
+            finally:
+                w.close()
+        rows = []
+        for k, b in enumerate(blocks):
+            kern = str(b.get("kernels", ""))
+            m = re.findall(r"(\d+) (compiled|memory_cache|disk_cache)", kern)
+            kd = {what: int(num) for num, what in m}
+            rows.append(dict(frame=k, frame_s=b.get("frame_s"), render_s=b.get("render_s"),
+                             compile_s=b.get("compile_s"), parse_s=b.get("parse_s"),
+                             kernels_compiled=kd.get("compiled"), kernels_memory=kd.get("memory_cache"),
+                             kernels_disk=kd.get("disk_cache"), tachyon_s=tach[k] if k < len(tach) else None))
+        later = rows[1:]
+        summary = dict(frames=n, exit=p.returncode, batch_s=batch_s, batch_per_frame_s=batch_s / n,
+                       first_frame_s=rows[0]["frame_s"] if rows else None,
+                       first_render_s=rows[0]["render_s"] if rows else None,
+                       later_frame_mean_s=statistics.mean(r["frame_s"] for r in later) if later else None,
+                       later_render_mean_s=statistics.mean(r["render_s"] for r in later) if later else None,
+                       later_kernels_compiled=sum(r["kernels_compiled"] or 0 for r in later),
+                       first_kernels=(rows[0]["kernels_compiled"], rows[0]["kernels_memory"],
+                                      rows[0]["kernels_disk"]) if rows else None,
+                       tachyon_mean_s=statistics.mean(tach) if tach else None)
+        summary["ratio_batch_vs_tachyon"] = C.ratio(summary["batch_per_frame_s"], summary["tachyon_mean_s"])
+        summary["ratio_later_frame_vs_tachyon"] = C.ratio(summary["later_frame_mean_s"], summary["tachyon_mean_s"])
+        # three frames with the conformance bounds
+        opt = C.conf.Options(out=str(out or Path(d) / "cmp"), res=res, floor=True)
+        checks = []
+        for k in sorted({0, n // 2, n - 1})[:check]:
+            row = C.conf.check_scene(paths[k], opt, f"frame{k:04d}")
+            checks.append({k2: row.get(k2) for k2 in ("scene", "status", "mae", "fg_mae", "floor_mae",
+                                                     "floor_fg_mae", "within", "reasons")})
+        summary["checks"] = checks
+    C.write_table(rows, out, "frames")
+    if out:
+        C.write_table([{k: v for k, v in summary.items() if k != "checks"}], out, "frames_summary")
+        C.write_table(checks, out, "frames_checks")
+    _chart(rows, out)
+    return {"rows": rows, "summary": summary}
+
+
+def _chart(rows, out):
+    plt = C.pyplot() if out else None
+    if plt is None or not rows:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([r["frame"] for r in rows], [r["frame_s"] for r in rows], "o-", ms=3, label="tachyon2mi frame_s (batch)")
+    ax.plot([r["frame"] for r in rows], [r["render_s"] for r in rows], ".-", ms=3, label="tachyon2mi render_s")
+    ax.plot([r["frame"] for r in rows], [r["tachyon_s"] for r in rows], "x-", ms=3, label="tachyon-nox process")
+    ax.set_yscale("log")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("seconds")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "frames.png", dpi=110)
+    plt.close(fig)

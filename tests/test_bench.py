@@ -1,0 +1,63 @@
+"""The benchmark package works (not how fast anything is: benchmarks are scripts, not tests)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tachyon2mi.bench import __main__ as bench_main
+from tachyon2mi.bench import common, frames, gen, minimal, scenes
+from tachyon2mi.errors import WarningSink
+from tachyon2mi.parser import parse
+
+from conftest import REPO_ROOT
+
+
+def test_help_and_unknown_part(capsys):
+    with pytest.raises(SystemExit) as e:
+        bench_main.main(["--help"])
+    assert e.value.code == 0 and "--parts" in capsys.readouterr().out
+    assert bench_main.main(["--parts", "scenes,bogus"]) == 2
+    assert "unknown part(s) bogus" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind,word", [("spheres", "sphere"), ("cylinders", "fcylinder"),
+                                       ("triangles", "tri")])
+def test_generators_write_parseable_scenes(tmp_path, kind, word):
+    p = tmp_path / f"{kind}.dat"
+    with open(p, "w") as fh:
+        gen.WRITERS[kind](fh, 50, seed=2)
+    s = parse(str(p), warn=WarningSink())
+    assert s.object_count() == 50 + 2            # two point lights
+    assert word in s.features and not s.warnings
+
+
+def test_parse_stats_blocks():
+    text = "a.png:\n  render_s: 0.5\n  frame: 1/2\nb.png:\n  render_s: 0.25\nbatch:\n  frames: 2\n"
+    b = frames.parse_stats(text)
+    assert [x["target"] for x in b] == ["a.png", "b.png", "batch"]
+    assert b[0]["render_s"] == 0.5 and b[0]["frame"] == "1/2" and b[2]["frames"] == 2
+
+
+def test_scenes_part_without_matplotlib(tmp_path, monkeypatch, tachyon_nox, capsys):
+    monkeypatch.setattr(common, "pyplot", lambda: None)
+    rows = scenes.run([REPO_ROOT / "scenes" / "two_spheres.dat"], 1, (32, 24), tmp_path)
+    r = rows[0]
+    assert r["res"] == "32x24" and r["tachyon_s"] > 0 and r["ours_s"] > 0 and r["render_s"] >= 0
+    assert r["mae"] is not None and r["process_ratio"] > 0
+    assert json.loads((tmp_path / "scenes.json").read_text())[0]["scene"] == "two_spheres"
+    assert (tmp_path / "scenes.csv").read_text().startswith("scene,")
+    assert not (tmp_path / "scenes.png").exists()
+    assert "two_spheres" in common.markdown(rows, scenes.COLS)
+
+
+def test_minimal_part_reports_switches(tmp_path):
+    rows = minimal.run([REPO_ROOT / "scenes" / "two_spheres.dat"], 1, (24, 16), None)
+    r = rows[0]
+    assert r["error"] is None, r
+    assert "spheres" in r["switches"] and "planes(1)" in r["switches"]
+    assert r["+clip_adds"] == "clip(1)" and r["+fog_adds"] == "fog(linear)"
+    for v in ("+clip", "+ring", "+fog"):
+        assert r[f"{v}_mae"] == 0.0, v           # these forced features change no pixel
+    # the plane behind the camera shows only in the mirror sphere's backward reflections
+    assert r["+plane_mae"] < 1.0
