@@ -315,3 +315,42 @@ def summary(name: str, row: dict) -> str:
     if row["reasons"]:
         s += "  [" + "; ".join(row["reasons"]) + "]"
     return s
+
+
+def converged_pair(tachyon: str, scene: str, work: str, res=(96, 96), aa: Optional[int] = None,
+                   ao_samples: Optional[int] = None, data_dir: Optional[str] = None,
+                   ours_args=(), floors: bool = True) -> dict:
+    """Both renderers on a reduced-resolution copy of ``scene`` with raised sample counts.
+
+    The copy (``ANTIALIASING aa``, AO ``SAMPLES ao_samples``) is written to ``work``
+    next to symlinks of the scene folder's data.  Tachyon renders it with its default
+    thread count and, for the floor, with ``-numthreads 1`` and ``2``; we render it with
+    ``--seed 0`` and, for the floor, ``--seed 1``.  Returns mae figures in 1/255 and the
+    wall times (first render of each renderer).
+    """
+    from tachyon2mi import conformance as cf
+    os.makedirs(work, exist_ok=True)
+    with open(scene, errors="replace") as fh:
+        text = fh.read()
+    text = set_sampling(text, antialiasing=aa, ao_samples=ao_samples)
+    link_data(data_dir or os.path.dirname(os.path.abspath(scene)), work)
+    copy = os.path.join(work, os.path.basename(scene))
+    with open(copy, "w") as fh:
+        fh.write(text)
+    args = ["-res", str(res[0]), str(res[1])]
+    t2 = run_tachyon(tachyon, copy, os.path.join(work, "t2.ppm"), args + ["-numthreads", "2"])
+    o0 = run_ours(copy, os.path.join(work, "o0.ppm"), args + ["--seed", "0"] + list(ours_args))
+    row = {"tachyon_s": t2.wall_s, "ours_s": o0.wall_s, "ours_render_s": o0.stats.get("render_s")}
+    if t2.error or o0.error:
+        raise RuntimeError(f"tachyon: {t2.error}; ours: {o0.error}")
+    row["mae"] = cf.compare(t2.image, o0.image)["mae"]
+    row["images"] = {"t2": t2.image, "o0": o0.image}
+    if floors:
+        t1 = run_tachyon(tachyon, copy, os.path.join(work, "t1.ppm"), args + ["-numthreads", "1"])
+        o1 = run_ours(copy, os.path.join(work, "o1.ppm"), args + ["--seed", "1"] + list(ours_args))
+        if t1.error or o1.error:
+            raise RuntimeError(f"tachyon: {t1.error}; ours: {o1.error}")
+        row["floor_tachyon"] = cf.compare(t1.image, t2.image)["mae"]
+        row["floor_ours"] = cf.compare(o0.image, o1.image)["mae"]
+        row["images"].update(t1=t1.image, o1=o1.image)
+    return row

@@ -162,10 +162,6 @@ SILHOUETTE_ALLOWED = {
 }
 
 XFAIL = {
-    "fcylinder_side_vertical": (
-        "a ray passes through the FCYLINDER: row 40 col 31 (s_x = 0, the plane through the axis, "
-        "h = 0.033, 0.35 px above the bottom rim) shows the background (25,25,76) instead of the lit front "
-        "(166,133,49), 141/255 off; earlier builds showed the whole column (24 px)"),
 }
 
 

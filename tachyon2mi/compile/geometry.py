@@ -64,7 +64,19 @@ class MeshPart:
 
 # Octahedron around a unit sphere: its faces are tangent to the sphere, so every ray
 # that meets the sphere crosses the octahedron first (or last, from inside).
-_OCTA_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float64)
+def _skew_rotation():
+    """A fixed rotation by irrational angles: proxy edges and vertices then never lie in
+    the axis-aligned planes that scene rays so often lie in (a ray exactly along a mesh
+    edge can slip between the two triangles)."""
+    a, b, c = 0.5772156649, 1.2020569032, 0.9159655942
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(c), -np.sin(c)], [0, np.sin(c), np.cos(c)]])
+    return rz @ ry @ rx
+
+
+_OCTA_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
+                   np.float64) @ _skew_rotation().T
 _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
                     [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
 OCTA_INFLATE = np.sqrt(3.0) * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
@@ -152,7 +164,9 @@ def tube_triangles(base, axis_vec, radius, nseg):
         sel = np.nonzero(nseg == n)[0]
         # the closing vertex is the first one again (bit-identical), or rays slip
         # through the crack along the seam
-        ang = 2 * np.pi * (np.arange(n + 1) % n) / n
+        # half a segment plus an irrational phase: no prism edge in the axis-aligned
+        # plane through the cylinder's axis, where scene rays often lie
+        ang = 2 * np.pi * ((np.arange(n + 1) % n) + 0.5 + 0.1234567) / n
         # circumscribed: the facets are tangent to the cylinder, so the prism encloses it
         # and the integrator refines each facet hit to the exact cylinder
         rv = radius[sel] / np.cos(np.pi / n) * (1 + 1e-5)
