@@ -397,8 +397,8 @@ class _Parser:
         self.expect("VIEWDIR")
         jv = self.i
         viewdir = self.vec3("VIEWDIR")
-        if not any(viewdir):
-            self.error("VIEWDIR is zero: the camera has no direction", jv)
+        if not any(viewdir):   # reported at its last number: the vector is zero from there
+            self.error("VIEWDIR is zero: the camera has no direction", jv + 2)
         self.expect("UPDIR")
         ju = self.i
         updir = self.vec3("UPDIR")
@@ -1077,8 +1077,10 @@ class _Parser:
         zero = np.flatnonzero(~(icyl.axis != 0).any(axis=1))
         if zero.size:          # no direction can be derived from a zero AXIS
             k = int(zero[0])
-            raise SceneError("CYLINDER AXIS is zero: the cylinder has no direction",
-                             self.sources[int(icyl.loc.source[k])].locate(int(icyl.loc.token[k])))
+            src = self.sources[int(icyl.loc.source[k])]
+            # at the last AXIS number (CYLINDER CENTER x y z AXIS a b c: token 8)
+            tok = min(int(icyl.loc.token[k]) + 8, len(src.tokens) - 1)
+            raise SceneError("CYLINDER AXIS is zero: the cylinder has no direction", src.locate(tok))
         flat = np.flatnonzero((cylinders.base == cylinders.apex).all(axis=1))
         if flat.size:          # Tachyon draws nothing for these; say so once
             k = int(flat[0])

@@ -245,6 +245,24 @@ def set_sampling(text: str, antialiasing: Optional[int] = None,
     return text
 
 
+def set_camera(text: str, center=None, zoom: Optional[float] = None) -> str:
+    """The text with the camera block's CENTER and/or ZOOM replaced (first CAMERA block)."""
+    m = re.search(r"(?is)\bcamera\b(.*?)\bend_camera\b", text)
+    if not m:
+        raise ValueError("no CAMERA ... END_CAMERA block")
+    body = m.group(1)
+    if zoom is not None:
+        body, n = re.subn(r"(?i)(\bzoom\s+)\S+", rf"\g<1>{zoom!r}", body, count=1)
+        if n != 1:
+            raise ValueError("no ZOOM in the camera block")
+    if center is not None:
+        c = " ".join(repr(float(v)) for v in center)
+        body, n = re.subn(r"(?i)(\bcenter\s+)\S+\s+\S+\s+\S+", lambda mm: mm.group(1) + c, body, count=1)
+        if n != 1:
+            raise ValueError("no CENTER in the camera block")
+    return text[:m.start(1)] + body + text[m.end(1):]
+
+
 def link_data(src_dir: str, dst_dir: str, names=("imaps", "vol", "tpoly")) -> None:
     """Symlink the scene folder's data folders into ``dst_dir``."""
     for n in names:
@@ -319,7 +337,7 @@ def summary(name: str, row: dict) -> str:
 
 def converged_pair(tachyon: str, scene: str, work: str, res=(96, 96), aa: Optional[int] = None,
                    ao_samples: Optional[int] = None, data_dir: Optional[str] = None,
-                   ours_args=(), floors: bool = True) -> dict:
+                   ours_args=(), floors: bool = True, camera: Optional[dict] = None) -> dict:
     """Both renderers on a reduced-resolution copy of ``scene`` with raised sample counts.
 
     The copy (``ANTIALIASING aa``, AO ``SAMPLES ao_samples``) is written to ``work``
@@ -333,6 +351,8 @@ def converged_pair(tachyon: str, scene: str, work: str, res=(96, 96), aa: Option
     with open(scene, errors="replace") as fh:
         text = fh.read()
     text = set_sampling(text, antialiasing=aa, ao_samples=ao_samples)
+    if camera:
+        text = set_camera(text, **camera)
     link_data(data_dir or os.path.dirname(os.path.abspath(scene)), work)
     copy = os.path.join(work, os.path.basename(scene))
     with open(copy, "w") as fh:
@@ -343,14 +363,17 @@ def converged_pair(tachyon: str, scene: str, work: str, res=(96, 96), aa: Option
     row = {"tachyon_s": t2.wall_s, "ours_s": o0.wall_s, "ours_render_s": o0.stats.get("render_s")}
     if t2.error or o0.error:
         raise RuntimeError(f"tachyon: {t2.error}; ours: {o0.error}")
-    row["mae"] = cf.compare(t2.image, o0.image)["mae"]
+    bg = cf.scene_facts(copy, text).background_u8
+    m = cf.compare(t2.image, o0.image, bg)
+    row["mae"], row["fg_mae"], row["fg_px"] = m["mae"], m["fg_mae"], m["fg_pixels"]
     row["images"] = {"t2": t2.image, "o0": o0.image}
     if floors:
         t1 = run_tachyon(tachyon, copy, os.path.join(work, "t1.ppm"), args + ["-numthreads", "1"])
         o1 = run_ours(copy, os.path.join(work, "o1.ppm"), args + ["--seed", "1"] + list(ours_args))
         if t1.error or o1.error:
             raise RuntimeError(f"tachyon: {t1.error}; ours: {o1.error}")
-        row["floor_tachyon"] = cf.compare(t1.image, t2.image)["mae"]
-        row["floor_ours"] = cf.compare(o0.image, o1.image)["mae"]
+        ft, fo = cf.compare(t1.image, t2.image, bg), cf.compare(o0.image, o1.image, bg)
+        row["floor_tachyon"], row["fg_floor_tachyon"] = ft["mae"], ft["fg_mae"]
+        row["floor_ours"], row["fg_floor_ours"] = fo["mae"], fo["fg_mae"]
         row["images"].update(t1=t1.image, o1=o1.image)
     return row

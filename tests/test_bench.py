@@ -41,7 +41,7 @@ def test_parse_stats_blocks():
 
 def test_scenes_part_without_matplotlib(tmp_path, monkeypatch, tachyon_nox, capsys):
     monkeypatch.setattr(common, "pyplot", lambda: None)
-    rows = scenes.run([REPO_ROOT / "scenes" / "two_spheres.dat"], 1, (32, 24), tmp_path)
+    rows = scenes.run([REPO_ROOT / "scenes" / "two_spheres.dat"], 1, (32, 24), tmp_path, warm=False)
     r = rows[0]
     assert r["res"] == "32x24" and r["tachyon_s"] > 0 and r["ours_s"] > 0 and r["render_s"] >= 0
     assert r["mae"] is not None and r["process_ratio"] > 0

@@ -64,6 +64,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scaling-res", type=_res, default=(256, 256))
     p.add_argument("--minimal-res", type=_res, default=(256, 256),
                    help="resolution of the 'minimal' renders (default 256x256)")
+    p.add_argument("--minimal-max-spp", type=int, default=0,
+                   help="cap the samples per pixel of the 'minimal' renders (default 0: the scene's)")
     p.add_argument("--frames-src", type=Path, default=C.CORPUS / "vmd_gammps_DPP.dat")
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--frames-res", type=_res, default=None)
@@ -139,8 +141,9 @@ def main(argv=None) -> int:
         from . import minimal
         print(f"== minimal ({C.load()})", flush=True)
         t = time.perf_counter()
-        rows = minimal.run(_scene_list(a), a.repeat, a.minimal_res, a.out, a.timeout)
-        section(f"Minimal models ({'x'.join(map(str, a.minimal_res))}, scene spp, median of {a.repeat}; "
+        rows = minimal.run(_scene_list(a), a.repeat, a.minimal_res, a.out, a.timeout, a.minimal_max_spp)
+        section(f"Minimal models ({'x'.join(map(str, a.minimal_res))}, scene spp"
+                f"{f' capped at {a.minimal_max_spp}' if a.minimal_max_spp else ''}, median of {a.repeat}; "
                 f"{time.perf_counter() - t:.0f} s)", C.markdown(minimal.table_rows(rows), minimal.COLS))
     if "frames" in parts:
         from . import frames
@@ -150,6 +153,16 @@ def main(argv=None) -> int:
         s = res["summary"]
         body = "\n".join(f"* {k}: {C.fmt(v) if not isinstance(v, list) else json.dumps(v, default=str)}"
                          for k, v in s.items())
+        cam = C.EXAMPLES / "2balls.cam"
+        if cam.exists():
+            rows = frames.camera_path(C.EXAMPLES / "2balls.dat", cam)
+            body += ("\n\nA camera path (2balls.dat -camfile, 5 moving views of 2balls.cam, 128x128): "
+                     "kernels compiled per view\n\n" + C.markdown(rows, [
+                         ("view", "view", "{}"), ("render_s", "render_s", "{:.3f}"),
+                         ("kernels compiled", "kernels_compiled", "{}"),
+                         ("from memory cache", "kernels_memory", "{}"),
+                         ("from disk cache", "kernels_disk", "{}")]))
+            C.write_table(rows, a.out, "camera_path")
         section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:

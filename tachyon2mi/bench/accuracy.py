@@ -7,6 +7,7 @@ against a *converged reference*: tachyon-nox at ``-aasamples REF`` (default 255,
 samples per pixel).  Two checks go with it: Tachyon's own ``-aasamples REF`` render with
 another jitter stream (``-numthreads 1``) against the reference gives the reference's noise,
 and our render at ``--spp REF+1`` against it shows what we converge to (our bias).
+Our runs are warm: each configuration runs once untimed first (Dr.Jit's disk cache).
 """
 from __future__ import annotations
 
@@ -45,6 +46,9 @@ def run(scenes: List[Path], res: tuple, ref_aa: int, out: Optional[Path], repeat
                                  trace_s=C.median([C.tachyon_times(r.log)["trace_s"] for r in runs]),
                                  mae=m and m["mae"]))
             for spp in [s for s in OUR_SPP if s <= max_samples] + [ref_aa + 1]:
+                # untimed first run: each new --spp/-res traces new kernels (the literal sample
+                # count); it puts them into Dr.Jit's disk cache so the timed runs are warm
+                w.ours(base + ["--spp", str(spp)], timeout)
                 runs = [w.ours(base + ["--spp", str(spp)], timeout) for _ in range(repeat)]
                 m = w.compare(ref, runs[-1])
                 rows.append(dict(scene=path.stem,

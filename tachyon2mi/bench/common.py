@@ -106,6 +106,7 @@ def tachyon_times(log: str) -> dict:
     """Tachyon's own parse and trace times from its output."""
     out = {}
     for key, pat in (("parse_s", r"Scene Parsing Time:\s+([\d.]+)"),
+                     ("preprocess_s", r"Preprocessing Time:\s+([\d.]+)"),
                      ("trace_s", r"Ray Tracing Time:\s+([\d.]+)")):
         m = re.search(pat, log)
         out[key] = float(m.group(1)) if m else None

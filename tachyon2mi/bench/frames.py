@@ -6,7 +6,8 @@ everything else byte-identical).  Reported: our first frame and the mean of the 
 ones (``frame_s`` and ``render_s`` from ``--stats``), how many Dr.Jit kernels each frame
 compiled or found in a cache, the batch's wall time per frame, the mean tachyon-nox
 process per frame (2 threads), and the conformance check of three frames
-(:func:`tachyon2mi.conformance.check_scene`, with Tachyon's noise floor).
+(:func:`tachyon2mi.conformance.check_scene`, with Tachyon's noise floor).  For
+comparison the first ``solo_n`` frames are also rendered as one process each.
 """
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def parse_stats(text: str) -> List[dict]:
 
 
 def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int = 1,
-        check: int = 3, timeout: float = 1800) -> dict:
+        check: int = 3, timeout: float = 1800, solo_n: int = 5) -> dict:
     gf = _frames_module()
     with tempfile.TemporaryDirectory(prefix="t2mi-frames-") as d:
         paths = gf.write_frames(str(src), n, d + "/in", seed)
@@ -63,6 +64,15 @@ def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int 
             try:
                 r = w.tachyon(extra, timeout)
                 tach.append(r.wall_s)
+            finally:
+                w.close()
+        # the same frames as separate processes of ours (the first few: it is slow)
+        solo = []
+        for path in paths[:solo_n]:
+            w = C.Work(Path(path))
+            try:
+                r = w.ours(extra, timeout)
+                solo.append((r.wall_s, r.stats.get("render_s")))
             finally:
                 w.close()
         rows = []
@@ -83,8 +93,13 @@ def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int 
                        later_kernels_compiled=sum(r["kernels_compiled"] or 0 for r in later),
                        first_kernels=(rows[0]["kernels_compiled"], rows[0]["kernels_memory"],
                                       rows[0]["kernels_disk"]) if rows else None,
-                       tachyon_mean_s=statistics.mean(tach) if tach else None)
+                       tachyon_mean_s=statistics.mean(tach) if tach else None,
+                       solo_frames=len(solo),
+                       solo_process_mean_s=statistics.mean(x for x, _ in solo) if solo else None,
+                       solo_render_mean_s=C.median([y for _, y in solo]) if solo else None)
         summary["ratio_batch_vs_tachyon"] = C.ratio(summary["batch_per_frame_s"], summary["tachyon_mean_s"])
+        summary["ratio_solo_process_vs_tachyon"] = C.ratio(summary["solo_process_mean_s"],
+                                                           summary["tachyon_mean_s"])
         summary["ratio_later_frame_vs_tachyon"] = C.ratio(summary["later_frame_mean_s"], summary["tachyon_mean_s"])
         # three frames with the conformance bounds
         opt = C.conf.Options(out=str(out or Path(d) / "cmp"), res=res, floor=True)
@@ -117,3 +132,24 @@ def _chart(rows, out):
     fig.tight_layout()
     fig.savefig(out / "frames.png", dpi=110)
     plt.close(fig)
+
+
+def camera_path(scene: Path, camfile: Path, n: int = 5, res: tuple = (128, 128), start: int = 200,
+                timeout: float = 900) -> List[dict]:
+    """A -camfile batch (the camera moves each frame): per frame, render_s and the kernels
+    compiled.  Views ``start .. start+n-1`` of ``camfile`` (distinct, moving views)."""
+    with tempfile.TemporaryDirectory(prefix="t2mi-cam-") as d:
+        lines = [l for l in camfile.read_text().splitlines() if l.strip()][start:start + n]
+        cam = Path(d) / "path.cam"
+        cam.write_text("\n".join(lines) + "\n")
+        cmd = [sys.executable, "-m", "tachyon2mi", str(scene), "-camfile", str(cam), "-o", d + "/f.ppm",
+               "-res", str(res[0]), str(res[1]), "--stats", "-V", "--threads", "2"]
+        p = subprocess.run(cmd, capture_output=True, text=True, env=C.conf._package_env(),
+                           timeout=timeout, cwd=str(scene.parent))
+    rows = []
+    for k, b in enumerate(x for x in parse_stats(p.stdout) if x["target"] != "batch"):
+        m = dict((what, int(num)) for num, what in
+                 re.findall(r"(\d+) (compiled|memory_cache|disk_cache)", str(b.get("kernels", ""))))
+        rows.append(dict(view=k, render_s=b.get("render_s"), kernels_compiled=m.get("compiled"),
+                         kernels_memory=m.get("memory_cache"), kernels_disk=m.get("disk_cache")))
+    return rows

@@ -6,7 +6,8 @@ compiled scene has it (planes and infinite cylinders, clip groups, rings, boxes,
 triangles, cylinders, spheres, VCSTRI colours, outlines, Raster3D alpha, neighbour
 lists, light spheres, volumes, fog, gradient backgrounds, AO, shader mode).  For every
 scene this part lists the switches that are on and measures our ``render_s`` (median
-of N, warm kernel cache, one fresh process per scene, variants interleaved A B A B)
+of N after two untimed renders of each variant, one fresh process per scene, variants
+interleaved A B C A B C)
 with one feature forced on by adding an object that changes no pixel:
 
 * ``+plane``: a PLANE through a point 10^4 scene units behind the camera, facing away
@@ -42,7 +43,7 @@ from tachyon2mi.overrides import Overrides, apply
 from tachyon2mi.compile import compile_scene
 
 select_variant("llvm_ad_rgb")
-path, repeat = sys.argv[1], int(sys.argv[2])
+path, repeat, max_spp = sys.argv[1], int(sys.argv[2]), int(sys.argv[4])
 res = tuple(int(x) for x in sys.argv[3].split("x")) if sys.argv[3] != "-" else None
 text = open(path, errors="replace").read()
 
@@ -106,16 +107,18 @@ try:
         if name != "scene":
             sw = set(switches(sc)) - set(out["switches"])
             out["variants"][name] = {"switches": sorted(sw)}
-    opts = RenderOptions(threads=2, progress="off")
+    spp = base.camera.antialiasing + 1
+    opts = RenderOptions(threads=2, progress="off", spp=min(spp, max_spp) if max_spp > 0 else None)
     imgs = {}
     times = {name: [] for name in scenes}
-    for name, sc in scenes.items():          # warm-up: compile every kernel once
-        imgs[name] = render(sc, opts).image
+    for _ in range(2):                       # warm-up: a scene's 2nd render in a process may
+        for name, sc in scenes.items():      # trace a slightly different kernel than its 1st
+            imgs[name] = render(sc, opts).image
     for _ in range(repeat):
         for name, sc in scenes.items():
             times[name].append(render(sc, opts).stats["render_s"])
     out["render_s"] = statistics.median(times["scene"])
-    out["spp"] = base.camera.antialiasing + 1
+    out["spp"] = opts.spp or spp
     out["res"] = "x".join(map(str, base.resolution))
     q = lambda a: np.clip(np.round(a * 255), 0, 255)
     for name in scenes:
@@ -133,13 +136,13 @@ VARIANTS = ["+plane", "+clip", "+ring", "+fog"]
 
 
 def run(scenes: List[Path], repeat: int, res: Optional[tuple], out: Optional[Path],
-        timeout: float = 600) -> List[dict]:
+        timeout: float = 600, max_spp: int = 0) -> List[dict]:
     rows = []
     for path in scenes:
         row = {"scene": path.stem}
         try:
             p = subprocess.run([sys.executable, "-c", _CHILD, str(path), str(repeat),
-                                f"{res[0]}x{res[1]}" if res else "-"],
+                                f"{res[0]}x{res[1]}" if res else "-", str(max_spp)],
                                capture_output=True, text=True, env=C.conf._package_env(),
                                timeout=timeout, cwd=str(path.parent))
             d = json.loads(p.stdout.strip().splitlines()[-1]) if p.stdout.strip() else \

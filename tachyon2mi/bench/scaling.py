@@ -73,7 +73,8 @@ def tachyon(path: Path, res: tuple, timeout: float) -> dict:
         return {"error": f"timed out after {timeout:g} s"}
     d = json.loads(p.stdout)
     t = C.tachyon_times(d["out"])
-    return dict(process_s=d["wall"], parse_s=t["parse_s"], render_s=t["trace_s"], rss_mb=d["rss_mb"])
+    return dict(process_s=d["wall"], parse_s=t["parse_s"], preprocess_s=t["preprocess_s"],
+                render_s=t["trace_s"], rss_mb=d["rss_mb"])
 
 
 def run(kinds: List[str], max_n: int, res: tuple, out: Optional[Path], timeout: float = 900) -> List[dict]:
@@ -91,7 +92,8 @@ def run(kinds: List[str], max_n: int, res: tuple, out: Optional[Path], timeout: 
                            ours_parse_s=o.get("parse_s"), ours_compile_s=o.get("compile_s"),
                            ours_render_s=o.get("render_s"), ours_process_s=o.get("process_s"),
                            ours_rss_mb=o.get("rss_mb"), ours_error=o.get("error"),
-                           tachyon_parse_s=t.get("parse_s"), tachyon_render_s=t.get("render_s"),
+                           tachyon_parse_s=t.get("parse_s"), tachyon_preprocess_s=t.get("preprocess_s"),
+                           tachyon_render_s=t.get("render_s"),
                            tachyon_process_s=t.get("process_s"), tachyon_rss_mb=t.get("rss_mb"),
                            tachyon_error=t.get("error"))
                 row["parse_ratio"] = C.ratio(row["ours_parse_s"], row["tachyon_parse_s"])
@@ -109,9 +111,11 @@ def run(kinds: List[str], max_n: int, res: tuple, out: Optional[Path], timeout: 
 COLS = [("kind", "kind", "{}"), ("N", "n", "{}"), ("ours parse s", "ours_parse_s", "{:.3f}"),
         ("Tachyon parse s", "tachyon_parse_s", "{:.3f}"), ("parse ratio", "parse_ratio", "{:.1f}"),
         ("ours compile s", "ours_compile_s", "{:.3f}"),
+        ("Tachyon preprocess s", "tachyon_preprocess_s", "{:.3f}"),
         ("ours render_s", "ours_render_s", "{:.3f}"), ("Tachyon trace s", "tachyon_render_s", "{:.3f}"),
         ("render ratio", "render_ratio", "{:.1f}"), ("ours RSS MB", "ours_rss_mb", "{:.0f}"),
-        ("Tachyon RSS MB", "tachyon_rss_mb", "{:.0f}"), ("RSS ratio", "rss_ratio", "{:.1f}")]
+        ("Tachyon RSS MB", "tachyon_rss_mb", "{:.0f}"), ("RSS ratio", "rss_ratio", "{:.1f}"),
+        ("ours process s", "ours_process_s", "{:.2f}"), ("Tachyon process s", "tachyon_process_s", "{:.2f}")]
 
 
 def _charts(rows, out):

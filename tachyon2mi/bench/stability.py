@@ -180,7 +180,10 @@ def render_tachyon(text: str, base_dir: str = EXAMPLES, res: Optional[Tuple[int,
         log = p.stdout + p.stderr
         if not os.path.exists(out):
             return None, log
-        img = read_image_any(out)
+        try:
+            img = read_image_any(out)
+        except (OSError, ValueError) as e:    # e.g. the empty PPM of RESOLUTION 0 0
+            return None, f"{log}\nunreadable output: {e}"
         return np.ascontiguousarray(img[..., :3]), log
 
 
@@ -199,10 +202,12 @@ def compare_text(text: str, res: Optional[Tuple[int, int]], base_dir: str = EXAM
     from ..conformance import compare
     from ..overrides import Overrides
     ours = render_ours(text, base_dir, res, **opts)
-    ref, log = render_tachyon(text, base_dir, res, args)
     row = {"ours_s": round(ours.seconds, 3), "stats": ours.stats, "ours_error": ours.error,
            "warnings": ours.warnings, "image": ours.image}
-    if ours.error is not None or ref is None:
+    if ours.error is not None:          # refused: Tachyon's try could take minutes (huge sizes)
+        return row
+    ref, log = render_tachyon(text, base_dir, res, args)
+    if ref is None:
         row["ref_error"] = None if ref is not None else log[-300:]
         return row
     m = compare(ref, ours.u8, background_u8(text))
@@ -313,11 +318,16 @@ CASES: Dict[str, Case] = {
         center="0 0 -3"), "compare", "matches"),
     "null2.dat as is": Case(read_example("null2") if os.path.isdir(EXAMPLES) else "", "compare", "matches"),
     "null2.dat, camera inside the outer sphere": Case(_null2_inside(), "compare", "matches", res=(64, 64)),
-    "coincident spheres, planes and triangles": Case(scene(
-        "SPHERE CENTER -0.7 0 0 RAD 0.6 m\nSPHERE CENTER -0.7 0 0 RAD 0.6 blue\n"
-        "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m\nPLANE CENTER 0 -1 0 NORMAL 0 1 0 blue\n"
-        "TRI V0 0.2 -0.8 0 V1 1.8 -0.8 0 V2 1 0.8 0 m\nTRI V0 0.2 -0.8 0 V1 1.8 -0.8 0 V2 1 0.8 0 blue"),
-        "compare", "the other surface of each coincident pair wins"),
+    "coincident spheres (m m m blue m)": Case(scene(
+        "SPHERE CENTER 0 0 0 RAD 0.6 m\n" * 3 + "SPHERE CENTER 0 0 0 RAD 0.6 blue\nSPHERE CENTER 0 0 0 RAD 0.6 m\n"
+        "SPHERE CENTER 1 0.5 0 RAD 0.4 m\nSPHERE CENTER 1 0.5 0 RAD 0.4 blue"), "compare",
+        "the last one declared wins, as Tachyon"),
+    "coincident planes": Case(scene(
+        "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m\nPLANE CENTER 0 -1 0 NORMAL 0 1 0 blue"), "compare",
+        "Tachyon shows the last one declared, we the first"),
+    "coincident triangles": Case(scene(
+        "TRI V0 -1 -0.8 0 V1 1 -0.8 0 V2 0 0.8 0 m\nTRI V0 -1 -0.8 0 V1 1 -0.8 0 V2 0 0.8 0 blue"), "compare",
+        "Tachyon shows the last one declared, we the first"),
     "camera inside a sphere": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 3 m\nSPHERE CENTER 0 -0.5 2 RAD 0.5 blue",
         center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1 0 RAD 0.1 COLOR 1 1 1"), "compare", "matches"),
@@ -369,6 +379,9 @@ CASES: Dict[str, Case] = {
                        "warning; a perpendicular up is used. Tachyon: one flat colour"),
     "ANTIALIASING 1000, 4x4, --max-memory 2M": Case(scene(TREE, res=(4, 4), aa=1000), "render",
                                                     "1001 spp in 5 passes", opts={"max_memory": 2 << 20}),
+    "RESOLUTION 1536 1536 within --max-memory 2G": Case(scene(
+        f"{FLOOR}\nSPHERE CENTER 0.3 0.2 2 RAD 0.9 blue", res=(1536, 1536)), "render", "as Tachyon",
+        opts={"max_memory": 2 << 30}),
     "RESOLUTION 4096 2": Case(scene(TREE, res=(4096, 2)), "render", "as Tachyon"),
     "RESOLUTION 2 4096": Case(scene(TREE, res=(2, 4096)), "render", "as Tachyon"),
     # --- clear errors with the location

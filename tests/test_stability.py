@@ -1,0 +1,181 @@
+"""Where methods fail: self-intersection, tiny things, degenerate and extreme input.
+
+The cases live in :data:`tachyon2mi.bench.stability.CASES` (``python -m
+tachyon2mi.bench.stability`` prints the measured table).  Each is one small scene, run in
+this process and, where it renders, also by tachyon-nox from the same text:
+
+* ``compare`` cases must meet the conformance bounds (``within`` ≥ 99 %, ``mae`` ≤ 0.5/255,
+  whole and foreground, foreground count within 1 %);
+* ``render`` cases must render (never a refusal, a crash or a NaN pixel: the float image
+  is finite and ``stats`` has no ``nonfinite_pixels``), with Tachyon's image where Tachyon's
+  answer is sensible, otherwise with the outcome stated in the case (e.g. a STRI with
+  zero normals is shaded as the TRI with the same vertices);
+* ``error`` cases must be refused with a SceneError that gives ``line:col``.
+
+The cases that miss today are ``xfail(strict=True)`` with the measured figures (48×48
+unless stated).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tachyon2mi import conformance as cf
+from tachyon2mi import memory
+from tachyon2mi.bench import stability as st
+
+XFAIL = {
+    "BOX lit from the front": (
+        "shadow acne on BOX faces: isolated pixels fully shadowed (22/255 where Tachyon has "
+        "~100/255): within 99.05%, fg within 97.62% < 99%, fg mae 0.928 > 0.5, max err 84 "
+        "(RAYDEPTH 0, one BOX, one light)"),
+    "mirror BOX behind the ray tree": (
+        "the BOX acne, also seen in the mirror sphere: within 98.44%, fg within 98.01%, "
+        "fg mae 0.314, max err 77"),
+    "coincident spheres (m m m blue m)": (
+        "the pair declared 'm then blue' is speckled (z-fighting: 17 px show m) where Tachyon "
+        "always shows the last one declared (blue); the 5-sphere stack matches: within 99.26%, "
+        "fg within 88.59%, fg mae 6.53, max err 191"),
+    "coincident planes": (
+        "Tachyon shows the last PLANE declared, we the first: within 52.08%, fg within 0.00%, "
+        "fg mae 76.28, max err 133"),
+    "coincident triangles": (
+        "Tachyon shows the last TRI declared, we the first: within 93.71%, fg within 0.00%, "
+        "fg mae 93.80, max err 133"),
+    "camera inside a light's RAD sphere that encloses a sphere": (
+        "32x32: the light's colour (255,255,255) is painted over a diamond of the pixels where "
+        "Tachyon shows the lit sphere (255,212,152): within 84.28%, mae 6.04, max err 131 "
+        "(90.04%/4.33 at an earlier integrator revision); with light RAD 0.002 it matches exactly"),
+}
+
+COMPARE = [n for n, c in st.CASES.items() if c.kind == "compare"]
+RENDER = [n for n, c in st.CASES.items() if c.kind == "render"]
+ERROR = [n for n, c in st.CASES.items() if c.kind == "error"]
+
+# render cases whose outcome is Tachyon's (compared with the conformance bounds)
+AS_TACHYON = [n for n in RENDER if "as Tachyon" in st.CASES[n].what]
+
+
+def _params(names):
+    return [pytest.param(n, id=n, marks=[pytest.mark.xfail(strict=True, reason=XFAIL[n])] if n in XFAIL else [])
+            for n in names]
+
+
+def _line(r):
+    if "within" not in r:
+        return f"{r['case']}: {r['outcome']}: {r.get('ours_error') or r.get('ref_error')}"
+    return (f"{r['case']}: within {100 * r['within']:.2f}% mae {r['mae']:.3f} fg within "
+            f"{100 * r['fg_within']:.2f}% fg mae {r['fg_mae']:.3f} fg px {r['fg_ref']}/{r['fg_ours']} "
+            f"max {r['max_err']}")
+
+
+def _rendered_finite(r):
+    assert r["outcome"] == "rendered", f"refused: {r.get('ours_error')}"
+    assert r["finite"], f"non-finite pixels in the float image: {r['case']}"
+    assert not r["stats"].get("nonfinite_pixels"), r["stats"]
+
+
+def _as_tachyon(r):
+    assert "within" in r, f"Tachyon rendered nothing: {r.get('ref_error')}"
+    line = _line(r)
+    print("\n" + line)
+    ok, reasons = cf.bounds_ok(r, antialiased=False)
+    assert ok, f"{'; '.join(reasons)}: {line}"
+
+
+@pytest.mark.parametrize("name", _params(COMPARE))
+def test_matches_tachyon(name, examples_dir, tachyon_nox):
+    r = st.run_case(name)
+    _rendered_finite(r)
+    _as_tachyon(r)
+
+
+@pytest.mark.parametrize("name", _params(AS_TACHYON))
+def test_degenerate_input_renders_as_tachyon(name, tachyon_nox):
+    r = st.run_case(name)
+    _rendered_finite(r)
+    _as_tachyon(r)
+
+
+def _ours(text, **opts):
+    r = st.render_ours(text, **opts)
+    assert r.error is None, r.error
+    assert np.isfinite(r.image).all() and not r.stats.get("nonfinite_pixels")
+    return r
+
+
+def test_stri_with_zero_normals_is_shaded_as_its_triangle():
+    # Tachyon normalises the zero normal to NaN and shows ambient only (fg mae 78.6/255
+    # against ours); we use the face normal, i.e. what a TRI with these vertices gives
+    c = st.CASES["STRI with zero vertex normals"]
+    a = _ours(c.text)
+    b = _ours(c.text.replace("STRI V0 -1.5 -0.8 0 V1 0 -0.8 0 V2 -0.75 0.8 0 N0 0 0 0 N1 0 0 0 N2 0 0 0",
+                             "TRI V0 -1.5 -0.8 0 V1 0 -0.8 0 V2 -0.75 0.8 0"))
+    assert (a.u8 != st.background_u8(c.text)).any(axis=2).sum() > 50       # it is drawn
+    np.testing.assert_array_equal(a.u8, b.u8)
+
+
+def test_zero_radius_cylinders_are_not_drawn():
+    # Tachyon draws a 1-pixel ambient line where a pixel's ray meets the axis exactly
+    # (within 97.79%, fg within 95.55%, max 188 at 48x48): not a sensible outcome
+    c = st.CASES["zero radius FCYLINDER and CYLINDER"]
+    a = _ours(c.text)
+    b = _ours(st.scene(st.FLOOR))
+    np.testing.assert_array_equal(a.u8, b.u8)
+
+
+def test_zero_length_fcylinder_warns():
+    r = _ours(st.CASES["zero-length FCYLINDER (BASE = APEX)"].text)
+    assert any("BASE = APEX" in w and ":13:" in w for w in r.warnings), r.warnings
+
+
+@pytest.mark.parametrize("name", ["UPDIR parallel to VIEWDIR", "UPDIR zero"])
+def test_degenerate_updir_warns_and_picks_a_perpendicular(name):
+    c = st.CASES[name]
+    r = _ours(c.text)
+    assert any("UPDIR" in w and "warning" in w and ":4:" in w for w in r.warnings), r.warnings
+    # VIEWDIR is +z: the up chosen is +y, so the image is the one with UPDIR 0 1 0
+    ref = _ours(st.scene(st.TREE))
+    np.testing.assert_array_equal(r.u8, ref.u8)
+
+
+def test_antialiasing_1000_renders_in_passes(monkeypatch, tachyon_nox):
+    calls = []
+    real = memory.passes
+
+    def spy(*a, **k):
+        plan = real(*a, **k)
+        calls.append(plan)
+        return plan
+
+    monkeypatch.setattr(memory, "passes", spy)
+    name = "ANTIALIASING 1000, 4x4, --max-memory 2M"
+    r = st.run_case(name)
+    _rendered_finite(r)
+    assert calls and sum(calls[-1]) == 1001 and len(calls[-1]) > 1, calls
+    assert r["stats"]["passes"] == len(calls[-1]) and r["stats"]["spp"] == 1001, r["stats"]
+    # Tachyon's own noise floor (1 thread against 2: different jitter streams)
+    text = st.CASES[name].text
+    one, _ = st.render_tachyon(text, args=["-numthreads", "1"])
+    two, _ = st.render_tachyon(text, args=["-numthreads", "2"])
+    floor = cf.compare(one, two)
+    ok, reasons = cf.bounds_ok(r, antialiased=True, floor=floor)
+    assert ok, f"{reasons}: {_line(r)}"          # measured: mae 0.521, floor 0.396
+
+
+def test_every_render_case_is_finite():
+    # the cases above with a stated outcome of their own, and all the rest, never refused
+    # and never NaN (Tachyon not needed)
+    for name in RENDER:
+        r = st.render_ours(st.CASES[name].text, **st.CASES[name].opts)
+        assert r.error is None, f"{name}: {r.error}"
+        assert np.isfinite(r.image).all() and not r.stats.get("nonfinite_pixels"), name
+
+
+@pytest.mark.parametrize("name", ERROR)
+def test_refused_with_location(name):
+    c = st.CASES[name]
+    r = st.render_ours(c.text, **c.opts)
+    assert r.error is not None and r.image is None, f"{name} rendered"
+    assert st._LOCATED.search(r.error), r.error
+    assert "^" in r.error                          # the source line with a caret
