@@ -36,16 +36,9 @@ XFAIL = {
         "the pair declared 'm then blue' is speckled (z-fighting: 17 px show m) where Tachyon "
         "always shows the last one declared (blue); the 5-sphere stack matches: within 99.26%, "
         "fg within 88.59%, fg mae 6.53, max err 191"),
-    "coincident planes": (
-        "Tachyon shows the last PLANE declared, we the first: within 52.08%, fg within 0.00%, "
-        "fg mae 76.28, max err 133"),
     "coincident triangles": (
         "Tachyon shows the last TRI declared, we the first: within 93.71%, fg within 0.00%, "
         "fg mae 93.80, max err 133"),
-    "camera inside a light's RAD sphere that encloses a sphere": (
-        "32x32: the light's colour (255,255,255) is painted over a diamond of the pixels where "
-        "Tachyon shows the lit sphere (255,212,152): within 84.28%, mae 6.04, max err 131 "
-        "(90.04%/4.33 at an earlier integrator revision); with light RAD 0.002 it matches exactly"),
 }
 
 COMPARE = [n for n, c in st.CASES.items() if c.kind == "compare"]

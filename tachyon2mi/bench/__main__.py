@@ -156,8 +156,8 @@ def main(argv=None) -> int:
         cam = C.EXAMPLES / "2balls.cam"
         if cam.exists():
             rows = frames.camera_path(C.EXAMPLES / "2balls.dat", cam)
-            body += ("\n\nA camera path (2balls.dat -camfile, 5 moving views of 2balls.cam, 128x128): "
-                     "kernels compiled per view\n\n" + C.markdown(rows, [
+            body += ("\n\nA camera path (2balls.dat -camfile, 5 moving views of 2balls.cam, 128x128, "
+                     "then the 5th view again): kernels compiled per view\n\n" + C.markdown(rows, [
                          ("view", "view", "{}"), ("render_s", "render_s", "{:.3f}"),
                          ("kernels compiled", "kernels_compiled", "{}"),
                          ("from memory cache", "kernels_memory", "{}"),

@@ -137,9 +137,11 @@ def _chart(rows, out):
 def camera_path(scene: Path, camfile: Path, n: int = 5, res: tuple = (128, 128), start: int = 200,
                 timeout: float = 900) -> List[dict]:
     """A -camfile batch (the camera moves each frame): per frame, render_s and the kernels
-    compiled.  Views ``start .. start+n-1`` of ``camfile`` (distinct, moving views)."""
+    compiled.  Views ``start .. start+n-1`` of ``camfile`` (distinct, moving views), then
+    the last view once more as a control (same camera: its kernels are cached)."""
     with tempfile.TemporaryDirectory(prefix="t2mi-cam-") as d:
         lines = [l for l in camfile.read_text().splitlines() if l.strip()][start:start + n]
+        lines.append(lines[-1])        # control: an unchanged view reuses the kernels
         cam = Path(d) / "path.cam"
         cam.write_text("\n".join(lines) + "\n")
         cmd = [sys.executable, "-m", "tachyon2mi", str(scene), "-camfile", str(cam), "-o", d + "/f.ppm",

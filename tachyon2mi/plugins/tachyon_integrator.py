@@ -159,7 +159,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # puts their roots within ~1e-7 of the origin where Tachyon's double puts them
         # below its EPSILON
         tmin = self._eps(o)
-        for i, pl in enumerate(self.planes):
+        # reversed: on an exact tie the plane declared last wins, as in Tachyon
+        for i, pl in reversed(list(enumerate(self.planes))):
             nrm = _v3(pl.normal)
             den = dr.dot(nrm, d)
             t = (pl.dist - dr.dot(nrm, o)) / den
@@ -347,6 +348,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
         has_cyl = self.t.get("has_cyls", False)
+        starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
 
         def cond(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
             return live
@@ -374,10 +376,22 @@ class TachyonIntegrator(mi.CppADIntegrator):
             reject = self._ring_reject(p, k, ax, exact)
             # a ray never meets the flat primitive it leaves (no spawn offset needed)
             reject |= exact & ((gid | FLAT_SELF) == self_sph)
+            # ... nor a coplanar neighbour at t ≈ 0 (a BOX face's other triangle): Tachyon
+            # ignores hits closer than its EPSILON, float32 needs a relative one
+            reject |= exact & starts_on_flat & (t_abs < self._eps(o))
+            # a light's RAD sphere is not seen from inside
+            if self.light_spheres:
+                ml = exact & (k == K_LIGHT)
+                lc = dr.gather(mi.Point3f, self.t["light_sphere_center"], ax, ml)
+                lr = dr.gather(mi.Float, self.t["light_sphere_rad"], ax, ml)
+                reject |= ml & (dr.squared_norm(o - lc) < lr * lr)
             if has_clip:
                 mc = exact & (cl >= 0)
                 reject |= mc & self._clipped(q, cl, mc)
-            acc = valid & ~reject & (t_cand < best)
+            # on an exact tie between coincident spheres / cylinders the one declared last
+            # wins, as in Tachyon (its object list runs in reverse order)
+            tie = prox & (t_cand == best) & (k == kind) & (ax > aux)
+            acc = valid & ~reject & ((t_cand < best) | tie)
             best = dr.select(acc, t_cand, best)
             prim = dr.select(acc, gid, prim)
             uv = dr.select(acc, pi.prim_uv, uv)
@@ -524,6 +538,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
         has_cyl = self.t.get("has_cyls", False)
+        starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
         P = len(self.planes)
 
         def cond(o, tacc, atten, blocked, live, it):
@@ -535,7 +550,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
             valid = live & pi.is_valid()
             t = dr.select(valid, pi.t, dr.inf)
             k, tx, cl, ax = self._prim(pi, valid)
-            own_flat = valid & ((self._last_g | FLAT_SELF) == self_sph) & (k != K_SPHERE) & (k != K_CYL)
+            flat_k = (k != K_SPHERE) & (k != K_CYL)
+            own_flat = valid & ((self._last_g | FLAT_SELF) == self_sph) & flat_k
+            # coplanar neighbours at t ≈ 0 (see closest_hit)
+            own_flat |= valid & flat_k & starts_on_flat & (tacc + t < self._eps(p))
             if self.planes or self.icyls:
                 ta, ia = self._analytic(o, L, dr.minimum(t, dist - tacc), live, self_sph, self_out)
                 use_a = live & (ia >= 0)
