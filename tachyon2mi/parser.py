@@ -284,15 +284,19 @@ class _Parser:
     # ================================================================ file structure
     def parse_main(self, src: Source) -> None:
         self.src, self.toks, self.i = src, src.tokens, 0
-        if src.text and not src.text.endswith("\n"):
-            # Sage writes no final newline; fscanf does not care, so no warning either
-            self.features.add("no_final_newline")
+        no_eol = bool(src.text) and not src.text.endswith("\n") and bool(src.tokens)
+        last = len(src.tokens) - 1 if src.tokens else 0
         toks = self.toks
         while self.i < len(toks) and toks[self.i] == COMMENT:
             self.i += 1
         self.expect("BEGIN_SCENE", "at the start of the scene")
         self._scene_header()
         self.statements(top=True)
+        if no_eol:
+            # Sage writes no final newline; fscanf does not care, and neither do we
+            self.features.add("no_final_newline")
+            self.src = src
+            self.warn("the file does not end with a newline (Sage writes them so); accepted", last)
 
     def _scene_header(self) -> None:
         if self.peek_upper() == "OUTFILE":

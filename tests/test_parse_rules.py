@@ -15,6 +15,12 @@ TEX = "TEXTURE AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0 OPACITY 1 COLOR 1 0 0 TEXFUNC 
 EXAMPLES = Path("/usr/share/doc/tachyon/examples/scenes")
 
 
+
+def _no_eol(scene):
+    """The warnings other than the missing-final-newline one (these test strings end
+    without a newline)."""
+    return [w for w in scene.warnings if "does not end with a newline" not in w.message]
+
 def P(body: str, **kw):
     return parse_string(HEAD + body, **kw)
 
@@ -41,7 +47,7 @@ def test_keywords_case_insensitive_names_case_sensitive():
                      "Sphere center 0 0 0 rad 1 Red\nsPhErE CeNtEr 0 0 0 RaD 1 red\nend_scene")
     tex = s.geometry.spheres.texture.tolist()
     assert s.textures[tex[0]].color == (1, 0, 0) and tex[1] == 0
-    assert [w.message for w in s.warnings] == ["undefined texture 'red', using the default texture"]
+    assert [w.message for w in _no_eol(s)] == ["undefined texture 'red', using the default texture"]
     assert s.warnings[0].loc.line == 4
 
 
@@ -50,7 +56,7 @@ def test_first_texdef_wins():
           "TEXDEF t AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1 COLOR 0 1 0 TEXFUNC 0\n"
           "SPHERE CENTER 0 0 0 RAD 1 t")
     assert s.textures[s.geometry.spheres.texture[0]].color == (1, 0, 0)
-    (w,) = s.warnings
+    (w,) = _no_eol(s)
     assert "redefinition ignored" in w.message and w.loc.line == 3
 
 
@@ -214,7 +220,9 @@ def test_sage_no_final_newline_and_reprs():
                      "opacity 1.0 color 1.0 0.0 0.0 texfunc 0\n"
                      "sphere center 1.0000000596046448 0.0 0.0 rad 0.5 t0\nend_scene")
     assert s.geometry.spheres.center[0, 0] == float(np.nextafter(np.float32(1), np.float32(2)))
-    assert "no_final_newline" in s.features and s.warnings == ()
+    assert "no_final_newline" in s.features
+    (w,) = s.warnings
+    assert "does not end with a newline" in w.message and (w.loc.line, w.loc.col) == (5, 1)
 
 
 @pytest.mark.parametrize("ext", [".nff", ".ac", ".AC"])
