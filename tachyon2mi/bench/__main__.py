@@ -19,6 +19,7 @@ installed; without it the data is still written and the run says so), and
 part: other processes on the machine skew the times.
 
 Quick run: ``python -m tachyon2mi.bench --parts scenes --scenes fog,2balls --repeat 1``.
+Why a render compiles kernels again: ``python -m tachyon2mi.bench.kernels A.dat B.dat ...``.
 """
 from __future__ import annotations
 

@@ -18,7 +18,9 @@ with one feature forced on by adding an object that changes no pixel:
 * ``+fog``: FOG LINEAR starting at 10^30 (scenes without fog only).
 
 ``cost %`` = render_s(variant) / render_s(scene) − 1, and ``mae`` checks that the image
-did not change.  A cost above 5 % for a feature means the gating in the integrator is
+did not change.  A timed render that compiled a kernel (Dr.Jit's kernel history says
+so: some scenes trace a slightly different kernel from one render to the next) is not
+a warm time: it is left out of the median and counted in ``recompiles``.  A cost above 5 % for a feature means the gating in the integrator is
 what keeps scenes without that feature from paying it.
 """
 from __future__ import annotations
@@ -109,23 +111,36 @@ try:
             out["variants"][name] = {"switches": sorted(sw)}
     spp = base.camera.antialiasing + 1
     opts = RenderOptions(threads=2, progress="off", spp=min(spp, max_spp) if max_spp > 0 else None)
+    import drjit as dr
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    def compiled():
+        return sum(1 for e in dr.kernel_history() if "cache_hit" in e and not e["cache_hit"])
     imgs = {}
     times = {name: [] for name in scenes}
+    recompiles = {name: 0 for name in scenes}
     for _ in range(2):                       # warm-up: a scene's 2nd render in a process may
         for name, sc in scenes.items():      # trace a slightly different kernel than its 1st
             imgs[name] = render(sc, opts).image
+    compiled()
     for _ in range(repeat):
         for name, sc in scenes.items():
-            times[name].append(render(sc, opts).stats["render_s"])
-    out["render_s"] = statistics.median(times["scene"])
+            t = render(sc, opts).stats["render_s"]
+            if compiled():                   # a kernel was compiled again: not a warm time
+                recompiles[name] += 1
+            else:
+                times[name].append(t)
+    med = lambda xs: statistics.median(xs) if xs else None
+    out["recompiles"] = recompiles
+    out["render_s"] = med(times["scene"])
     out["spp"] = opts.spp or spp
     out["res"] = "x".join(map(str, base.resolution))
     q = lambda a: np.clip(np.round(a * 255), 0, 255)
     for name in scenes:
         if name == "scene":
             continue
-        t = statistics.median(times[name])
-        out["variants"][name].update(render_s=t, cost=t / out["render_s"] - 1.0,
+        t = med(times[name])
+        out["variants"][name].update(render_s=t,
+                                     cost=t / out["render_s"] - 1.0 if t and out["render_s"] else None,
                                      mae=float(np.abs(q(imgs[name]) - q(imgs["scene"])).mean()))
 except Exception as e:
     out["error"] = f"{type(e).__name__}: {e}"
@@ -151,7 +166,9 @@ def run(scenes: List[Path], repeat: int, res: Optional[tuple], out: Optional[Pat
             d = {"error": f"timed out after {timeout:g} s"}
         except ValueError:
             d = {"error": (p.stderr.strip().splitlines() or ["?"])[-1]}
+        rc = d.get("recompiles") or {}
         row.update(res=d.get("res"), spp=d.get("spp"), render_s=d.get("render_s"),
+                   recompiles=sum(rc.values()) if rc else None,
                    features=" ".join(d.get("features", [])),
                    switches=" ".join(d.get("switches", [])), error=d.get("error"))
         for v in VARIANTS:
@@ -173,7 +190,8 @@ def pct(v):
 
 
 COLS = [("scene", "scene", "{}"), ("res", "res", "{}"), ("spp", "spp", "{}"),
-        ("render_s", "render_s", "{:.3f}"), ("features (parser)", "features", "{}"),
+        ("render_s", "render_s", "{:.3f}"), ("timed renders that recompiled", "recompiles", "{}"),
+        ("features (parser)", "features", "{}"),
         ("integrator switches on", "switches", "{}")] + \
        [(f"{v} cost %", f"{v}_pct", "{:+.0f}") for v in VARIANTS]
 
