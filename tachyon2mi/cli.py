@@ -180,7 +180,8 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--no-progress",), "progress", G_RENDER, "never show progress", const="off"),
     Opt(("--volume",), "volume", G_RENDER, "SCALARVOL model: tachyon (exact) or physical", 1,
         _choice("tachyon", "physical"), metavar="MODEL"),
-    Opt(("--stats",), "stats", G_RENDER, "print render statistics"),
+    Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
+        "(parse_s, compile_s, render_s, kernel_s, write_s, spp, variant, shapes, primitives, kernel_cache, ...)"),
     # information
     Opt(("--check",), "check", G_INFO, "parse and print a summary; render nothing"),
     Opt(("+V",), "verbose", G_INFO, "verbose", const=True),
@@ -539,6 +540,14 @@ class _Batch:
         return counts
 
 
+def _emit_stats(stats: dict) -> None:
+    """``--stats``: one JSON object per frame (and one for a batch), one line, on stderr —
+    never mixed with a progress line (the progress display is cleared first)."""
+    import json
+    sys.stderr.write(json.dumps(stats, default=str, separators=(",", ":")) + "\n")
+    sys.stderr.flush()
+
+
 def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: RenderOptions,
                 args: Args, verbose: Optional[bool], batch: Optional[_Batch] = None) -> int:
     from . import memory
@@ -582,10 +591,10 @@ def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: Rend
                 stats["frame"] = f"{batch.done}/{batch.total}"
             kern = batch.kernels()
             if kern is not None:
-                stats["kernels"] = " ".join(f"{n} {what}" for what, n in kern.items())
-            print(f"{target}:")
-            for key, val in stats.items():
-                print(f"  {key}: {val}")
+                stats["kernels"] = kern
+                # warm: every kernel came from Dr.Jit's memory or disk cache
+                stats["kernel_cache"] = "cold" if kern["compiled"] else "warm"
+            _emit_stats({"target": target, **stats})
         if verbose is not False:
             what = target if spec.save else "(not saved)"
             _err(f"{path} -> {what} ({time.perf_counter() - t0:.2f} s)")
@@ -676,13 +685,11 @@ def _run(args: Args) -> int:
         batch.finish()
     if batch.total > 1 and args.get("stats") and batch.times:
         t = batch.times
-        print("batch:")
-        print(f"  frames: {len(t)}")
-        print(f"  failed: {len(batch.failed)}")
-        print(f"  total_s: {time.perf_counter() - batch.t0}")
-        print(f"  first_frame_s: {t[0]}")
+        summary = {"target": "batch", "frames": len(t), "failed": len(batch.failed),
+                   "total_s": time.perf_counter() - batch.t0, "first_frame_s": t[0]}
         if len(t) > 1:
-            print(f"  later_frame_mean_s: {sum(t[1:]) / (len(t) - 1)}")
+            summary["later_frame_mean_s"] = sum(t[1:]) / (len(t) - 1)
+        _emit_stats(summary)
     if batch.failed and batch.total > 1:
         _err(f"{PROG}: {len(batch.failed)} of {batch.total} frames failed: "
              + ", ".join(batch.failed))

@@ -20,4 +20,8 @@ class RenderOptions:
     progress: str = "auto"           # auto (only on a terminal, renders > 2 s) | on | off
     volume: str = "tachyon"          # tachyon | physical
     exact: Optional[bool] = None     # None: choose; True: the exact ray tree; False: one path per sample
-    weight_cutoff: float = 0.5 / 255 # ray-tree branches below this accumulated weight are pruned
+    # ray-tree branches whose accumulated weight is below this are pruned. Measured on a
+    # RAYDEPTH 50 cluster of mirror-glass spheres (128²): 0.5/255 → mae 1.03/255 against
+    # 0.05/255, 0.05/255 → 0.35/255 against 0.005/255, 0.005/255 → 0.11/255 against
+    # 0.0005/255; so this default stays within about 0.5/255 of the full tree there.
+    weight_cutoff: float = 0.05 / 255

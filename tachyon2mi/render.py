@@ -134,7 +134,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         img = integ.render_image(comp.scene, seed=options.seed, spp=n, sample_offset=offset)
         tk = time.perf_counter()
         dr.sync_thread()
-        kernel_t += time.perf_counter() - tk
+        kernel_t += time.perf_counter() - tk + integ.kernel_s
         total = img if total is None else total + img
         cov = integ._coverage
         coverage = cov if coverage is None else coverage + cov

@@ -73,13 +73,13 @@ def test_batch_of_three_frames(capsys, tmp_path, frames):
     assert rc == 0, err
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == \
         [f"tiny.{k:04d}.png" for k in range(3)]
-    blocks = parse_stats(out)
+    blocks = parse_stats(err)
     per_frame = [b for b in blocks if b["target"] != "batch"]
     assert [b["frame"] for b in per_frame] == ["1/3", "2/3", "3/3"]
     assert all(b["frame_s"] > 0 and b["render_s"] >= 0 for b in per_frame)
     # frames 2 and 3 have frame 1's structure: Dr.Jit reuses its kernels
     for b in per_frame[1:]:
-        assert b["kernels"].startswith("0 compiled"), b["kernels"]
+        assert b["kernels"]["compiled"] == 0 and b["kernel_cache"] == "warm", b["kernels"]
     batch = blocks[-1]
     assert batch["target"] == "batch" and batch["frames"] == 3 and batch["failed"] == 0
     assert "frame 1/3" not in err                     # no progress line on a pipe

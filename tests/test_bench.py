@@ -33,7 +33,8 @@ def test_generators_write_parseable_scenes(tmp_path, kind, word):
 
 
 def test_parse_stats_blocks():
-    text = "a.png:\n  render_s: 0.5\n  frame: 1/2\nb.png:\n  render_s: 0.25\nbatch:\n  frames: 2\n"
+    text = ('a.png -> x (0.1 s)\n{"target":"a.png","render_s":0.5,"frame":"1/2"}\n'
+            '{"target":"b.png","render_s":0.25}\nnot json {\n{"target":"batch","frames":2}\n')
     b = frames.parse_stats(text)
     assert [x["target"] for x in b] == ["a.png", "b.png", "batch"]
     assert b[0]["render_s"] == 0.5 and b[0]["frame"] == "1/2" and b[2]["frames"] == 2

@@ -1,6 +1,8 @@
 """The command line, run in-process with ``main([...])`` (and a few real subprocesses)."""
 from __future__ import annotations
 
+import json
+
 import os
 import subprocess
 import sys
@@ -298,8 +300,9 @@ def test_batch_continues_after_a_bad_scene(capsys, tmp_path, fake_backend):
 
 def test_nosave_and_stats(capsys, tmp_path, monkeypatch, fake_backend):
     monkeypatch.chdir(tmp_path)
-    rc, out, _ = run(capsys, SCENE, "-nosave", "--stats")
-    assert rc == 0 and list(tmp_path.iterdir()) == [] and "spp: 1" in out
+    rc, out, err = run(capsys, SCENE, "-nosave", "--stats")
+    stats = [json.loads(l) for l in err.splitlines() if l.startswith("{")]
+    assert rc == 0 and list(tmp_path.iterdir()) == [] and len(stats) == 1 and stats[0]["spp"] == 1
 
 
 def test_camfile_renders_one_file_per_frame(capsys, tmp_path, fake_backend):

@@ -386,10 +386,6 @@ STATS_KEYS = {"parse_s", "compile_s", "render_s", "kernel_s", "write_s", "spp", 
               "shapes", "primitives", "kernel_cache"}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "cli.py --stats prints '<target>:' and indented 'key: value' lines on stdout, not one JSON "
-    "line on stderr; and there is no 'kernel_cache' key (the working tree of 11:45 UTC prints "
-    "'kernels: 1 compiled 0 memory_cache 1 disk_cache'; parse_s and write_s are there)"))
 def test_stats_is_one_json_line_on_stderr(capsys, tmp_path, scene):
     rc, out, err = run(capsys, scene, "-o", tmp_path / "s.png", "--stats")
     assert rc == 0, err

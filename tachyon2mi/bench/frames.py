@@ -11,6 +11,7 @@ comparison the first ``solo_n`` frames are also rendered as one process each.
 """
 from __future__ import annotations
 
+import json
 import re
 import statistics
 import subprocess
@@ -33,16 +34,18 @@ def _frames_module():
 
 
 def parse_stats(text: str) -> List[dict]:
-    """The per-frame blocks of ``--stats`` (``TARGET:`` then indented ``key: value``)."""
-    frames, cur = [], None
+    """The ``--stats`` objects (one JSON line per frame, and one with target "batch")."""
+    out = []
     for line in text.splitlines():
-        if line and not line[0].isspace() and line.endswith(":"):
-            cur = {"target": line[:-1]}
-            frames.append(cur)
-        elif cur is not None and line.startswith("  ") and ": " in line:
-            k, v = line.strip().split(": ", 1)
-            cur[k] = C.conf._number(v)
-    return frames
+        line = line.strip()
+        if line.startswith("{") and line.endswith("}"):
+            try:
+                obj = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(obj, dict) and "target" in obj:
+                out.append(obj)
+    return out
 
 
 def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int = 1,
@@ -57,7 +60,7 @@ def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int 
         p = subprocess.run(cmd, capture_output=True, text=True, env=C.conf._package_env(),
                            timeout=timeout)
         batch_s = time.perf_counter() - t
-        blocks = [b for b in parse_stats(p.stdout) if b["target"] != "batch"]
+        blocks = [b for b in parse_stats(p.stderr) if b["target"] != "batch"]
         tach = []
         for path in paths:
             w = C.Work(Path(path))
@@ -77,9 +80,7 @@ def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int 
                 w.close()
         rows = []
         for k, b in enumerate(blocks):
-            kern = str(b.get("kernels", ""))
-            m = re.findall(r"(\d+) (compiled|memory_cache|disk_cache)", kern)
-            kd = {what: int(num) for num, what in m}
+            kd = b.get("kernels") or {}
             rows.append(dict(frame=k, frame_s=b.get("frame_s"), render_s=b.get("render_s"),
                              compile_s=b.get("compile_s"), parse_s=b.get("parse_s"),
                              kernels_compiled=kd.get("compiled"), kernels_memory=kd.get("memory_cache"),
@@ -149,9 +150,8 @@ def camera_path(scene: Path, camfile: Path, n: int = 5, res: tuple = (128, 128),
         p = subprocess.run(cmd, capture_output=True, text=True, env=C.conf._package_env(),
                            timeout=timeout, cwd=str(scene.parent))
     rows = []
-    for k, b in enumerate(x for x in parse_stats(p.stdout) if x["target"] != "batch"):
-        m = dict((what, int(num)) for num, what in
-                 re.findall(r"(\d+) (compiled|memory_cache|disk_cache)", str(b.get("kernels", ""))))
+    for k, b in enumerate(x for x in parse_stats(p.stderr) if x["target"] != "batch"):
+        m = b.get("kernels") or {}
         rows.append(dict(view=k, render_s=b.get("render_s"), kernels_compiled=m.get("compiled"),
                          kernels_memory=m.get("memory_cache"), kernels_disk=m.get("disk_cache")))
     return rows

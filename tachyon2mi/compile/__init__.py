@@ -18,6 +18,12 @@ from .geometry import K_LIGHT, K_SPHERE, build as build_geometry
 from .materials import TextureTable, build_table
 
 
+def _pad(a: np.ndarray) -> np.ndarray:
+    """At least two entries: Dr.Jit treats a one-entry array differently (its alignment in
+    the kernel varied between renders and forced recompiles); the extra entry is unused."""
+    return a if a.size >= 2 else np.concatenate([a, np.zeros(2 - a.size, a.dtype)])
+
+
 class NotSupported(SceneError):
     """A feature the scene uses that this version cannot render yet."""
 
@@ -142,7 +148,7 @@ def _scapes(scene: model.Scene):
 
 
 def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
-                  volume_mode: str = "tachyon", weight_cutoff: float = 0.5 / 255) -> Compiled:
+                  volume_mode: str = "tachyon", weight_cutoff: float = 0.05 / 255) -> Compiled:
     import drjit as dr
     import mitsuba as mi
     from ..plugins.tachyon_bsdf import TachyonBSDF
@@ -228,15 +234,16 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         shape_base[sid] = bases[key]
     kind_col, tex_col, clip_col, aux_col = prim.columns()
 
-    F = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())
+    F = lambda a: mi.Float(_pad(np.ascontiguousarray(a, np.float32).ravel()))
     # 3-vectors are stored interleaved (x y z x y z ...): dr.gather(mi.Point3f, table, i)
     P3 = lambda a: F(a) if len(a) else mi.Float([0.0, 0.0, 0.0])
     V3 = P3
     tm = mesh.kind if mesh is not None else np.zeros(0)
+    U = lambda a: mi.UInt32(_pad(np.asarray(a, np.uint32).ravel()))
     tables = {
-        "shape_base": mi.UInt32(shape_base), "kind": mi.UInt32(kind_col), "tex": mi.UInt32(tex_col),
-        "clip": mi.Int32(clip_col), "aux": mi.UInt32(aux_col),
-        "slot": mi.UInt32(table.slot.astype(np.uint32)),
+        "shape_base": U(shape_base), "kind": U(kind_col), "tex": U(tex_col),
+        "clip": mi.Int32(_pad(clip_col.astype(np.int32))), "aux": U(aux_col),
+        "slot": U(table.slot),
         "has_spheres": len(built.sphere_center) > 0,
         "sphere_center": P3(built.sphere_center),
         "sphere_radius": F(built.sphere_radius if len(built.sphere_radius) else [0.0]),
@@ -295,10 +302,10 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
             tables["nb_start"] = mi.UInt32(nb_start.astype(np.uint32))
             tables["nb_index"] = mi.UInt32(ids)
             tables["nb_cyl_base"] = S
-    tables["cyl_tex"] = mi.UInt32(g.cylinders.texture.astype(np.uint32) if C else [0])
-    tables["cyl_clip"] = mi.Int32(g.cylinders.clip.astype(np.int32) if C else [-1])
-    tables["sphere_tex"] = mi.UInt32(g.spheres.texture.astype(np.uint32) if len(g.spheres) else [0])
-    tables["sphere_clip"] = mi.Int32(g.spheres.clip.astype(np.int32) if len(g.spheres) else [-1])
+    tables["cyl_tex"] = U(g.cylinders.texture if C else [0])
+    tables["cyl_clip"] = mi.Int32(_pad(g.cylinders.clip.astype(np.int32) if C else np.array([-1], np.int32)))
+    tables["sphere_tex"] = U(g.spheres.texture if len(g.spheres) else [0])
+    tables["sphere_clip"] = mi.Int32(_pad(g.spheres.clip.astype(np.int32) if len(g.spheres) else np.array([-1], np.int32)))
     bsdf.prim_tex = mi.UInt32(tex_col)
     bsdf.shape_base = mi.UInt32(shape_base)
 

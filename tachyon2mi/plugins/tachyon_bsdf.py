@@ -92,7 +92,11 @@ class TachyonBSDF(mi.BSDF):
     # ------------------------------------------------------------------ table
     def set_table(self, cols: dict) -> None:
         """Replace the texture table; ``cols`` maps field -> numpy column."""
-        F = lambda a: mi.Float(np.asarray(a, np.float32).ravel())
+        def F(a):
+            a = np.asarray(a, np.float32).ravel()
+            # at least two entries (an unused pad row): Dr.Jit treats one-entry arrays
+            # specially, and their kernels were seen to recompile between renders
+            return mi.Float(a if a.size >= 2 else np.concatenate([a, np.zeros(2 - a.size, a.dtype)]))
         self.ambient = F(cols["ambient"])
         self.diffuse = F(cols["diffuse"])
         self.specular = F(cols["specular"])

@@ -84,16 +84,19 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0):
     x = mi.Float(col + 1)
     y = mi.Float(H - row)                 # Tachyon's y counts from the bottom
     # one PCG32 stream per ray; the seed and the pass (sample_offset) pick the state
-    rng = mi.PCG32(size=n, initstate=mi.UInt64(0x853C49E6748FEA9B + 7919 * seed + 104729 * sample_offset),
-                   initseq=mi.UInt64(idx))
+    # opaque: a new seed or pass must not bake a new literal into (and recompile) the kernel
+    state = dr.opaque(mi.UInt64, (0x853C49E6748FEA9B + 7919 * seed + 104729 * sample_offset) % 2 ** 64)
+    rng = mi.PCG32(size=n, initstate=state, initseq=mi.UInt64(idx))
     jitter = s > 0
     jx = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
     jy = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
-    sx = cam.left + (x + jx) * cam.dx
-    sy = cam.bottom + (y + jy) * cam.dy
-    V = mi.Vector3f(*[float(c) for c in cam.view])
-    R = mi.Vector3f(*[float(c) for c in cam.right])
-    U = mi.Vector3f(*[float(c) for c in cam.up])
+    # the camera enters the kernel as opaque values, so that frames of a camera path or a
+    # VMD movie reuse one compiled kernel
+    f = lambda v: dr.opaque(mi.Float, float(v))
+    v3 = lambda a: mi.Vector3f(f(a[0]), f(a[1]), f(a[2]))
+    sx = f(cam.left) + (x + jx) * f(cam.dx)
+    sy = f(cam.bottom) + (y + jy) * f(cam.dy)
+    V, R, U = v3(cam.view), v3(cam.right), v3(cam.up)
     proj = cam.projection
     if proj == "orthographic":
         o = mi.Point3f(R * sx + U * sy)

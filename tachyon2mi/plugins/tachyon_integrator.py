@@ -8,6 +8,7 @@ reflective and transparent is exact, not sampled. 1 spp is deterministic.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import List, Optional
 
@@ -94,12 +95,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
     Parameters (set by the compiler):
 
     * ``weight_cutoff`` — a branch of the ray tree whose accumulated weight is below
-      this is pruned (default 0.5/255: it cannot change an 8-bit pixel by more than ½).
+      this is pruned (default 0.05/255). Pruned branches add up: on a RAYDEPTH 50 cluster
+      of mirror-glass spheres 0.5/255 cost mae 1.03/255, the default about 0.5/255; scenes
+      whose trees end early (all the examples, VMD exports) are unaffected.
     """
 
     def __init__(self, props=None):
         mi.CppADIntegrator.__init__(self, props if props is not None else mi.Properties())
-        self.weight_cutoff = 0.5 / 255
+        self.weight_cutoff = 0.05 / 255
 
     # ------------------------------------------------------------ set-up
     def setup(self, *, bsdf, cam: CameraFrame, raydepth: int, spp: int, settings, lights: List[LightSpec],
@@ -121,13 +124,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # relative epsilon for spawning rays: float32 needs far more than Tachyon's 1e-9
         self.eps_scale = 2.0 ** -19
         self.scale_len = float(scale_len)
-        self.light_color = [mi.Color3f(*[float(c) for c in l.color]) for l in lights]
-        self.light_pos = [_v3(l.position) for l in lights]
-        ls = [float(settings.light_scale)]
-        self.light_scale = mi.Float(ls[0])
-        self.background = mi.Color3f(*[float(c) for c in settings.background])
-        self.fog_color = mi.Color3f(*[float(c) for c in settings.fog.color])
-        self.fog_density = mi.Float(float(settings.fog.density))
+        # values that change between frames enter the kernels as opaque variables, not as
+        # literals, so a new light colour or position does not recompile anything
+        op = lambda x: dr.opaque(mi.Float, float(x))
+        op3 = lambda T, a: T(op(a[0]), op(a[1]), op(a[2]))
+        self.light_color = [op3(mi.Color3f, l.color) for l in lights]
+        self.light_pos = [op3(mi.Vector3f, l.position) for l in lights]
+        self.light_scale = op(settings.light_scale)
+        self.background = op3(mi.Color3f, settings.background)
+        self.fog_color = op3(mi.Color3f, settings.fog.color)
+        self.fog_density = op(settings.fog.density)
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._level = 0
@@ -775,8 +781,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         skip = surf & (opac < 1.0) & (tc < 1)        # transparency budget spent: pass through
         shade = surf & ~skip
 
-        rng = mi.PCG32(size=n, initstate=mi.UInt64(0x2545F4914F6CDD1D + 65537 * self._level
-                                                   + 1000003 * self._seed), initseq=dr.arange(mi.UInt64, n))
+        state = dr.opaque(mi.UInt64, (0x2545F4914F6CDD1D + 65537 * self._level + 1000003 * self._seed) % 2 ** 64)
+        rng = mi.PCG32(size=n, initstate=state, initseq=dr.arange(mi.UInt64, n))
         # opaque spheres and cylinders are found through proxies and exclude themselves
         # analytically, so rays leaving them need no offset (an offset perturbs deep mirror
         # chains far more than float32 rounding); Mitsuba's own sphere shapes keep one
@@ -847,7 +853,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
                   for m, oo, dd, ww, tcc in branches]
         # one kernel for the whole level: evaluating the masks alone would make every
         # later gather re-run the intersection and shading from scratch
+        tk = time.perf_counter()
         dr.eval(image, [m for m, _ in fields], [f for _, f in fields])
+        dr.sync_thread()
+        self.kernel_s += time.perf_counter() - tk
         for m, f in fields:
             idx = dr.compress(m)
             if dr.width(idx) == 0:
@@ -871,6 +880,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         W, H = cam.width, cam.height
         image = dr.zeros(mi.Float, W * H * 3)
         self._coverage = dr.zeros(mi.Float, W * H)
+        self.kernel_s = 0.0                     # time spent waiting for the levels' kernels
         pix, o, d = primary_rays(cam, spp, seed, sample_offset)
         n = dr.width(d)
         state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
