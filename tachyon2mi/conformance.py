@@ -219,19 +219,28 @@ def _number(text: str):
             return text
 
 
+def stats_objects(text: str) -> list:
+    """Every ``--stats`` JSON object in ``text`` (one per line), in order."""
+    out = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("{") and line.endswith("}"):
+            try:
+                obj = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(obj, dict):
+                out.append(obj)
+    return out
+
+
 def _stats_line(*streams: str) -> dict:
     """Our ``--stats``: the last JSON object line (stderr first), or else indented
     ``key: value`` lines under a ``<file>:`` line; {} when there is none."""
     for text in streams:
-        for line in reversed(text.splitlines()):
-            line = line.strip()
-            if line.startswith("{") and line.endswith("}"):
-                try:
-                    obj = json.loads(line)
-                except ValueError:
-                    continue
-                if isinstance(obj, dict):
-                    return obj
+        objs = stats_objects(text)
+        if objs:
+            return objs[-1]
     stats = {}
     for text in streams:
         for m in re.finditer(r"^[ \t]+([A-Za-z_][\w.]*): (\S.*)$", text, re.MULTILINE):

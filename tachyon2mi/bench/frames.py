@@ -11,7 +11,6 @@ comparison the first ``solo_n`` frames are also rendered as one process each.
 """
 from __future__ import annotations
 
-import json
 import re
 import statistics
 import subprocess
@@ -35,17 +34,7 @@ def _frames_module():
 
 def parse_stats(text: str) -> List[dict]:
     """The ``--stats`` objects (one JSON line per frame, and one with target "batch")."""
-    out = []
-    for line in text.splitlines():
-        line = line.strip()
-        if line.startswith("{") and line.endswith("}"):
-            try:
-                obj = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(obj, dict) and "target" in obj:
-                out.append(obj)
-    return out
+    return [o for o in C.conf.stats_objects(text) if "target" in o]
 
 
 def run(src: Path, n: int, res: Optional[tuple], out: Optional[Path], seed: int = 1,
