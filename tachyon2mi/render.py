@@ -18,8 +18,6 @@ from .compile import NotSupported  # noqa: F401  (re-exported: the CLI catches i
 from .errors import SceneError
 from .options import RenderOptions
 
-_VARIANT = None
-
 
 @dataclass
 class RenderResult:
@@ -39,7 +37,6 @@ def _cuda_works() -> bool:
 def select_variant(name: str = "auto", stream=None) -> str:
     """Set and return the Mitsuba variant. ``auto``: ``cuda_ad_rgb`` when a GPU works,
     else ``llvm_ad_rgb`` on a libLLVM that drjit can use (never the 14/15 that abort)."""
-    global _VARIANT
     if name not in ("auto", "llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"):
         raise SceneError(f"unknown variant '{name}' (expected auto, llvm_ad_rgb, cuda_ad_rgb or scalar_rgb)")
     if name in ("auto", "llvm_ad_rgb"):
@@ -62,7 +59,6 @@ def select_variant(name: str = "auto", stream=None) -> str:
         mi.set_variant(name)
     # the plugins register themselves for the active variant
     _register_plugins()
-    _VARIANT = name
     return name
 
 
@@ -117,6 +113,8 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     W, H = scene.resolution
     spp = options.spp or (scene.camera.antialiasing + 1)
     memory.check_scene(scene, options)
+    if options.volume == "physical" and scene.geometry.volumes:
+        return _render_physical(scene, options, spp, warn, stats, t0)
     t1 = time.perf_counter()
     comp = compile_scene(scene, spp=spp, warn=warn, volume_mode=options.volume,
                          weight_cutoff=options.weight_cutoff)
@@ -156,3 +154,26 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
                  passes=len(plan), levels=getattr(integ, "last_levels", None))
     stats["total_render_call_s"] = time.perf_counter() - t0
     return RenderResult(image=image, alpha=alpha, stats=stats)
+
+
+def _render_physical(scene, options, spp, warn, stats, t0) -> RenderResult:
+    """``--volume physical``: the SCALARVOL grids as an emission–absorption medium rendered
+    by Mitsuba (a different look from Tachyon's march; only the volumes and the background
+    are drawn)."""
+    from .volume_physical import render_physical
+    w = warn.warn if warn is not None and not callable(warn) else warn
+    if w is not None and (scene.object_count() > len(scene.geometry.volumes) + len(scene.point_lights)
+                          or len(scene.geometry.planes)):
+        w("--volume physical draws only the SCALARVOL volumes and the background", None)
+    t2 = time.perf_counter()
+    image = render_physical(scene, spp=spp, seed=options.seed, warn=w)
+    stats.update(compile_s=0.0, render_s=time.perf_counter() - t2, kernel_s=None, spp=spp,
+                 variant=_current_variant(), shapes=len(scene.geometry.volumes),
+                 primitives=len(scene.geometry.volumes), passes=1, levels=None,
+                 total_render_call_s=time.perf_counter() - t0)
+    return RenderResult(image=np.asarray(image, np.float32), alpha=None, stats=stats)
+
+
+def _current_variant() -> str:
+    import mitsuba as mi
+    return mi.variant()

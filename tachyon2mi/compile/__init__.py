@@ -43,13 +43,6 @@ class Compiled:
     info: dict = field(default_factory=dict)
 
 
-def _unsupported(scene: model.Scene, volume_mode: str):
-    """Features this build cannot render yet, with the location of the first use."""
-    s = scene.settings
-    out = []
-    return out
-
-
 def _texfunc_evaluators(table: TextureTable, scene: model.Scene, warn):
     """Build the Dr.Jit evaluators of the non-constant texture functions."""
     if not table.functions:
@@ -157,11 +150,6 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
 
     if warn is not None and not callable(warn):
         warn = warn.warn                    # a WarningSink
-    missing = _unsupported(scene, volume_mode)
-    if missing:
-        what, loc = missing[0]
-        raise NotSupported(f"{what} not supported yet by the renderer (use --check to parse only)", loc,
-                           file=scene.path)
 
     W, H = scene.resolution
     cam = scene.camera

@@ -64,6 +64,20 @@ def _take(x, idx):
     return dr.gather(type(x), x, idx)
 
 
+def _tube_roots(oc, d, a, r):
+    """Distances where the line oc + t·d meets the infinite tube of radius r around the unit
+    axis a through the origin: (t0, t1, hit). Solved from the closest approach to the axis,
+    not from the raw discriminant, which cancels catastrophically in float32 far away."""
+    dp = d - dr.dot(d, a) * a
+    op = oc - dr.dot(oc, a) * a
+    A = dr.squared_norm(dp)
+    tc = -dr.dot(op, dp) / A
+    l = op + tc * dp
+    disc = r * r - dr.squared_norm(l)
+    half = dr.sqrt(dr.maximum(disc, 0.0) / A)
+    return tc - half, tc + half, (disc >= 0) & (A > 0)
+
+
 def _concat(a, b):
     if dr.depth_v(a) > 1:
         return type(a)(*[dr.concat([a[k], b[k]]) for k in range(len(a))])
@@ -179,17 +193,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             best_i = dr.select(ok, i, best_i)
         P = len(self.planes)
         for j, cy in enumerate(self.icyls):
-            a = _v3(cy.axis)
-            oc = o - _v3(cy.center)
-            dp = d - dr.dot(d, a) * a
-            op = oc - dr.dot(oc, a) * a
-            A = dr.squared_norm(dp)
-            tc = -dr.dot(op, dp) / A
-            l = op + tc * dp
-            disc = cy.radius * cy.radius - dr.squared_norm(l)
-            half = dr.sqrt(dr.maximum(disc, 0.0) / A)
-            t0, t1 = tc - half, tc + half
-            base_ok = active & (disc >= 0) & (A > 0)
+            t0, t1, hit = _tube_roots(o - _v3(cy.center), d, _v3(cy.axis), cy.radius)
+            base_ok = active & hit
             own = mi.Bool(False) if self_id is None else (self_id == (ANALYTIC_SELF | (P + j)))
             leaving = mi.Bool(False) if self_out is None else self_out
             for t, skip in ((t1, own & leaving), (t0, own)):   # t0 last: the nearer root wins
@@ -256,14 +261,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         ln = dr.gather(mi.Float, self.t["cyl_len"], aux, m)
         r = dr.gather(mi.Float, self.t["cyl_rad"], aux, m)
         oc = o - b
-        dp = d - dr.dot(d, a) * a
-        op = oc - dr.dot(oc, a) * a
-        A = dr.squared_norm(dp)
-        tc = -dr.dot(op, dp) / A
-        l = op + tc * dp
-        disc = r * r - dr.squared_norm(l)
-        half = dr.sqrt(dr.maximum(disc, 0.0) / A)
-        t0, t1 = tc - half, tc + half
+        t0, t1, hit = _tube_roots(oc, d, a, r)
         h0 = dr.dot(oc + t0 * d, a)
         h1 = dr.dot(oc + t1 * d, a)
         in0 = (h0 > 0) & (h0 < ln)
@@ -272,7 +270,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         tiny = 1e-6 * r
         ok0 = in0 & (t0 > tiny) & ~own
         ok1 = in1 & (t1 > tiny) & ~(own & self_out)
-        ok = m & (disc >= 0) & (A > 0)
+        ok = m & hit
         if both:
             return dr.select(ok & ok0, t0, dr.inf), dr.select(ok & ok1, t1, dr.inf)
         return dr.select(ok & ok0, t0, dr.select(ok & ok1, t1, dr.inf))
