@@ -20,8 +20,16 @@ What is modelled (section numbers of the spec):
   flat in the light's colour and invisible to shadow rays;
 * §2 every scene number rounded to float32 first; §10 quantisation trunc(v·255).
 
+* §6.5 transparency modes: orig, TRANS_VMD, TRANS_RASTER3D (scene flag) and TRANSMODE R3D
+  (per texture), TRANS_MAX_SURFACES;
+* §6.7 fog (LINEAR / EXP / EXP2, radial or FOG_VMD planar, applied per ray segment);
+* §6.8 backgrounds: solid, BACKGROUND_GRADIENT SKY_SPHERE and SKY_ORTHO_PLANE;
+* §3.8 clip groups (a hit with a·p > d for any plane of its group is discarded; in shadow
+  rays transparent objects still filter where clipped);
+* §5 the FISHEYE (latitude/longitude) projection and FRUSTUM.
+
 Only what the analytic tests need is here: no textures other than constant colour, no
-fog, no antialiasing.
+antialiasing.
 """
 from __future__ import annotations
 
@@ -66,10 +74,13 @@ class Tex:
     phong: float = 0.0
     phong_size: float = 100.0
     metal: bool = False
+    r3d: bool = False                  # TRANSMODE R3D
 
     def dat(self) -> str:
         s = (f"TEXTURE AMBIENT {self.ambient} DIFFUSE {self.diffuse} SPECULAR {self.specular} "
              f"OPACITY {self.opacity} ")
+        if self.r3d:
+            s += "TRANSMODE R3D "
         if self.phong:
             s += f"PHONG {'METAL' if self.metal else 'PLASTIC'} {self.phong} PHONG_SIZE {self.phong_size} "
         c = self.color
@@ -256,12 +267,76 @@ class Camera:
     zoom: float = 1.0
     aspect: float = 1.0
     ortho: bool = False
+    fisheye: bool = False
+    frustum: Optional[Tuple[float, float, float, float]] = None   # left right bottom top
 
     def dat(self, raydepth: int) -> str:
-        proj = "PROJECTION ORTHOGRAPHIC " if self.ortho else ""
+        proj = "PROJECTION ORTHOGRAPHIC " if self.ortho else ("PROJECTION FISHEYE " if self.fisheye else "")
+        fr = f"FRUSTUM {_v(self.frustum)} " if self.frustum is not None else ""
         return (f"CAMERA {proj}ZOOM {self.zoom} ASPECTRATIO {self.aspect} ANTIALIASING 0 "
                 f"RAYDEPTH {raydepth} CENTER {_v(self.center)} VIEWDIR {_v(self.viewdir)} "
-                f"UPDIR {_v(self.updir)} END_CAMERA")
+                f"UPDIR {_v(self.updir)} {fr}END_CAMERA")
+
+
+@dataclass
+class Fog:
+    """FOG LINEAR | EXP | EXP2 (spec §3.5, §6.7)."""
+    mode: str                                   # "linear" | "exp" | "exp2"
+    start: float
+    end: float
+    density: float
+    color: Sequence[float]
+
+    def dat(self) -> str:
+        return (f"FOG {self.mode.upper()} START {self.start} END {self.end} DENSITY {self.density} "
+                f"COLOR {_v(self.color)}")
+
+    def factor(self, r):
+        """The blend factor f(r), clamped to [0, 1]."""
+        start, end, dens = (float(x) for x in f32((self.start, self.end, self.density)))
+        r = np.asarray(r, np.float64)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            if self.mode == "linear":
+                f = (end - r) / (end - start)
+            elif self.mode == "exp":
+                f = np.exp(-dens * (r - start))
+            else:
+                f = np.exp(-np.square(dens * (r - start)))
+        return np.clip(f, 0.0, 1.0)
+
+
+@dataclass
+class Gradient:
+    """BACKGROUND_GRADIENT SKY_SPHERE | SKY_ORTHO_PLANE (spec §6.8)."""
+    kind: str                                   # "sky_sphere" | "sky_ortho_plane"
+    updir: Sequence[float]
+    top: float
+    bottom: float
+    topcolor: Sequence[float]
+    bottomcolor: Sequence[float]
+
+    def dat(self) -> str:
+        return (f"BACKGROUND_GRADIENT {self.kind.upper()} UPDIR {_v(self.updir)} TOPVAL {self.top} "
+                f"BOTTOMVAL {self.bottom} TOPCOLOR {_v(self.topcolor)} BOTTOMCOLOR {_v(self.bottomcolor)}")
+
+    def color(self, o, d):
+        U = f32(self.updir)                     # not normalised
+        x = _dot(o if self.kind == "sky_ortho_plane" else d, U)
+        top, bot = float(f32(self.top)), float(f32(self.bottom))
+        v = np.clip((x - bot) / (top - bot), 0.0, 1.0)[..., None]
+        return v * f32(self.topcolor) + (1.0 - v) * f32(self.bottomcolor)
+
+
+@dataclass
+class ClipGroup:
+    """START_CLIPGROUP NUMPLANES k (a b c d)×k … END_CLIPGROUP (spec §3.8)."""
+    planes: Sequence[Tuple[float, float, float, float]]
+    objects: List = field(default_factory=list)
+
+    def dat(self) -> str:
+        pl = " ".join(_v(p) for p in self.planes)
+        body = "\n".join(o.dat() for o in self.objects)
+        return f"START_CLIPGROUP NUMPLANES {len(self.planes)} {pl}\n{body}\nEND_CLIPGROUP"
 
 
 @dataclass
@@ -274,14 +349,26 @@ class Scene:
     background: Sequence[float] = (0.0, 0.0, 0.0)
     raydepth: int = 6
     trans_vmd: bool = False
+    trans_raster3d: bool = False
+    trans_max_surfaces: Optional[int] = None
+    fog: Optional[Fog] = None
+    fog_vmd: bool = False
+    gradient: Optional[Gradient] = None
 
     def dat(self) -> str:
         """The scene as Tachyon .dat text (what the renderer under test parses)."""
         lines = ["BEGIN_SCENE", f"RESOLUTION {self.width} {self.height}"]
-        if self.trans_vmd:
-            lines.append("SHADER_MODE FULL TRANS_VMD END_SHADER_MODE")
+        flags = (["TRANS_VMD"] if self.trans_vmd else []) + (["TRANS_RASTER3D"] if self.trans_raster3d else []) \
+            + ([f"TRANS_MAX_SURFACES {self.trans_max_surfaces}"] if self.trans_max_surfaces is not None else []) \
+            + (["FOG_VMD"] if self.fog_vmd else [])
+        if flags:
+            lines.append(f"SHADER_MODE FULL {' '.join(flags)} END_SHADER_MODE")
         lines.append(self.camera.dat(self.raydepth))
         lines.append(f"BACKGROUND {_v(self.background)}")
+        if self.gradient is not None:
+            lines.append(self.gradient.dat())
+        if self.fog is not None:
+            lines.append(self.fog.dat())
         lines += [l.dat() for l in self.lights]
         lines += [o.dat() for o in self.objects]
         lines.append("END_SCENE")
@@ -303,8 +390,9 @@ def primary_rays(sc: Scene, shift: Tuple[float, float] = (0.0, 0.0)):
     zoom, aspect = float(f32(cam.zoom)), float(f32(cam.aspect))
     px = (W / H) / aspect / zoom
     py = 1.0 / zoom
-    l, b = -px / 2, -py / 2
-    dx, dy = px / W, py / H
+    l, r, b, t = (-px / 2, px / 2, -py / 2, py / 2) if cam.frustum is None else \
+        (float(v) for v in f32(cam.frustum))
+    dx, dy = (r - l) / W, (t - b) / H
     x = np.arange(1, W + 1, dtype=np.float64) + shift[0]
     y = np.arange(H, 0, -1, dtype=np.float64) + shift[1]   # row r holds y = H − r
     sx = (l + x * dx)[None, :, None]
@@ -314,6 +402,10 @@ def primary_rays(sc: Scene, shift: Tuple[float, float] = (0.0, 0.0)):
     if cam.ortho:
         o = c + s
         d = np.broadcast_to(view, o.shape).copy()
+    elif cam.fisheye:
+        th, ph = sx, sy                           # radians (spec §5)
+        d = _norm(np.cos(ph) * (np.cos(th) * view + np.sin(th) * right) + np.sin(ph) * up)
+        o = np.broadcast_to(c, d.shape).copy()
     else:
         d = _norm(view + s)
         o = np.broadcast_to(c, d.shape).copy()
@@ -323,17 +415,49 @@ def primary_rays(sc: Scene, shift: Tuple[float, float] = (0.0, 0.0)):
 # --------------------------------------------------------------------------- shading
 
 
+def _flat(sc: Scene) -> list:
+    """[(object, clip planes (k, 4) or None)] with clip groups unpacked."""
+    out = []
+    for ob in sc.objects:
+        if isinstance(ob, ClipGroup):
+            pl = f32(np.asarray(ob.planes, np.float64).reshape(-1, 4))
+            out += [(o, pl) for o in ob.objects]
+        else:
+            out.append((ob, None))
+    return out
+
+
 def _visible(sc: Scene) -> list:
     """What camera, reflected and transmitted rays can hit: the objects and light spheres."""
-    return list(sc.objects) + [LightBall(l) for l in sc.lights if l.kind != "directional" and l.rad > 0]
+    return [ob for ob, _ in _visible_c(sc)]
+
+
+def _visible_c(sc: Scene) -> list:
+    return _flat(sc) + [(LightBall(l), None) for l in sc.lights if l.kind != "directional" and l.rad > 0]
+
+
+def _cands(ob, planes, o, d, clip: bool = True):
+    """The object's candidate distances with clipped hit points (§3.8) set to inf."""
+    ts = ob.candidates(o, d)
+    if planes is None or not clip:
+        return ts
+    out = []
+    for t in ts:
+        fin = np.isfinite(t)
+        p = o + np.where(fin, t, 0.0)[..., None] * d
+        cut = np.zeros(t.shape, bool)
+        for a, b, c, dd in planes:
+            cut |= a * p[..., 0] + b * p[..., 1] + c * p[..., 2] > dd
+        out.append(np.where(fin & ~cut, t, np.inf))
+    return out
 
 
 def _nearest(sc: Scene, o, d):
     """(t, index into _visible) of the closest hit with t > EPSILON; index −1 for a miss."""
     best = np.full(o.shape[:-1], np.inf)
     idx = np.full(o.shape[:-1], -1)
-    for k, ob in enumerate(_visible(sc)):
-        for t in ob.candidates(o, d):
+    for k, (ob, pl) in enumerate(_visible_c(sc)):
+        for t in _cands(ob, pl, o, d):
             t = np.where(t > EPSILON, t, np.inf)
             closer = t < best
             best = np.where(closer, t, best)
@@ -342,41 +466,54 @@ def _nearest(sc: Scene, o, d):
 
 
 def _shadow(sc: Scene, p, L, maxdist):
-    """Light transmitted along shadow rays: 0 if blocked, else Π(1 − opacity)."""
+    """Light transmitted along shadow rays: 0 if blocked, else Π(1 − opacity).  A
+    transparent object filters even where it is clipped (§3.8: the opacity test first)."""
     f = np.ones(p.shape[:-1])
-    for ob in sc.objects:
+    for ob, pl in _flat(sc):
         opq = ob.tex.opacity >= 0.99999
-        for t in ob.candidates(p, L):
+        for t in _cands(ob, pl, p, L, clip=opq):
             hit = (t > EPSILON) & (t < maxdist)
             f = np.where(hit, 0.0 if opq else f * (1.0 - float(f32(ob.tex.opacity))), f)
     return f
 
 
-def _trace(sc: Scene, o, d, depth: int, tc: int) -> np.ndarray:
-    bg = f32(sc.background)
-    col = np.broadcast_to(bg, o.shape).copy()
+def background(sc: Scene, o, d) -> np.ndarray:
+    """Background colour of rays (o, d) (§6.8): solid or a gradient."""
+    if sc.gradient is None:
+        return np.broadcast_to(f32(sc.background), o.shape).copy()
+    return sc.gradient.color(o, d)
+
+
+def _fogged(sc: Scene, c, r):
+    f = sc.fog.factor(r)[..., None]
+    return f * c + (1.0 - f) * f32(sc.fog.color)
+
+
+def _trace(sc: Scene, o, d, depth: int, tc: int, primary: bool = False) -> np.ndarray:
+    col = background(sc, o, d)
+    if sc.fog is not None and not sc.fog_vmd:
+        col = _fogged(sc, col, np.full(o.shape[:-1], 1e18))     # radial: a miss is fogged at FHUGE
     t, idx = _nearest(sc, o, d)
     for k, ob in enumerate(_visible(sc)):
         m = idx == k
         if not m.any():
             continue
-        if isinstance(ob, LightBall):          # flat light colour: no lighting, no recursion
+        if isinstance(ob, LightBall):          # flat light colour: no lighting, no recursion, no fog
             col[m] = f32(ob.tex.color)
             continue
-        col[m] = _shade(sc, ob, o[m], d[m], t[m], depth, tc)
+        col[m] = _shade(sc, ob, o[m], d[m], t[m], depth, tc, primary)
     return col
 
 
-def _shade(sc: Scene, ob, o, d, t, depth: int, tc: int) -> np.ndarray:
+def _shade(sc: Scene, ob, o, d, t, depth: int, tc: int, primary: bool = False) -> np.ndarray:
     tex = ob.tex
     n = o.shape[0]
-    bg = np.broadcast_to(f32(sc.background), (n, 3))
     op = float(f32(tex.opacity))
     p = o + t[:, None] * d
 
     def transmit(w):
         if depth <= 1:
-            return bg.copy()
+            return background(sc, o, d)        # the incident ray's background, unscaled
         return w * _trace(sc, p + EPSILON * d, d, depth - 1, tc - 1)
 
     if op < 1.0 and tc < 1:
@@ -411,15 +548,21 @@ def _shade(sc: Scene, ob, o, d, t, depth: int, tc: int) -> np.ndarray:
     c = c + Ph
     if ks > MINCONTRIB:
         if depth <= 1:
-            c = c + bg
+            c = c + background(sc, o, d)
         else:
             R = d - 2.0 * _dot(d, N)[:, None] * N
             c = c + ks * _trace(sc, p + EPSILON * R, R, depth - 1, tc)
     if op < 1.0 - MINCONTRIB:
-        tau = transmit(1.0 - op)
+        alpha = np.full(n, op)
+        if sc.trans_raster3d or tex.r3d:
+            alpha = 0.25 * np.square(1.0 + np.cos(np.pi * (1.0 - op) * _dot(N, d)))
+        tau = transmit((1.0 - alpha)[:, None])
         if sc.trans_vmd:
-            c = c * op
+            c = c * alpha[:, None]
         c = c + tau
+    if sc.fog is not None:
+        r = t * _dot(d, _norm(f32(sc.camera.viewdir))) if (sc.fog_vmd and primary) else t
+        c = _fogged(sc, c, r)
     return c
 
 
@@ -427,7 +570,8 @@ def render(sc: Scene, shift: Tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """The float64 image (H, W, 3), row 0 = top: Tachyon's 1-spp render of ``sc``."""
     o, d = primary_rays(sc, shift)
     H, W = sc.height, sc.width
-    col = _trace(sc, o.reshape(-1, 3), d.reshape(-1, 3), sc.raydepth, 2 ** 31 - 1)
+    tc = sc.trans_max_surfaces if sc.trans_max_surfaces is not None else 2 ** 31 - 1
+    col = _trace(sc, o.reshape(-1, 3), d.reshape(-1, 3), sc.raydepth, tc, primary=True)
     return col.reshape(H, W, 3)
 
 

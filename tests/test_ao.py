@@ -46,13 +46,7 @@ def compile_ao(text, spp=1, ov=None, **ao_kw):
     scene = parse_string(text)
     if ov is not None:
         scene = overrides.apply(scene, ov)
-    keep = compile_mod._unsupported
-    # while the compiler still refuses AO, allow it here (a no-op once it is wired in)
-    compile_mod._unsupported = lambda s, v: [x for x in keep(s, v) if not x[0].startswith("ambient occlusion")]
-    try:
-        comp = compile_mod.compile_scene(scene, spp=spp)
-    finally:
-        compile_mod._unsupported = keep
+    comp = compile_mod.compile_scene(scene, spp=spp)
     if scene.settings.ao is not None:
         # (replaces the compiler's own term, if it makes one, to choose the sampler)
         comp.integrator.ao = AmbientOcclusionTerm(scene.settings.ao, **ao_kw)

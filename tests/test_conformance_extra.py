@@ -46,14 +46,6 @@ from tachyon2mi import conformance as cf
 
 from conftest import shared_dir
 
-# Measured figures of the cases that miss the bounds today (xfail strict).
-SPACE_XFAIL = ("the sky sphere's image map (texfunc 7, RAD 20000, SCALE 18) is noisy against "
-               "Tachyon's: within 98.74% (fg 98.72%) < 99%, mae 0.123/255 (the geometry alone, "
-               "test_space_geometry, passes at 100.00%); minimal repro: space.dat up to its first "
-               "TPOLYFILE: within 98.16%, mae 0.197, max err 13; passes with RAD 2000 (99.99%), "
-               "most likely float32 precision of the texture coordinate (v = qy * 18 ~ 3.6e5)")
-
-
 def _example(examples_dir: Path, name: str) -> Path:
     p = examples_dir / f"{name}.dat"
     if not p.is_file():
@@ -105,7 +97,9 @@ def _tpoly_pair(examples_dir, tachyon_nox, tmp_path, name: str, text=None):
 
 @pytest.mark.parametrize("name", [
     "tpolytest",
-    pytest.param("space", marks=pytest.mark.xfail(strict=True, reason=SPACE_XFAIL)),
+    # its sky is a RAD 20000 sphere with an image map x18: passes since hits on spheres are
+    # computed in double (it missed at 98.74 % within with float32 hit points)
+    "space",
 ])
 def test_tpolyfile_scene(name, examples_dir, tachyon_nox, tmp_path):
     row, aa = _tpoly_pair(examples_dir, tachyon_nox, tmp_path, name)

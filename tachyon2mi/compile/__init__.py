@@ -235,6 +235,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "has_spheres": len(built.sphere_center) > 0,
         "sphere_center": P3(built.sphere_center),
         "sphere_radius": F(built.sphere_radius if len(built.sphere_radius) else [0.0]),
+        # the same in double, re-centred from the float64 model (see TachyonIntegrator.refine_t)
+        "sphere_center64": mi.Float64(_pad((scene.geometry.spheres.center - origin).ravel()
+                                           if len(scene.geometry.spheres) else np.zeros(3))),
+        "sphere_radius64": mi.Float64(_pad(scene.geometry.spheres.radius.astype(np.float64)
+                                           if len(scene.geometry.spheres) else np.zeros(1))),
         "has_tris": len(built.tri_ng) > 0,
         "tri_ng": V3(built.tri_ng), "tri_n": V3(built.tri_n.reshape(-1, 3)),
         "tri_c": P3(built.tri_c.reshape(-1, 3)),

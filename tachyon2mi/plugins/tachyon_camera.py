@@ -68,11 +68,14 @@ def camera_frame(camera, width: int, height: int) -> CameraFrame:
                        camera.aperture, width, height)
 
 
-def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0):
-    """Rays for every pixel and sample, pixel-major. Returns (pixel index, o, d).
+def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, double: bool = False):
+    """Rays for every pixel and sample, pixel-major. Returns (pixel index, o, d), and with
+    ``double=True`` also the Float64 origin and direction they were rounded from.
 
     Sample 0 of each pixel (when ``sample_offset`` is 0) sits on Tachyon's integer lattice
-    point; the others are jittered uniformly in [-½, ½)² (spec §6.10).
+    point; the others are jittered uniformly in [-½, ½)² (spec §6.10). The rays are built in
+    double, as Tachyon does: a float32 direction is off by ~1e-7 rad, which on a sky sphere of
+    radius 2·10⁶ moves a texture lookup by a tenth of a world unit.
     """
     W, H = cam.width, cam.height
     n = W * H * spp
@@ -81,43 +84,48 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0):
     s = idx - pix * spp + sample_offset
     col = pix % W
     row = pix // W
-    x = mi.Float(col + 1)
-    y = mi.Float(H - row)                 # Tachyon's y counts from the bottom
+    F64 = mi.Float64
+    x = F64(col + 1)
+    y = F64(H - row)                      # Tachyon's y counts from the bottom
     # one PCG32 stream per ray; the seed and the pass (sample_offset) pick the state
     # opaque: a new seed or pass must not bake a new literal into (and recompile) the kernel
     state = dr.opaque(mi.UInt64, (0x853C49E6748FEA9B + 7919 * seed + 104729 * sample_offset) % 2 ** 64)
     rng = mi.PCG32(size=n, initstate=state, initseq=mi.UInt64(idx))
     jitter = s > 0
-    jx = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
-    jy = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
+    jx = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
+    jy = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
     # the camera enters the kernel as opaque values, so that frames of a camera path or a
     # VMD movie reuse one compiled kernel
-    f = lambda v: dr.opaque(mi.Float, float(v))
-    v3 = lambda a: mi.Vector3f(f(a[0]), f(a[1]), f(a[2]))
+    f = lambda v: dr.opaque(F64, float(v))
+    v3 = lambda a: mi.Vector3d(f(a[0]), f(a[1]), f(a[2]))
     sx = f(cam.left) + (x + jx) * f(cam.dx)
     sy = f(cam.bottom) + (y + jy) * f(cam.dy)
     V, R, U = v3(cam.view), v3(cam.right), v3(cam.up)
     proj = cam.projection
+    zero = dr.zeros(mi.Point3d, n)
     if proj == "orthographic":
-        o = mi.Point3f(R * sx + U * sy)
-        d = mi.Vector3f(V)
-        d = dr.zeros(mi.Vector3f, n) + d
+        o = mi.Point3d(R * sx + U * sy)
+        d = dr.zeros(mi.Vector3d, n) + V
     elif proj == "fisheye":
         # latitude/longitude: θ horizontal, φ vertical, in radians (spec §5)
         ct, st = dr.cos(sx), dr.sin(sx)
         cp, sp = dr.cos(sy), dr.sin(sy)
         d = dr.normalize(cp * (ct * V + st * R) + sp * U)
-        o = dr.zeros(mi.Point3f, n)
+        o = zero
     elif proj == "perspective_dof" and cam.aperture > 0:
         # focal plane at distance 1 (FOCALLENGTH is ignored, spec §3.2); rectangular lens
-        lx = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
-        ly = dr.select(jitter, rng.next_float32() - 0.5, 0.0)
-        o = mi.Point3f(R * (lx * cam.aperture * cam.px) + U * (ly * cam.aperture * cam.py))
+        lx = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
+        ly = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
+        o = mi.Point3d(R * (lx * f(cam.aperture * cam.px)) + U * (ly * f(cam.aperture * cam.py)))
         target = V + R * sx + U * sy
         d = dr.normalize(target - o)
     else:
         d = dr.normalize(V + R * sx + U * sy)
-        o = dr.zeros(mi.Point3f, n)
-    return pix, o, d
+        o = zero
+    o32, d32 = mi.Point3f(o), mi.Vector3f(d)
+    if double:
+        return pix, o32, d32, o, d
+    return pix, o32, d32
+
 
 VARIANT = mi.variant()

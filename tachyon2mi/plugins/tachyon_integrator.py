@@ -448,24 +448,31 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return found & active, t_hit, uv, kind, tex, aux
 
     # ------------------------------------------------------------ normals
-    def surface(self, o, d, t, uv, kind, aux, active):
-        """Hit point, shading normal N (facing the ray, or per §7.3 for STRI) and the
-        geometric normal Ng facing the ray (used to offset spawned rays)."""
-        p = o + t * d
+    def surface(self, p64, d, uv, kind, aux, active):
+        """Hit point, shading normal N (facing the ray, or per §7.3 for STRI), the geometric
+        normal Ng facing the ray (used to offset spawned rays), the outward normal of a
+        sphere or cylinder, and the hit point and shading normal in double (spheres are
+        snapped and shaded in double: see :meth:`refine_t`)."""
+        p = mi.Point3f(p64)
         n = dr.width(d)
+        N64 = None
         N = dr.zeros(mi.Vector3f, n)
         Ng = dr.zeros(mi.Vector3f, n)
         out = dr.zeros(mi.Vector3f, n)           # outward sphere normal (self-hit rules)
         T = self.t
         if T.get("has_spheres", False):
             m = active & (kind == K_SPHERE)
-            c = dr.gather(mi.Point3f, T["sphere_center"], aux, m)
-            rad = dr.gather(mi.Float, T["sphere_radius"], aux, m)
-            v = dr.normalize(p - c)
+            c64 = dr.gather(mi.Point3d, T["sphere_center64"], aux, m)
+            rad64 = dr.gather(mi.Float64, T["sphere_radius64"], aux, m)
+            v64 = dr.normalize(p64 - c64)
+            v = mi.Vector3f(v64)
             N = dr.select(m, v, N)
             out = dr.select(m, v, out)
-            # snap the hit onto the sphere: the ellipsoid solver's t is less precise
-            p = dr.select(m, c + v * rad, p)
+            # on the sphere exactly, in double
+            p64 = dr.select(m, c64 + v64 * rad64, p64)
+            p = mi.Point3f(p64)
+            d64 = mi.Vector3d(d)
+            N64 = (m, dr.select(dr.dot(v64, d64) > 0, -v64, v64))
         if T.get("has_tris", False):
             m = active & ((kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI))
             g = dr.gather(mi.Vector3f, T["tri_ng"], aux, m)
@@ -527,7 +534,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         N = dr.select(~((kind == K_STRI) | (kind == K_VCSTRI)) & (dr.dot(N, d) > 0), -N, N)
         Ng = dr.select(is_tri, Ng, N)
         Ng = dr.select(dr.dot(Ng, d) > 0, -Ng, Ng)
-        return p, N, Ng, out
+        N64f = mi.Vector3d(N)
+        if N64 is not None:
+            N64f = dr.select(N64[0], N64[1], N64f)
+        return p, N, Ng, out, p64, N64f
 
     # ------------------------------------------------------------ shadows
     def shadow(self, scene, p, Ng, L, dist, self_sph, self_out, active, exact_self=False):
@@ -708,7 +718,33 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return D, Ph
 
     # ------------------------------------------------------------ one wavefront level
-    def level(self, scene, w, o, d, depth, tc, optic, ssph, sout, primary, image, pix):
+    def refine_t(self, o64, d64, t, kind, aux, found):
+        """The hit distance in double for spheres and planes (Tachyon computes in double; a
+        sky sphere of radius 2·10⁶ needs it for its texture), the float32 one elsewhere."""
+        t64 = mi.Float64(t)
+        if self.t.get("has_spheres", False):
+            m = found & (kind == K_SPHERE)
+            c = dr.gather(mi.Point3d, self.t["sphere_center64"], aux, m)
+            r = dr.gather(mi.Float64, self.t["sphere_radius64"], aux, m)
+            f = o64 - c
+            b = -dr.dot(f, d64)
+            l = f + b * d64
+            disc = r * r - dr.squared_norm(l)
+            sq = dr.sqrt(dr.maximum(disc, 0.0))
+            q = b + dr.copysign(sq, b)
+            r0 = (dr.squared_norm(f) - r * r) / q
+            r1 = q
+            tt = mi.Float64(t)
+            # the root the float32 search chose
+            pick = dr.select(dr.abs(r0 - tt) <= dr.abs(r1 - tt), r0, r1)
+            t64 = dr.select(m & (disc >= 0), pick, t64)
+        for i, pl in enumerate(self.planes):
+            m = found & (kind == 100 + i)
+            nrm = mi.Vector3d(*[float(x) for x in pl.normal])
+            t64 = dr.select(m, (float(pl.dist) - dr.dot(nrm, o64)) / dr.dot(nrm, d64), t64)
+        return t64
+
+    def level(self, scene, w, o, d, depth, tc, optic, ssph, sout, o64, d64, primary, image, pix):
         """Shade one wavefront; returns the children's state (or None)."""
         S = self.settings
         n = dr.width(d)
@@ -735,7 +771,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         L = dr.select(miss, miss_col, L)
 
         hit = found
-        p, N, Ng, out = self.surface(o, d, t, uv, kind, aux, hit)
+        t64 = self.refine_t(o64, d64, t, kind, aux, hit)
+        p, N, Ng, out, p64, N64 = self.surface(o64 + t64 * d64, d, uv, kind, aux, hit)
         my_sph = dr.select(kind == K_SPHERE, aux,
                            dr.select(kind == K_CYL, aux | CYL_SELF, mi.UInt32(NO_SPHERE)))
         is_analytic = (kind >= 100) & (kind < 200)
@@ -761,7 +798,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         # texture colour (spec §8); VCSTRI colours replace it
         slot = dr.gather(mi.UInt32, self.t["slot"], tex, surf)
-        C = self.bsdf.texture_color(tex, slot, p + _v3(self.origin),
+        C = self.bsdf.texture_color(tex, slot, p64 + mi.Vector3d(*[float(x) for x in self.origin]),
                                     optic + t, row["color"], surf)
         if self.t.get("has_vcstri", False):
             mv = surf & (kind == K_VCSTRI)
@@ -828,11 +865,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
             do_t = do_t | (is_vol & (vsum < 1.0))
             w_t = dr.select(is_vol, f * (1.0 - vsum), w_t)
         R = d - 2.0 * dr.dot(d, N) * N
-        # truncated branches return the unscaled background (spec §6.1)
+        # truncated branches return the unscaled background (spec §6.1) — of the ray that
+        # hit this surface, not of the child it would have spawned (checked with tachyon-nox
+        # on gradient backgrounds)
         trunc = dr.zeros(mi.Color3f, n)
-        trunc = dr.select(want_r & last, trunc + f * vmd * self.background_of(p, R), trunc)
+        bg_in = bg
+        trunc = dr.select(want_r & last, trunc + f * vmd * bg_in, trunc)
         wt_trunc = dr.select(skip, 1.0, f)
-        trunc = dr.select(do_t & last, trunc + wt_trunc * self.background_of(p, d), trunc)
+        trunc = dr.select(do_t & last, trunc + wt_trunc * bg_in, trunc)
         L = L + trunc
         self._add(image, pix, w * L, active)
 
@@ -840,14 +880,18 @@ class TachyonIntegrator(mi.CppADIntegrator):
         cut = self.weight_cutoff
         spawn_r = want_r & ~last & (dr.max(w * w_r) >= cut)
         spawn_t = do_t & ~last & (dr.max(w * w_t) >= cut)
-        eps = dr.select(exact_self, 0.0, self._eps(p))
-        o_r = p + Ng * eps
-        o_t = p - Ng * eps
+        eps = mi.Float64(dr.select(exact_self, 0.0, self._eps(p)))
+        Ng64 = mi.Vector3d(Ng)
+        # children in double (the float32 rays for the BVH are rounded from them)
+        R64 = d64 - 2.0 * dr.dot(d64, N64) * N64
+        o_r64 = p64 + Ng64 * eps
+        o_t64 = p64 - Ng64 * eps
         if self.volumes:
-            o_t = dr.select(is_vol, p + d * eps, o_t)
+            o_t64 = dr.select(is_vol, p64 + d64 * eps, o_t64)
         kids = []
-        branches = ((spawn_r, o_r, R, w * w_r, tc), (spawn_t, o_t, d, w * w_t, tc - 1))
-        fields = [(m, (ww, oo, dd, depth - 1, tcc, optic + t, my_sph, dr.dot(out, dd) > 0, pix))
+        branches = ((spawn_r, o_r64, R64, w * w_r, tc), (spawn_t, o_t64, d64, w * w_t, tc - 1))
+        fields = [(m, (ww, mi.Point3f(oo), mi.Vector3f(dd), depth - 1, tcc, optic + t, my_sph,
+                       dr.dot(out, mi.Vector3f(dd)) > 0, oo, dd, pix))
                   for m, oo, dd, ww, tcc in branches]
         # one kernel for the whole level: evaluating the masks alone would make every
         # later gather re-run the intersection and shading from scratch
@@ -879,18 +923,19 @@ class TachyonIntegrator(mi.CppADIntegrator):
         image = dr.zeros(mi.Float, W * H * 3)
         self._coverage = dr.zeros(mi.Float, W * H)
         self.kernel_s = 0.0                     # time spent waiting for the levels' kernels
-        pix, o, d = primary_rays(cam, spp, seed, sample_offset)
+        pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True)
         n = dr.width(d)
         state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
                  dr.full(mi.Int32, self._tc0(), n), dr.zeros(mi.Float, n),
-                 dr.full(mi.UInt32, NO_SPHERE, n), dr.zeros(mi.Bool, n), pix)
+                 dr.full(mi.UInt32, NO_SPHERE, n), dr.zeros(mi.Bool, n), o64, d64, pix)
         primary = True
         levels = 0
         self._seed = int(seed) * 7919 + int(sample_offset)
         while state is not None:
             self._level = levels
-            w, o, d, depth, tc, optic, ssph, sout, pix = state
-            state = self.level(scene, w, o, d, depth, tc, optic, ssph, sout, mi.Bool(primary), image, pix)
+            w, o, d, depth, tc, optic, ssph, sout, o64, d64, pix = state
+            state = self.level(scene, w, o, d, depth, tc, optic, ssph, sout, o64, d64,
+                               mi.Bool(primary), image, pix)
             primary = False
             levels += 1
             dr.eval(image, self._coverage)
