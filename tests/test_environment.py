@@ -142,24 +142,20 @@ CASES["fisheye_panorama"] = lambda: _depth_scene(
 # silhouette pixels (oracles.sensitive) measured to differ by more than 1/255 (ours vs
 # oracle); each must also be sensitive, and the count may not grow
 SILHOUETTE_ALLOWED = {
-    # measured: one pixel each at the rim of the glass sphere (the ray grazes it)
+    # measured: one pixel each at the rim of the glass sphere (the ray grazes it: a
+    # silhouette-sensitive pixel in oracles.sensitive)
     "sky_sphere_persp": 1, "sky_sphere_ortho": 1, "sky_sphere_ortho_raydepth2": 1,
-    "sky_ortho_plane_persp": 1, "sky_ortho_plane_ortho": 1,
+    "sky_ortho_plane_persp": 1, "sky_ortho_plane_ortho": 1, "sky_ortho_plane_ortho_raydepth2": 1,
 }
-# renderer problems found by these cases (ours vs oracle; the oracle equals Tachyon there)
 # the same for the oracle against Tachyon
 ORACLE_SILHOUETTE_ALLOWED = {
     # measured: one pixel each at the rim of the glass sphere (the ray grazes it)
     "sky_sphere_persp": 1, "sky_sphere_ortho": 1, "sky_sphere_ortho_raydepth2": 1,
     "sky_ortho_plane_persp": 1, "sky_ortho_plane_ortho": 1,
 }
-# renderer problems found by these cases (ours vs oracle; the oracle equals Tachyon there)
-XFAIL = {
-    # a truncated branch (depth <= 1) returns the background of the *incident* ray (what
-    # Tachyon's shade_reflection/shade_transmission pass to the background function); fixed
-    # for primary hits, still off one level down with SKY_ORTHO_PLANE (82/255 measured)
-    "sky_ortho_plane_ortho_raydepth2": "truncated branch background uses the child ray's origin",
-}
+# renderer problems found by these cases (ours vs oracle; the oracle equals Tachyon there):
+# none left — the truncated-branch background (incident ray, not the child) was fixed
+XFAIL = {}
 
 
 # --------------------------------------------------------------------------- helpers
