@@ -26,12 +26,12 @@ from tachyon2mi.bench import stability as st
 
 XFAIL = {
     "BOX lit from the front": (
-        "shadow acne on BOX faces: isolated pixels fully shadowed (22/255 where Tachyon has "
-        "~100/255): within 99.05%, fg within 97.62% < 99%, fg mae 0.928 > 0.5, max err 84 "
-        "(RAYDEPTH 0, one BOX, one light)"),
+        "Tachyon's box normal (largest component of p - centre) ties along each face's "
+        "diagonals; computed in double these now fall as in Tachyon, but a few rays that pass "
+        "exactly along a box edge slip between the mesh's triangles: within 99.35% (was 99.05%), "
+        "mae 0.243, max err 93 (RAYDEPTH 0, one BOX, one light)"),
     "mirror BOX behind the ray tree": (
-        "the BOX acne, also seen in the mirror sphere: within 98.44%, fg within 98.01%, "
-        "fg mae 0.314, max err 77"),
+        "the same box-edge pixels, also seen in the mirror sphere: within 98.39%, mae 0.271"),
     "coincident spheres (m m m blue m)": (
         "the pair declared 'm then blue' is speckled (z-fighting: 17 px show m) where Tachyon "
         "always shows the last one declared (blue); the 5-sphere stack matches: within 99.26%, "

@@ -228,6 +228,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     V3 = P3
     tm = mesh.kind if mesh is not None else np.zeros(0)
     U = lambda a: mi.UInt32(_pad(np.asarray(a, np.uint32).ravel()))
+    g0 = scene.geometry
     tables = {
         "shape_base": U(shape_base), "kind": U(kind_col), "tex": U(tex_col),
         "clip": mi.Int32(_pad(clip_col.astype(np.int32))), "aux": U(aux_col),
@@ -249,6 +250,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "cyl_len": F(built.cyl_len if len(built.cyl_len) else [0.0]),
         "cyl_rad": F(built.cyl_rad if len(built.cyl_rad) else [0.0]),
         "has_boxes": len(built.box_center) > 0, "box_center": P3(built.box_center),
+        # boxes in double (exact slab distances: Tachyon's normal rule ties along diagonals)
+        "box_min64": mi.Float64(_pad((np.minimum(g0.boxes.min, g0.boxes.max) - origin).ravel()
+                                     if len(g0.boxes) else np.zeros(3))),
+        "box_max64": mi.Float64(_pad((np.maximum(g0.boxes.min, g0.boxes.max) - origin).ravel()
+                                     if len(g0.boxes) else np.zeros(3))),
         "has_rings": len(built.ring_center) > 0,
         "ring_center": P3(built.ring_center), "ring_normal": V3(built.ring_normal),
         "ring_inner": F(built.ring_inner if len(built.ring_inner) else [0.0]),

@@ -505,14 +505,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
             out = dr.select(m, v, out)
         if T.get("has_boxes", False):
             m = active & (kind == K_BOX)
-            c = dr.gather(mi.Point3f, T["box_center"], aux, m)
-            q = p - c
+            lo = dr.gather(mi.Point3d, T["box_min64"], aux, m)
+            hi = dr.gather(mi.Point3d, T["box_max64"], aux, m)
+            q = p64 - 0.5 * (lo + hi)
             aq = dr.abs(q)
             mx = dr.maximum(aq.x, dr.maximum(aq.y, aq.z))
-            # the axis of the largest component of p - centre (diagonal on exact ties, §7.2)
-            v = mi.Vector3f(dr.select(aq.x == mx, dr.sign(q.x), 0.0),
-                            dr.select(aq.y == mx, dr.sign(q.y), 0.0),
-                            dr.select(aq.z == mx, dr.sign(q.z), 0.0))
+            # the axis of the largest component of p - centre (diagonal on exact ties, §7.2);
+            # in double, where the ties along the faces' diagonals fall as in Tachyon
+            v = mi.Vector3f(mi.Vector3d(dr.select(aq.x == mx, dr.sign(q.x), 0.0),
+                                        dr.select(aq.y == mx, dr.sign(q.y), 0.0),
+                                        dr.select(aq.z == mx, dr.sign(q.z), 0.0)))
             N = dr.select(m, dr.normalize(v), N)
         if T.get("has_rings", False):
             m = active & (kind == K_RING)
@@ -738,6 +740,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # the root the float32 search chose
             pick = dr.select(dr.abs(r0 - tt) <= dr.abs(r1 - tt), r0, r1)
             t64 = dr.select(m & (disc >= 0), pick, t64)
+        if self.t.get("has_boxes", False):
+            m = found & (kind == K_BOX)
+            lo = dr.gather(mi.Point3d, self.t["box_min64"], aux, m)
+            hi = dr.gather(mi.Point3d, self.t["box_max64"], aux, m)
+            inv = dr.rcp(d64)
+            ta, tb = (lo - o64) * inv, (hi - o64) * inv
+            t_near = dr.max(dr.minimum(ta, tb))
+            t_far = dr.min(dr.maximum(ta, tb))
+            tt = mi.Float64(t)
+            pick = dr.select(dr.abs(t_near - tt) <= dr.abs(t_far - tt), t_near, t_far)
+            t64 = dr.select(m & (t_near <= t_far), pick, t64)
         for i, pl in enumerate(self.planes):
             m = found & (kind == 100 + i)
             nrm = mi.Vector3d(*[float(x) for x in pl.normal])
