@@ -465,7 +465,8 @@ def markdown_table(rows: List[dict]) -> str:
     return "\n".join([head, rule] + body) + "\n"
 
 
-def _summary_line(row: dict) -> str:
+def summary_line(row: dict) -> str:
+    """One printed line per scene: status, the figures, both times."""
     if "within" not in row:
         return f"{row['scene']}: {row['status'].upper()}: {'; '.join(row['reasons'])}"
     s = (f"{row['scene']}: {row['status'].upper()}  within {row['within']:.2%}  mae {row['mae']:.3f}  "
@@ -516,7 +517,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for scene in a.scenes:
             row = check_scene(scene, opt, _safe_name(scene, taken))
             rows.append(row)
-            print(_summary_line(row), flush=True)
+            print(summary_line(row), flush=True)
     except KeyboardInterrupt:          # keep what was measured: the tables below still get written
         interrupted = True
         print(f"interrupted after {len(rows)} of {len(a.scenes)} scenes", file=sys.stderr)

@@ -322,17 +322,9 @@ def check_pair(tachyon: str, ref_scene: str, our_scene: str, work: str, args=(),
 
 
 def summary(name: str, row: dict) -> str:
-    if "within" not in row:
-        return f"{name}: {row['status']}: {'; '.join(row['reasons'])}"
-    s = (f"{name}: {row['status']}  within {100 * row['within']:.2f}%  mae {row['mae']:.3f}  "
-         f"fg within {100 * row['fg_within']:.2f}%  fg mae {row['fg_mae']:.3f}  "
-         f"fg px Tachyon {row['fg_ref']} ours {row['fg_ours']}  max {row['max_err']}")
-    if row.get("floor_mae") is not None:
-        s += f"  floor {row['floor_mae']:.3f}/{row['floor_fg_mae']:.3f}"
-    s += f"  Tachyon {row['tachyon_s']:.2f} s  ours {row['ours_s']:.2f} s"
-    if row["reasons"]:
-        s += "  [" + "; ".join(row["reasons"]) + "]"
-    return s
+    """The conformance tool's line (with the reasons a case missed its bounds)."""
+    from tachyon2mi.conformance import summary_line
+    return summary_line(dict(row, scene=name))
 
 
 def converged_pair(tachyon: str, scene: str, work: str, res=(96, 96), aa: Optional[int] = None,

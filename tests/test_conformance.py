@@ -60,23 +60,12 @@ def _scene(kind: str, name: str, request) -> Path:
     return path
 
 
-def _line(row: dict) -> str:
-    if "within" not in row:
-        return f"{row['scene']}: {row['status']}: {'; '.join(row['reasons'])}"
-    s = (f"{row['scene']}: {row['status']}  within {100 * row['within']:.2f}%  mae {row['mae']:.3f}  "
-         f"fg within {100 * row['fg_within']:.2f}%  fg mae {row['fg_mae']:.3f}  "
-         f"fg px Tachyon {row['fg_ref']} ours {row['fg_ours']}  max {row['max_err']}")
-    if row.get("floor_mae") is not None:
-        s += f"  floor {row['floor_mae']:.3f}/{row['floor_fg_mae']:.3f}"
-    return s + f"  Tachyon {row['tachyon_s']:.2f} s  ours {row['ours_s']:.2f} s"
-
-
 @pytest.mark.parametrize("kind,name", _params())
 def test_scene_conforms(kind, name, request, tachyon_nox, tmp_path):
     path = _scene(kind, name, request)
     opt = cf.Options(tachyon=tachyon_nox, out=str(tmp_path / "cmp"), timeout=600)
     row = cf.check_scene(str(path), opt, name)
-    line = _line(row)
+    line = cf.summary_line(row)
     print("\n" + line)
     assert row["status"] in ("pass", "fail"), line           # error / reference-error
     b = cf.Bounds()

@@ -64,6 +64,18 @@ def _take(x, idx):
     return dr.gather(type(x), x, idx)
 
 
+def _sphere_roots(f, d, r):
+    """Both distances where the line (centre + f) + t·d, |d| = 1, meets a sphere of radius r,
+    and the discriminant (< 0: no hit). The perpendicular offset l is well conditioned where
+    b² − c cancels (small spheres seen from far); the second root comes from c/q.
+    Works in float32 and float64 alike."""
+    b = -dr.dot(f, d)
+    l = f + b * d
+    disc = r * r - dr.squared_norm(l)
+    q = b + dr.copysign(dr.sqrt(dr.maximum(disc, 0.0)), b)
+    return (dr.squared_norm(f) - r * r) / q, q, disc
+
+
 def _tube_roots(oc, d, a, r):
     """Distances where the line oc + t·d meets the infinite tube of radius r around the unit
     axis a through the origin: (t0, t1, hit). Solved from the closest approach to the axis,
@@ -233,15 +245,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         outward cannot meet it again; one entering it meets only the far side."""
         c = dr.gather(mi.Point3f, self.t["sphere_center"], aux, m)
         r = dr.gather(mi.Float, self.t["sphere_radius"], aux, m)
-        f = o - c
-        b = -dr.dot(f, d)
-        l = f + b * d
-        disc = r * r - dr.squared_norm(l)
-        sq = dr.sqrt(dr.maximum(disc, 0.0))
-        cc = dr.squared_norm(f) - r * r
-        q = b + dr.copysign(sq, b)
-        ta = cc / q
-        tb = q
+        ta, tb, disc = _sphere_roots(o - c, d, r)
         t0 = dr.minimum(ta, tb)
         t1 = dr.maximum(ta, tb)
         own = aux == self_sph
@@ -728,14 +732,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             m = found & (kind == K_SPHERE)
             c = dr.gather(mi.Point3d, self.t["sphere_center64"], aux, m)
             r = dr.gather(mi.Float64, self.t["sphere_radius64"], aux, m)
-            f = o64 - c
-            b = -dr.dot(f, d64)
-            l = f + b * d64
-            disc = r * r - dr.squared_norm(l)
-            sq = dr.sqrt(dr.maximum(disc, 0.0))
-            q = b + dr.copysign(sq, b)
-            r0 = (dr.squared_norm(f) - r * r) / q
-            r1 = q
+            r0, r1, disc = _sphere_roots(o64 - c, d64, r)
             tt = mi.Float64(t)
             # the root the float32 search chose
             pick = dr.select(dr.abs(r0 - tt) <= dr.abs(r1 - tt), r0, r1)
