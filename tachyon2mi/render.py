@@ -6,7 +6,6 @@ Everything Mitsuba-related is imported here, on first use, so that parsing and
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -105,7 +104,6 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     t0 = time.perf_counter()
     variant = select_variant(options.variant, stream=stream)
     import drjit as dr
-    import mitsuba as mi
     if options.threads:
         dr.set_thread_count(int(options.threads))
     from . import memory

@@ -11,7 +11,6 @@ comparison the first ``solo_n`` frames are also rendered as one process each.
 """
 from __future__ import annotations
 
-import re
 import statistics
 import subprocess
 import sys

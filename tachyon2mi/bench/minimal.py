@@ -26,7 +26,6 @@ what keeps scenes without that feature from paying it.
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path

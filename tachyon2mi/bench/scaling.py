@@ -11,7 +11,6 @@ reports ``ru_maxrss``; Tachyon runs under a small Python wrapper so that
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tempfile

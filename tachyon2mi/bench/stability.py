@@ -21,7 +21,6 @@ The script prints one markdown row per case: what happens and the measured error
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import re
 import shutil
@@ -200,7 +199,6 @@ def compare_text(text: str, res: Optional[Tuple[int, int]], base_dir: str = EXAM
     """Render ``text`` with both renderers and compare (conformance metrics), plus
     ``within4`` (share of pixels within 4/255) and our stats."""
     from ..conformance import compare
-    from ..overrides import Overrides
     ours = render_ours(text, base_dir, res, **opts)
     row = {"ours_s": round(ours.seconds, 3), "stats": ours.stats, "ours_error": ours.error,
            "warnings": ours.warnings, "image": ours.image}
@@ -427,7 +425,7 @@ def case_line(row: dict) -> str:
         return f"| {row['case']} | refused: `{first}` | located: {row['located']} |"
     m = (f"within {100 * row['within']:.2f}%, mae {row['mae']:.3f}, fg within {100 * row['fg_within']:.2f}%, "
          f"fg mae {row['fg_mae']:.3f}, max {row['max_err']}" if "within" in row else
-         f"Tachyon rendered nothing")
+         "Tachyon rendered nothing")
     extra = []
     if row["stats"].get("passes", 1) > 1:
         extra.append(f"{row['stats']['passes']} passes")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import List, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -226,7 +226,6 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     # 3-vectors are stored interleaved (x y z x y z ...): dr.gather(mi.Point3f, table, i)
     P3 = lambda a: F(a) if len(a) else mi.Float([0.0, 0.0, 0.0])
     V3 = P3
-    tm = mesh.kind if mesh is not None else np.zeros(0)
     U = lambda a: mi.UInt32(_pad(np.asarray(a, np.uint32).ravel()))
     g0 = scene.geometry
     tables = {

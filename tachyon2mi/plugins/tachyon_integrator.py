@@ -874,7 +874,6 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if self.volumes:
             do_t = do_t | (is_vol & (vsum < 1.0))
             w_t = dr.select(is_vol, f * (1.0 - vsum), w_t)
-        R = d - 2.0 * dr.dot(d, N) * N
         # truncated branches return the unscaled background (spec §6.1) — of the ray that
         # hit this surface, not of the child it would have spawned (checked with tachyon-nox
         # on gradient backgrounds)
