@@ -593,3 +593,12 @@ def sensitive(sc: Scene, eps_px: float = 0.05, jump: int = 16) -> np.ndarray:
         q = quantize8(render(sc, sh)).astype(np.int16)
         out |= np.abs(q - base).max(axis=2) > jump
     return out
+
+
+def read_ppm8(path) -> np.ndarray:
+    """An 8-bit binary PPM (what ``tachyon-nox -format PPM`` writes) as int16 (H, W, 3)."""
+    data = open(path, "rb").read()
+    magic, w, h, maxval, _ = data.split(maxsplit=4)
+    assert magic == b"P6" and int(maxval) == 255
+    w, h = int(w), int(h)
+    return np.frombuffer(data, np.uint8, offset=len(data) - w * h * 3).reshape(h, w, 3).astype(np.int16)

@@ -219,14 +219,6 @@ def test_analytic_case(name):
 # ----------------------------------------------------------------------------- the oracle itself
 
 
-def _read_ppm8(path) -> np.ndarray:
-    data = open(path, "rb").read()
-    magic, w, h, maxval, rest = data.split(maxsplit=4)
-    assert magic == b"P6" and int(maxval) == 255
-    w, h = int(w), int(h)
-    return np.frombuffer(data, np.uint8, offset=len(data) - w * h * 3).reshape(h, w, 3).astype(np.int16)
-
-
 @pytest.mark.parametrize("name", list(CASES))
 def test_oracle_matches_tachyon(name, tachyon_nox, tmp_path):
     """The oracle is checked against the real Tachyon too (measured: identical 8-bit
@@ -239,7 +231,7 @@ def test_oracle_matches_tachyon(name, tachyon_nox, tmp_path):
     p = subprocess.run([tachyon_nox, str(dat), "-format", "PPM", "-o", str(out)], cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     assert out.exists(), p.stdout[-500:]
-    ref = _read_ppm8(out)
+    ref = O.read_ppm8(out)
     diff = np.abs(ref - quantize8(O.render(sc))).max(axis=2)
     print(f"\n{name}: oracle vs Tachyon max |diff| {int(diff.max())}/255, {int((diff > 1).sum())} px > 1")
     assert int(diff.max()) <= 1, f"{name}: oracle vs Tachyon max |diff| {int(diff.max())}/255"

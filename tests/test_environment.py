@@ -174,21 +174,13 @@ def ours(sc: Scene, overrides=None) -> np.ndarray:
     return img
 
 
-def _read_ppm8(path) -> np.ndarray:
-    data = open(path, "rb").read()
-    magic, w, h, maxval, _ = data.split(maxsplit=4)
-    assert magic == b"P6" and int(maxval) == 255
-    w, h = int(w), int(h)
-    return np.frombuffer(data, np.uint8, offset=len(data) - w * h * 3).reshape(h, w, 3).astype(np.int16)
-
-
 def tachyon(exe, sc: Scene, tmp_path, name, args=()) -> np.ndarray:
     dat, out = tmp_path / f"{name}.dat", tmp_path / f"{name}.ppm"
     dat.write_text(sc.dat())
     p = subprocess.run([exe, str(dat), *args, "-format", "PPM", "-o", str(out)], cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     assert out.exists(), p.stdout[-500:] + p.stderr[-500:]
-    return _read_ppm8(out)
+    return O.read_ppm8(out)
 
 
 def check(label, ref, got, sens, allowed):
