@@ -319,7 +319,7 @@ class TachyonScene:
             dr.set_thread_count(int(threads))
         from .compile import compile_scene
         self.model = model
-        self.compiled = compile_scene(model, spp=spp, warn=warn, volume_mode=volume)
+        self.compiled = compile_scene(model, spp=spp, warn=warn)
         self.scene = self.compiled.scene
         self.spp = self.compiled.spp
         integ = self.compiled.integrator

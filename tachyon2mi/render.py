@@ -114,7 +114,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     if options.volume == "physical" and scene.geometry.volumes:
         return _render_physical(scene, options, spp, warn, stats, t0)
     t1 = time.perf_counter()
-    comp = compile_scene(scene, spp=spp, warn=warn, volume_mode=options.volume,
+    comp = compile_scene(scene, spp=spp, warn=warn,
                          weight_cutoff=options.weight_cutoff)
     stats["compile_s"] = time.perf_counter() - t1
     budget = memory.budget(options.max_memory)

@@ -141,7 +141,7 @@ def _scapes(scene: model.Scene):
 
 
 def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
-                  volume_mode: str = "tachyon", weight_cutoff: float = 0.05 / 255) -> Compiled:
+                  weight_cutoff: float = 0.05 / 255) -> Compiled:
     import drjit as dr
     import mitsuba as mi
     from ..plugins.tachyon_bsdf import TachyonBSDF
@@ -315,11 +315,9 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                for a, b, c, d in pl]
         clip_planes.append(loc)
     nspp = int(spp) if spp else int(cam.antialiasing) + 1
-    bb = scene.bounding_box()
-    scale_len = float(np.max(np.abs(np.concatenate(bb) - np.concatenate([origin, origin])))) if bb else 1.0
     integrator.setup(bsdf=bsdf, cam=frame, raydepth=cam.raydepth, spp=nspp, settings=scene.settings,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
-                     origin=origin, tables=tables, light_spheres=built.light_spheres, scale_len=scale_len,
+                     origin=origin, tables=tables, light_spheres=built.light_spheres,
                      volumes=_volumes(scene, origin, warn))
     if scene.settings.ao is not None:
         from ..plugins.tachyon_ao import AmbientOcclusionTerm

@@ -133,7 +133,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
     # ------------------------------------------------------------ set-up
     def setup(self, *, bsdf, cam: CameraFrame, raydepth: int, spp: int, settings, lights: List[LightSpec],
               planes: List[PlaneSpec], icyls: List[InfCylSpec], clip_planes: list, origin: np.ndarray,
-              tables: dict, light_spheres: list, scale_len: float, volumes=()):
+              tables: dict, light_spheres: list, volumes=()):
         self.bsdf = bsdf
         self.cam = cam
         self.raydepth = int(raydepth)
@@ -149,7 +149,6 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.volumes = list(volumes)
         # relative epsilon for spawning rays: float32 needs far more than Tachyon's 1e-9
         self.eps_scale = 2.0 ** -19
-        self.scale_len = float(scale_len)
         # values that change between frames enter the kernels as opaque variables, not as
         # literals, so a new light colour or position does not recompile anything
         op = lambda x: dr.opaque(mi.Float, float(x))
@@ -225,8 +224,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         tex = dr.gather(mi.UInt32, self.t["tex"], g, valid)
         clip = dr.gather(mi.Int32, self.t["clip"], g, valid)
         aux = dr.gather(mi.UInt32, self.t["aux"], g, valid)
-        self._last_g = g
-        return kind, tex, clip, aux
+        return kind, tex, clip, aux, g
 
     def _ring_reject(self, p, kind, aux, m):
         m = m & (kind == K_RING)
@@ -365,8 +363,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             pi = scene.ray_intersect_preliminary(mi.Ray3f(oc, d, dr.maximum(best - tacc, 0.0)),
                                                  coherent=False, active=live)
             valid = live & pi.is_valid() & (tacc + pi.t < best)
-            k, tx, cl, ax = self._prim(pi, valid)
-            gid = self._last_g
+            k, tx, cl, ax, gid = self._prim(pi, valid)
             t_abs = tacc + pi.t
             p = oc + pi.t * d
             sph = valid & (k == K_SPHERE)
@@ -569,9 +566,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
                                                  coherent=False, active=live)
             valid = live & pi.is_valid()
             t = dr.select(valid, pi.t, dr.inf)
-            k, tx, cl, ax = self._prim(pi, valid)
+            k, tx, cl, ax, gid = self._prim(pi, valid)
             flat_k = (k != K_SPHERE) & (k != K_CYL)
-            own_flat = valid & ((self._last_g | FLAT_SELF) == self_sph) & flat_k
+            own_flat = valid & ((gid | FLAT_SELF) == self_sph) & flat_k
             # coplanar neighbours at t ≈ 0 (see closest_hit)
             own_flat |= valid & flat_k & starts_on_flat & (tacc + t < self._eps(p))
             if self.planes or self.icyls:
