@@ -60,6 +60,8 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from .errors import SceneError
+
 EXACT, BIASED, REFUSED = "exact", "biased", "refused"
 TEXTURE_FIELDS = ("color", "ambient", "diffuse", "specular", "opacity", "phong", "phong_size")
 
@@ -311,6 +313,12 @@ class TachyonScene:
     def __init__(self, model, *, spp: Optional[int] = None, variant: str = "auto", warn=None,
                  volume: str = "tachyon", threads: Optional[int] = None):
         global _PARAMS_CLS
+        if volume != "tachyon":
+            # the differentiable scene renders SCALARVOLs with Tachyon's march only; the
+            # physical look (--volume physical) is a separate, non-differentiable render
+            raise SceneError(f"load(volume={volume!r}): only 'tachyon' is supported here; "
+                             "render the physical look with tachyon2mi.render.render("
+                             "scene, RenderOptions(volume='physical'))")
         from .render import select_variant
         select_variant(variant)
         import drjit as dr

@@ -45,3 +45,11 @@ def test_physical_mode_from_the_cli(tmp_path, capsys):
     assert rc == 0, err
     stats = [json.loads(l) for l in err.splitlines() if l.startswith("{")]
     assert stats and stats[0]["spp"] == 2 and (tmp_path / "p.png").is_file()
+
+
+def test_api_refuses_the_physical_look_it_cannot_differentiate():
+    import pytest
+    import tachyon2mi
+    from tachyon2mi.errors import SceneError
+    with pytest.raises(SceneError, match="only 'tachyon'"):
+        tachyon2mi.load_string(SCENE, volume="physical")
