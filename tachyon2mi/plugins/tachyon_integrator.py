@@ -216,6 +216,18 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 best_i = dr.select(ok, P + j, best_i)
         return best_t, best_i
 
+    def _take_analytic(self, ta, ia, active, t, kind, tex, clip):
+        """Where :meth:`_analytic` found the nearer hit (index ``ia``), take its distance,
+        kind (100 + index), texture and clip group."""
+        use = active & (ia >= 0)
+        t = dr.select(use, ta, t)
+        kind = dr.select(use, mi.UInt32(100) + mi.UInt32(ia), kind)
+        for i, a in enumerate(list(self.planes) + list(self.icyls)):
+            m = use & (ia == i)
+            tex = dr.select(m, a.tex, tex)
+            clip = dr.select(m, a.clip, clip)
+        return use, t, kind, tex, clip
+
     def _prim(self, pi, valid):
         sid = dr.reinterpret_array(mi.UInt32, pi.shape)
         base = dr.gather(mi.UInt32, self.t["shape_base"], sid, valid)
@@ -429,15 +441,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # analytic planes and infinite cylinders (exact horizons, spec §7.2)
         if self.planes or self.icyls:
             ta, ia = self._analytic(o, d, t_hit, active, self_sph, self_out)
-            use_a = active & (ia >= 0)
+            use_a, t_hit, kind, tex, clip = self._take_analytic(ta, ia, active, t_hit, kind, tex, clip)
             found = found | use_a
-            t_hit = dr.select(use_a, ta, t_hit)
-            P = len(self.planes)
-            kind = dr.select(use_a, mi.UInt32(100) + mi.UInt32(ia), kind)
-            for i, pl in enumerate(self.planes):
-                tex = dr.select(use_a & (ia == i), pl.tex, tex)
-            for j, cy in enumerate(self.icyls):
-                tex = dr.select(use_a & (ia == P + j), cy.tex, tex)
         # SCALARVOL boxes: analytic slabs (spec §9.2); kinds 200 + i
         for i, vm in enumerate(self.volumes):
             vh, vt = vm.first_hit(o, d, active)
@@ -556,7 +561,6 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_sph = self.t.get("has_spheres", False)
         has_cyl = self.t.get("has_cyls", False)
         starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
-        P = len(self.planes)
 
         def cond(o, tacc, atten, blocked, live, it):
             return live
@@ -573,16 +577,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             own_flat |= valid & flat_k & starts_on_flat & (tacc + t < self._eps(p))
             if self.planes or self.icyls:
                 ta, ia = self._analytic(o, L, dr.minimum(t, dist - tacc), live, self_sph, self_out)
-                use_a = live & (ia >= 0)
-                t = dr.select(use_a, ta, t)
+                use_a, t, k, tx, cl = self._take_analytic(ta, ia, live, t, k, tx, cl)
                 valid = valid | use_a
-                k = dr.select(use_a, mi.UInt32(100) + mi.UInt32(ia), k)
-                for i, pl in enumerate(self.planes):
-                    tx = dr.select(use_a & (ia == i), pl.tex, tx)
-                    cl = dr.select(use_a & (ia == i), pl.clip, cl)
-                for j, cy in enumerate(self.icyls):
-                    tx = dr.select(use_a & (ia == P + j), cy.tex, tx)
-                    cl = dr.select(use_a & (ia == P + j), cy.clip, cl)
             valid &= tacc + t < dist
             q = o + t * L
             sph = valid & (k == K_SPHERE)
