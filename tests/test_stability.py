@@ -24,22 +24,7 @@ from tachyon2mi import conformance as cf
 from tachyon2mi import memory
 from tachyon2mi.bench import stability as st
 
-XFAIL = {
-    "BOX lit from the front": (
-        "Tachyon's box normal (largest component of p - centre) ties along each face's "
-        "diagonals; computed in double these now fall as in Tachyon, but a few rays that pass "
-        "exactly along a box edge slip between the mesh's triangles: within 99.35% (was 99.05%), "
-        "mae 0.243, max err 93 (RAYDEPTH 0, one BOX, one light)"),
-    "mirror BOX behind the ray tree": (
-        "the same box-edge pixels, also seen in the mirror sphere: within 98.39%, mae 0.271"),
-    "coincident spheres (m m m blue m)": (
-        "the pair declared 'm then blue' is speckled (z-fighting: 17 px show m) where Tachyon "
-        "always shows the last one declared (blue); the 5-sphere stack matches: within 99.26%, "
-        "fg within 88.59%, fg mae 6.53, max err 191"),
-    "coincident triangles": (
-        "Tachyon shows the last TRI declared, we the first: within 93.71%, fg within 0.00%, "
-        "fg mae 93.80, max err 133"),
-}
+XFAIL = {}
 
 COMPARE = [n for n, c in st.CASES.items() if c.kind == "compare"]
 RENDER = [n for n, c in st.CASES.items() if c.kind == "render"]
@@ -172,3 +157,21 @@ def test_refused_with_location(name):
     assert r.error is not None and r.image is None, f"{name} rendered"
     assert st._LOCATED.search(r.error), r.error
     assert "^" in r.error                          # the source line with a caret
+
+
+def test_earlier_duplicates_keeps_the_last_copy_of_each_group():
+    from tachyon2mi.compile.geometry import _dedupe, earlier_duplicates
+    rows = np.array([[0.0, 1, 2], [5, 5, 5], [-0.0, 1, 2], [0.0, 1, 2.0000001], [5, 5, 5]])
+    dropped, kept = earlier_duplicates(rows, np.ones(5, bool))
+    assert dropped.tolist() == [True, True, False, False, False]      # -0.0 == 0.0
+    assert kept.tolist() == [2, 4, 2, 3, 4]
+    # an ineligible copy neither drops nor is dropped
+    dropped, _ = earlier_duplicates(rows, np.array([True, True, False, True, True]))
+    assert dropped.tolist() == [False, True, False, False, False]
+    # casting and filtering copies are grouped apart; a dropped filtering copy's 1 - opacity
+    # moves to the kept one
+    casts = np.array([False, True, False, True, True])
+    op = np.array([0.25, 1.0, 0.5, 1.0, 1.0])
+    dropped, factor = _dedupe(rows, np.ones(5, bool), casts, op)
+    assert dropped.tolist() == [True, True, False, False, False]
+    np.testing.assert_allclose(factor, [1, 1, 0.75, 1, 1])

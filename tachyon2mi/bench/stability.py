@@ -302,11 +302,11 @@ CASES: Dict[str, Case] = {
         light="DIRECTIONAL_LIGHT DIRECTION -1 -0.01 0.2 COLOR 1 1 1", center="0 1 -6", viewdir="0 -0.2 1"),
         "compare", "no acne"),
     "BOX lit from the front": Case(scene("BOX MIN -3 -1 3 MAX 3 3 3.5 m", raydepth=0),
-                                   "compare", "scattered shadow acne on the box faces"),
+                                   "compare", "matches: boxes are proxies solved by Tachyon's slab test in double"),
     "reflection and transmission rays (RAYDEPTH 8)": Case(scene(TREE, raydepth=8), "compare",
                                                           "matches"),
     "mirror BOX behind the ray tree": Case(scene(TREE + "\nBOX MIN -3 -0.5 3 MAX 3 3 3.5 mirror",
-                                                 raydepth=8), "compare", "acne of the box, reflected"),
+                                                 raydepth=8), "compare", "matches but for 8 px on one row of the reflection"),
     "spheres of radius 1e-5 seen from 4e-5": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 0.00001 m\nSPHERE CENTER 0.000012 0.000005 0.00002 RAD 0.000004 blue\n"
         "PLANE CENTER 0 0 0.00004 NORMAL 0 0 -1 m", center="0 0 -0.00004",
@@ -319,13 +319,16 @@ CASES: Dict[str, Case] = {
     "coincident spheres (m m m blue m)": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 0.6 m\n" * 3 + "SPHERE CENTER 0 0 0 RAD 0.6 blue\nSPHERE CENTER 0 0 0 RAD 0.6 m\n"
         "SPHERE CENTER 1 0.5 0 RAD 0.4 m\nSPHERE CENTER 1 0.5 0 RAD 0.4 blue"), "compare",
-        "the last one declared wins, as Tachyon"),
+        "the last one declared wins, as Tachyon (earlier identical copies are dropped)"),
     "coincident planes": Case(scene(
         "PLANE CENTER 0 -1 0 NORMAL 0 1 0 m\nPLANE CENTER 0 -1 0 NORMAL 0 1 0 blue"), "compare",
-        "Tachyon shows the last one declared, we the first"),
+        "the last one declared wins, as Tachyon"),
     "coincident triangles": Case(scene(
         "TRI V0 -1 -0.8 0 V1 1 -0.8 0 V2 0 0.8 0 m\nTRI V0 -1 -0.8 0 V1 1 -0.8 0 V2 0 0.8 0 blue"), "compare",
-        "Tachyon shows the last one declared, we the first"),
+        "the last one declared wins, as Tachyon (earlier identical copies are dropped)"),
+    "coincident transparent spheres": Case(scene(
+        f"{FLOOR}\nSPHERE CENTER 0 0 0 RAD 0.7 glass\nSPHERE CENTER 0 0 0 RAD 0.7 {tex(op=0.5, color='0.2 0.3 1.0')}"),
+        "compare", "the last one declared is seen, both filter shadows, as Tachyon"),
     "camera inside a sphere": Case(scene(
         "SPHERE CENTER 0 0 0 RAD 3 m\nSPHERE CENTER 0 -0.5 2 RAD 0.5 blue",
         center="0.3 0.2 -0.5", light="LIGHT CENTER 0 1 0 RAD 0.1 COLOR 1 1 1"), "compare", "matches"),

@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import model
 from ..errors import SceneError
-from .geometry import K_LIGHT, K_SPHERE, build as build_geometry
+from .geometry import K_LIGHT, K_SPHERE, K_STRI, K_TRI, K_VCSTRI, build as build_geometry
 from .materials import TextureTable, build_table
 
 
@@ -264,6 +264,15 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "has_outline": bool(np.any(table.outline > 0)),
         "has_r3d": bool(np.any(table.r3d > 0)),
     }
+    # shadow transmission of dropped transparent copies, per primitive (geometry._dedupe)
+    extra = np.ones(len(kind_col))
+    for kinds, col in (((K_SPHERE,), built.sphere_shadow), ((K_TRI, K_STRI, K_VCSTRI), built.tri_shadow)):
+        if len(col) and np.any(col < 1):
+            m = np.isin(kind_col, kinds)
+            extra[m] = col[aux_col[m]]
+    if np.any(extra < 1):
+        tables["has_dup_filter"] = True
+        tables["dup_filter"] = mi.Float(_pad(extra.astype(np.float32)))
     g = scene.geometry
     # neighbour lists over the proxied primitives: spheres 0..S-1, then cylinders S..S+C-1
     S, C = len(g.spheres), len(built.cyl_base)

@@ -105,6 +105,8 @@ class Built:
     light_spheres: list                          # (center_local, rad, light index)
     mesh: Optional[MeshPart]
     tri_ng: np.ndarray                           # (T,3) unit winding normal (V1-V0)x(V2-V0)
+    sphere_shadow: np.ndarray                    # (S,) extra shadow transmission (dropped copies)
+    tri_shadow: np.ndarray                       # (T,) the same for triangles
     tri_n: np.ndarray                            # (T,9) vertex normals as written
     tri_c: np.ndarray                            # (T,9) vertex colours
     cyl_base: np.ndarray                         # (C,3) local
@@ -216,6 +218,44 @@ def box_triangles(bmin, bmax):
     return faces.reshape(-1, 3, 3), np.repeat(np.arange(len(lo)), 12)
 
 
+def earlier_duplicates(rows: np.ndarray, eligible: np.ndarray):
+    """Among the eligible rows, those with a bit-identical eligible row later in the array
+    (only the last of each group of identical rows is kept).
+
+    Returns (dropped (N,) bool, kept (N,) int: for a dropped row the index of the last
+    row of its group, elsewhere the row itself)."""
+    out = np.zeros(len(rows), bool)
+    kept = np.arange(len(rows))
+    idx = np.nonzero(eligible)[0]
+    if len(idx) < 2:
+        return out, kept
+    r = np.ascontiguousarray(rows[idx], np.float64) + 0.0      # -0.0 and 0.0 are one point
+    key = r.view(np.dtype((np.void, r.dtype.itemsize * r.shape[1]))).ravel()
+    order = np.argsort(key, kind="stable")                        # copies in declaration order
+    sk = key[order]
+    new_group = np.r_[True, sk[1:] != sk[:-1]]
+    gid = np.cumsum(new_group) - 1
+    last = np.r_[np.nonzero(new_group)[0][1:], len(sk)] - 1       # last member of each group
+    rep = idx[order[last[gid]]]
+    out[idx[order]] = rep != idx[order]
+    kept[idx[order]] = rep
+    return out, kept
+
+
+def _dedupe(rows, eligible, casts, opacity):
+    """Drop earlier identical copies (Tachyon shows the one declared last: its object list
+    runs in reverse and a tie keeps the first hit).  Copies that cast shadows and copies
+    that filter them are grouped apart; each filtering copy dropped multiplies the kept
+    one's shadow transmission by its 1 − opacity, since Tachyon's shadow rays cross every
+    copy (spec §6.5).  Returns (dropped, shadow factor per row)."""
+    rows = np.concatenate([rows, casts[:, None].astype(np.float64)], 1)
+    dropped, kept = earlier_duplicates(rows, eligible)
+    factor = np.ones(len(rows))
+    sel = np.nonzero(dropped & ~casts)[0]
+    np.multiply.at(factor, kept[sel], 1.0 - opacity[sel])
+    return dropped, factor
+
+
 def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
           ortho: bool, extra_triangles=()) -> Built:
     """Lay out the bounded geometry of ``scene``.
@@ -236,6 +276,13 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
     stex = g.spheres.texture.astype(np.int64)
     transparent = textures_opacity[stex] < OPAQUE if len(stex) else np.zeros(0, bool)
     keep = sr > 0
+    # identical copies would z-fight between their proxies: see _dedupe
+    sphere_shadow = np.ones(len(sr))
+    if len(sr) > 1:
+        dup, sphere_shadow = _dedupe(np.concatenate([sc, sr[:, None]], 1), keep, ~transparent,
+                                     textures_opacity[stex].astype(np.float64))
+        keep &= ~dup
+        stats["spheres_dropped_as_duplicates"] = int(dup.sum())
     opaque_idx = np.nonzero(keep & ~transparent)[0]
     single_idx = np.nonzero(keep & transparent)[0]
 
@@ -276,6 +323,11 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
                 & (np.linalg.norm(e2, axis=1) > eps))
         ng = _unit(np.cross(e0, e1))
         good &= np.linalg.norm(ng, axis=1) > 0
+        # identical triangles: the last one declared is seen (as for spheres above)
+        op = textures_opacity[tri_tex].astype(np.float64)
+        dup, tri_shadow = _dedupe(tri_v.reshape(-1, 9), good, op >= OPAQUE, op)
+        good &= ~dup
+        stats["triangles_dropped_as_duplicates"] = int(dup.sum())
         kmap = np.array([K_TRI, K_STRI, K_VCSTRI])
         idx = np.nonzero(good)[0]
         parts_v.append(tri_v[idx]); parts_kind.append(kmap[tri_kind[idx]])
@@ -283,6 +335,7 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats["triangles_dropped"] = int(len(tri_v) - len(idx))
     else:
         ng = np.zeros((0, 3))
+        tri_shadow = np.ones(0)
 
     # ---- capless cylinders as tessellated tubes with analytic normals
     cyl = g.cylinders
@@ -312,7 +365,11 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
     if len(bx):
         bmin, bmax = bx.min - origin, bx.max - origin
         box_center = 0.5 * (bmin + bmax)
-        faces, owner = box_triangles(bmin, bmax)
+        # a proxy a little larger than the box: the integrator solves the slab test
+        # behind each face hit (rays along an edge slip between a mesh's triangles)
+        lo, hi = np.minimum(bmin, bmax), np.maximum(bmin, bmax)
+        pad = (1e-5 * (hi - lo).max(1) + 1e-6 * np.maximum(np.abs(lo), np.abs(hi)).max(1))[:, None]
+        faces, owner = box_triangles(lo - pad, hi + pad)
         parts_v.append(faces); parts_kind.append(np.full(len(faces), K_BOX))
         parts_tex.append(bx.texture[owner]); parts_clip.append(bx.clip[owner]); parts_aux.append(owner)
 
@@ -347,7 +404,7 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         sphere_center=_f32(sc.reshape(-1, 3)), sphere_radius=_f32(sr),
         opaque_spheres=opaque_idx, single_spheres=single_idx, light_spheres=lights,
         mesh=mesh,
-        tri_ng=_f32(ng.reshape(-1, 3)), tri_n=_f32(tri_n), tri_c=_f32(tri_c),
+        tri_ng=_f32(ng.reshape(-1, 3)), sphere_shadow=sphere_shadow, tri_shadow=tri_shadow, tri_n=_f32(tri_n), tri_c=_f32(tri_c),
         cyl_base=_f32(cyl_base), cyl_axis=_f32(_unit(cyl_vec)),
         cyl_len=_f32(cyl_len), cyl_rad=_f32(cyl_rad),
         box_center=_f32(box_center),

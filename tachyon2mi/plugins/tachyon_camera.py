@@ -68,6 +68,13 @@ def camera_frame(camera, width: int, height: int) -> CameraFrame:
                        camera.aperture, width, height)
 
 
+def _unit64(v):
+    """v / |v| with a correctly rounded square root and division, as Tachyon's C code
+    normalises (Dr.Jit's normalize multiplies by an approximate rsqrt, one ulp off: enough
+    to move a hit off an exact tie of the BOX normal rule, spec §7.2)."""
+    return v / dr.sqrt(dr.squared_norm(v))
+
+
 def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, double: bool = False):
     """Rays for every pixel and sample, pixel-major. Returns (pixel index, o, d), and with
     ``double=True`` also the Float64 origin and direction they were rounded from.
@@ -110,7 +117,7 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
         # latitude/longitude: θ horizontal, φ vertical, in radians (spec §5)
         ct, st = dr.cos(sx), dr.sin(sx)
         cp, sp = dr.cos(sy), dr.sin(sy)
-        d = dr.normalize(cp * (ct * V + st * R) + sp * U)
+        d = _unit64(cp * (ct * V + st * R) + sp * U)
         o = zero
     elif proj == "perspective_dof" and cam.aperture > 0:
         # focal plane at distance 1 (FOCALLENGTH is ignored, spec §3.2); rectangular lens
@@ -118,9 +125,9 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
         ly = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
         o = mi.Point3d(R * (lx * f(cam.aperture * cam.px)) + U * (ly * f(cam.aperture * cam.py)))
         target = V + R * sx + U * sy
-        d = dr.normalize(target - o)
+        d = _unit64(target - o)
     else:
-        d = dr.normalize(V + R * sx + U * sy)
+        d = _unit64(V + R * sx + U * sy)
         o = zero
     o32, d32 = mi.Point3f(o), mi.Vector3f(d)
     if double:

@@ -90,6 +90,28 @@ def _tube_roots(oc, d, a, r):
     return tc - half, tc + half, (disc >= 0) & (A > 0)
 
 
+def _slab_roots(o, d, lo, hi):
+    """Tachyon's BOX slab test (spec §7.2): (t_near, t_far, hit) of the line o + t·d against
+    the box [lo, hi]. A direction component that is exactly 0 keeps the line inside that
+    slab if lo ≤ o ≤ hi (so a ray running exactly along a face or an edge hits, as in
+    Tachyon), and makes it miss otherwise. Works in float32 and float64 alike."""
+    t_near, t_far, ok = None, None, None
+    for a in range(3):
+        da, oa = d[a], o[a]
+        zero = da == 0
+        den = dr.select(zero, 1.0, da)
+        t1, t2 = (lo[a] - oa) / den, (hi[a] - oa) / den
+        tn = dr.select(zero, -dr.inf, dr.minimum(t1, t2))
+        tf = dr.select(zero, dr.inf, dr.maximum(t1, t2))
+        inside = ~zero | ((oa >= lo[a]) & (oa <= hi[a]))
+        t_near = tn if t_near is None else dr.maximum(t_near, tn)
+        t_far = tf if t_far is None else dr.minimum(t_far, tf)
+        ok = inside if ok is None else ok & inside
+    # a line through an edge has t_near = t_far up to rounding, which decides between hit
+    # and miss by the last bit; Tachyon hits these: count a tie within 1e-12 as a hit
+    return t_near, t_far, ok & (t_near <= t_far + 1e-12 * dr.abs(t_far))
+
+
 def _concat(a, b):
     if dr.depth_v(a) > 1:
         return type(a)(*[dr.concat([a[k], b[k]]) for k in range(len(a))])
@@ -289,8 +311,41 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return dr.select(ok & ok0, t0, dr.inf), dr.select(ok & ok1, t1, dr.inf)
         return dr.select(ok & ok0, t0, dr.select(ok & ok1, t1, dr.inf))
 
-    def _proxy_roots(self, o, d, k, ax, self_id, self_out, valid):
-        """(near, far) exact distances of the sphere / cylinder behind a proxy face."""
+    def _box_t(self, o, d, aux, self_id, self_out, m, both=False, ray64=None):
+        """Exact distances to a BOX behind a face of its (slightly padded) proxy, by the
+        slab test in double. A ray leaving its own box outward cannot meet it again; one
+        leaving it inward meets only the far side (a box is convex). Boxes are proxied so
+        that rays running exactly along an edge, which slip between the triangles of a
+        mesh box, hit as they do in Tachyon's slab test. ``ray64``: the same ray in double
+        (a ray that grazes an edge hits or misses by the last bit of its direction)."""
+        lo = dr.gather(mi.Point3d, self.t["box_min64"], aux, m)
+        hi = dr.gather(mi.Point3d, self.t["box_max64"], aux, m)
+        o64, d64 = ray64 if ray64 is not None else (mi.Point3d(o), mi.Vector3d(d))
+        t0, t1, hit = _slab_roots(o64, d64, lo, hi)
+        t0, t1 = mi.Float(t0), mi.Float(t1)
+        flat_self = ((self_id >> 30) == 3) & (self_id != NO_SPHERE)
+        g0 = self_id & ~mi.UInt32(FLAT_SELF)
+        mo = m & flat_self
+        own = mo & (dr.gather(mi.UInt32, self.t["kind"], g0, mo) == K_BOX) \
+            & (dr.gather(mi.UInt32, self.t["aux"], g0, mo) == aux)
+        size = dr.max(hi - lo)
+        tiny = 1e-7 * mi.Float(size)
+        # leaving outward: through a face it lies on (Tachyon's normal is diagonal on edges,
+        # so the face test is made here, not with the shading normal)
+        tol = 1e-6 * (size + dr.max(dr.abs(o64)))
+        leaving = mi.Bool(False)
+        for a in range(3):
+            leaving |= ((dr.abs(o64[a] - lo[a]) <= tol) & (d64[a] < 0)) | \
+                       ((dr.abs(o64[a] - hi[a]) <= tol) & (d64[a] > 0))
+        ok = m & hit
+        n0 = ok & (t0 > tiny) & ~own
+        n1 = ok & (t1 > tiny) & ~(own & leaving)
+        if both:
+            return dr.select(n0, t0, dr.inf), dr.select(n1, t1, dr.inf)
+        return dr.select(n0, t0, dr.select(n1, t1, dr.inf))
+
+    def _proxy_roots(self, o, d, k, ax, self_id, self_out, valid, ray64=None):
+        """(near, far) exact distances of the sphere / cylinder / box behind a proxy face."""
         t0 = dr.full(mi.Float, dr.inf, dr.width(d))
         t1 = dr.full(mi.Float, dr.inf, dr.width(d))
         if self.t.get("has_spheres", False):
@@ -300,6 +355,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if self.t.get("has_cyls", False):
             m = valid & (k == K_CYL)
             a, b = self._cyl_t(o, d, ax, self_id, self_out, m, both=True)
+            t0, t1 = dr.select(m, a, t0), dr.select(m, b, t1)
+        if self.t.get("has_boxes", False):
+            m = valid & (k == K_BOX)
+            a, b = self._box_t(o, d, ax, self_id, self_out, m, both=True, ray64=ray64)
             t0, t1 = dr.select(m, a, t0), dr.select(m, b, t1)
         return t0, t1
 
@@ -356,7 +415,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                                                       cond, body, label="tachyon_neighbours")
         return best, kind, tex, clip, aux
 
-    def closest_hit(self, scene, o, d, self_sph, self_out, active):
+    def closest_hit(self, scene, o, d, self_sph, self_out, active, ray64=None):
         """Nearest accepted hit along (o, d) (spec §7).
 
         Mesh hits are exact except sphere proxies, which are refined analytically; the
@@ -366,6 +425,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
         has_cyl = self.t.get("has_cyls", False)
+        has_box = self.t.get("has_boxes", False)
         starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
 
         def cond(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
@@ -378,14 +438,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
             k, tx, cl, ax, gid = self._prim(pi, valid)
             t_abs = tacc + pi.t
             p = oc + pi.t * d
-            sph = valid & (k == K_SPHERE)
-            cyl = valid & (k == K_CYL)
-            exact = valid & ~sph & ~cyl
+            prox = valid & ((k == K_SPHERE) | (k == K_CYL) | (k == K_BOX))
+            exact = valid & ~prox
             t_cand = t_abs
-            prox = sph | cyl
-            if has_sph or has_cyl:
+            if has_sph or has_cyl or has_box:
                 # near root, or the far one where the near one is clipped away (see inside)
-                r0, r1 = self._proxy_roots(o, d, k, ax, self_sph, self_out, prox)
+                r0, r1 = self._proxy_roots(o, d, k, ax, self_sph, self_out, prox, ray64)
                 r0 = self._unclipped(o, d, r0, cl, prox)
                 r1 = self._unclipped(o, d, r1, cl, prox)
                 t_cand = dr.select(prox, dr.minimum(r0, r1), t_cand)
@@ -470,7 +528,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             m = active & (kind == K_SPHERE)
             c64 = dr.gather(mi.Point3d, T["sphere_center64"], aux, m)
             rad64 = dr.gather(mi.Float64, T["sphere_radius64"], aux, m)
-            v64 = dr.normalize(p64 - c64)
+            v64 = (p64 - c64) / dr.sqrt(dr.squared_norm(p64 - c64))
             v = mi.Vector3f(v64)
             N = dr.select(m, v, N)
             out = dr.select(m, v, out)
@@ -522,6 +580,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                                         dr.select(aq.y == mx, dr.sign(q.y), 0.0),
                                         dr.select(aq.z == mx, dr.sign(q.z), 0.0)))
             N = dr.select(m, dr.normalize(v), N)
+            out = dr.select(m, dr.normalize(v), out)
         if T.get("has_rings", False):
             m = active & (kind == K_RING)
             v = dr.gather(mi.Vector3f, T["ring_normal"], aux, m)
@@ -560,6 +619,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
         has_cyl = self.t.get("has_cyls", False)
+        has_box = self.t.get("has_boxes", False)
         starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
 
         def cond(o, tacc, atten, blocked, live, it):
@@ -571,7 +631,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             valid = live & pi.is_valid()
             t = dr.select(valid, pi.t, dr.inf)
             k, tx, cl, ax, gid = self._prim(pi, valid)
-            flat_k = (k != K_SPHERE) & (k != K_CYL)
+            flat_k = (k != K_SPHERE) & (k != K_CYL) & (k != K_BOX)
             own_flat = valid & ((gid | FLAT_SELF) == self_sph) & flat_k
             # coplanar neighbours at t ≈ 0 (see closest_hit)
             own_flat |= valid & flat_k & starts_on_flat & (tacc + t < self._eps(p))
@@ -581,12 +641,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 valid = valid | use_a
             valid &= tacc + t < dist
             q = o + t * L
-            sph = valid & (k == K_SPHERE)
-            cyl = valid & (k == K_CYL)
-            prox = sph | cyl
+            prox = valid & ((k == K_SPHERE) | (k == K_CYL) | (k == K_BOX))
             real = valid & ~prox
             prox_open = dr.zeros(mi.Bool, n)
-            if has_sph or has_cyl:
+            if has_sph or has_cyl or has_box:
                 # a proxy face: does the ray really cross this sphere / cylinder before the
                 # light, and is some crossing not clipped away?
                 r0, r1 = self._proxy_roots(p, L, k, ax, self_sph, self_out, prox)
@@ -613,6 +671,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if filtering:
                 # the opacity test comes before the clip test (spec §3.8 quirk)
                 atten = dr.select(transp, atten * (1.0 - op), atten)
+                if self.t.get("has_dup_filter", False):
+                    # identical transparent copies dropped by the compiler filter here too
+                    mt = transp & (k < 100)
+                    atten = dr.select(mt, atten * dr.gather(mi.Float, self.t["dup_filter"], gid, mt), atten)
             pf = o + t * L
             step = self._eps(pf)
             live = valid & ~blocked & (it < 4 * MAX_SKIPS)
@@ -734,13 +796,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
             m = found & (kind == K_BOX)
             lo = dr.gather(mi.Point3d, self.t["box_min64"], aux, m)
             hi = dr.gather(mi.Point3d, self.t["box_max64"], aux, m)
-            inv = dr.rcp(d64)
-            ta, tb = (lo - o64) * inv, (hi - o64) * inv
-            t_near = dr.max(dr.minimum(ta, tb))
-            t_far = dr.min(dr.maximum(ta, tb))
+            t_near, t_far, hit = _slab_roots(o64, d64, lo, hi)
             tt = mi.Float64(t)
             pick = dr.select(dr.abs(t_near - tt) <= dr.abs(t_far - tt), t_near, t_far)
-            t64 = dr.select(m & (t_near <= t_far), pick, t64)
+            t64 = dr.select(m & hit, pick, t64)
         for i, pl in enumerate(self.planes):
             m = found & (kind == 100 + i)
             nrm = mi.Vector3d(*[float(x) for x in pl.normal])
@@ -752,7 +811,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         S = self.settings
         n = dr.width(d)
         active = dr.full(mi.Bool, True, n)
-        found, t, uv, kind, tex, aux = self.closest_hit(scene, o, d, ssph, sout, active)
+        found, t, uv, kind, tex, aux = self.closest_hit(scene, o, d, ssph, sout, active, (o64, d64))
         miss = ~found
         if self._coverage is not None:
             # alpha: the share of a pixel's primary rays that hit something
