@@ -319,6 +319,11 @@ class TachyonScene:
             raise SceneError(f"load(volume={volume!r}): only 'tachyon' is supported here; "
                              "render the physical look with tachyon2mi.render.render("
                              "scene, RenderOptions(volume='physical'))")
+        if variant == "scalar_rgb":
+            # the scene object exists for gradients, which are a JIT-variant feature
+            raise SceneError("load(variant='scalar_rgb'): the differentiable scene needs "
+                             "llvm_ad_rgb or cuda_ad_rgb; a scalar render is "
+                             "tachyon2mi.render.render(scene, RenderOptions(variant='scalar_rgb'))")
         from .render import select_variant
         select_variant(variant)
         import drjit as dr

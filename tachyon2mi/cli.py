@@ -593,7 +593,9 @@ def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: Rend
             if kern is not None:
                 stats["kernels"] = kern
                 # warm: every kernel came from Dr.Jit's memory or disk cache
-                stats["kernel_cache"] = "cold" if kern["compiled"] else "warm"
+                # scalar variants compile no kernels: there is no cache to speak of
+                stats["kernel_cache"] = ("none" if stats.get("variant", "").startswith("scalar")
+                                         else "cold" if kern["compiled"] else "warm")
             _emit_stats({"target": target, **stats})
         if verbose is not False:
             what = target if spec.save else "(not saved)"

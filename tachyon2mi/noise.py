@@ -93,6 +93,10 @@ def _dr_table(Float):
     t = _DR_TABLE.get(key)
     if t is None:
         flat = np.concatenate([noise_table().reshape(-1), np.zeros(PAST_END_PAD, np.int32)])
+        if not dr.is_jit_v(Float):          # scalar variants gather from numpy
+            t = flat.astype(np.float64)
+            _DR_TABLE[key] = t
+            return t
         t = Float(flat.astype(np.float64))
         dr.make_opaque(t)
         _DR_TABLE[key] = t
@@ -116,8 +120,9 @@ def noise_dr(x, y, z, active=True):
     safe inside a symbolic loop.
     """
     import drjit as dr
+    from .plugins.backend import gather
     Float = type(x)
-    UInt = dr.uint32_array_t(Float)
+    UInt = dr.uint32_array_t(Float) if dr.is_jit_v(Float) else int
     table = _dr_table(Float)
     n = NOISE_SIZE
     x, y, z = dr.abs(x), dr.abs(y), dr.abs(z)
@@ -128,7 +133,7 @@ def noise_dr(x, y, z, active=True):
 
     def at(dx, dy, dz):
         # flat C-array addressing: "index 28" spills into the next row (PAST_END_RULE)
-        return dr.gather(Float, table, base + ((dx * n + dy) * n + dz), active)
+        return gather(Float, table, base + ((dx * n + dy) * n + dz), active)
 
     def lerp(lo, hi, o):
         return lo + dr.trunc(o * (hi - lo))     # only the product is truncated

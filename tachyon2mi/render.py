@@ -51,9 +51,6 @@ def select_variant(name: str = "auto", stream=None) -> str:
     if name == "cuda_ad_rgb" and not _cuda_works():
         raise SceneError("--variant cuda_ad_rgb: no working CUDA device/driver was found "
                          "(use --variant llvm_ad_rgb for the CPU)")
-    if name == "scalar_rgb":
-        raise NotSupported("--variant scalar_rgb is not supported by the Tachyon integrator "
-                           "(it traces wavefronts of rays); use llvm_ad_rgb")
     if mi.variant() != name:
         mi.set_variant(name)
     # the plugins register themselves for the active variant
@@ -134,7 +131,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         total = img if total is None else total + img
         cov = integ._coverage
         coverage = cov if coverage is None else coverage + cov
-        if len(plan) > 1:
+        if len(plan) > 1 and not isinstance(total, np.ndarray):
             dr.eval(total, coverage)
         offset += n
         prog.update(i + 1)

@@ -147,6 +147,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     from ..plugins.tachyon_bsdf import TachyonBSDF
     from ..plugins.tachyon_camera import camera_frame
     from ..plugins.tachyon_integrator import TachyonIntegrator
+    from ..plugins import backend as be
 
     if warn is not None and not callable(warn):
         warn = warn.warn                    # a WarningSink
@@ -188,8 +189,12 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         m = mi.Mesh("tachyon_mesh", vertex_count=len(mesh.positions), face_count=len(mesh.faces),
                     has_vertex_normals=False, props=mi.Properties())
         mp = mi.traverse(m)
-        mp["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.positions, np.float32).ravel())
-        mp["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
+        if be.scalar():
+            mp["vertex_positions"] = dr.scalar.ArrayXf(np.ascontiguousarray(mesh.positions, np.float32).ravel())
+            mp["faces"] = dr.scalar.ArrayXu(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
+        else:
+            mp["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.positions, np.float32).ravel())
+            mp["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
         mp.update()
         m.set_bsdf(bsdf)
         shapes["mesh"] = m
@@ -198,7 +203,17 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                         "fov_axis": "y",
                         "film": {"type": "hdrfilm", "width": W, "height": H, "pixel_format": "rgb",
                                  "rfilter": {"type": "box"}}}
-    integrator = TachyonIntegrator(mi.Properties())
+    if be.scalar():
+        # Mitsuba warns that Python integrators are slow in scalar modes: asked for, known
+        logger = mi.Thread.thread().logger()
+        level = logger.log_level()
+        logger.set_log_level(mi.LogLevel.Error)
+        try:
+            integrator = TachyonIntegrator(mi.Properties())
+        finally:
+            logger.set_log_level(level)
+    else:
+        integrator = TachyonIntegrator(mi.Properties())
     integrator.weight_cutoff = weight_cutoff
     shapes["integrator"] = integrator
     mscene = mi.load_dict(shapes)
@@ -212,7 +227,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         bases[key] = prim.add(kind, tex, clip, aux)
     max_id = 0
     ids = {}
-    for key in bases:
+    # scalar variants find a shape's base by name (backend.shape_base), not by pointer id
+    for key in (() if be.scalar() else bases):
         sh = by_id[key]
         sid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(sh))[0])
         ids[key] = sid
@@ -222,23 +238,25 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         shape_base[sid] = bases[key]
     kind_col, tex_col, clip_col, aux_col = prim.columns()
 
-    F = lambda a: mi.Float(_pad(np.ascontiguousarray(a, np.float32).ravel()))
+    F = lambda a: be.column(_pad(np.ascontiguousarray(a, np.float32).ravel()), np.float32)
     # 3-vectors are stored interleaved (x y z x y z ...): dr.gather(mi.Point3f, table, i)
-    P3 = lambda a: F(a) if len(a) else mi.Float([0.0, 0.0, 0.0])
+    P3 = lambda a: F(a) if len(a) else F(np.zeros(3))
     V3 = P3
-    U = lambda a: mi.UInt32(_pad(np.asarray(a, np.uint32).ravel()))
+    U = lambda a: be.column(_pad(np.asarray(a, np.uint32).ravel()), np.uint32)
+    I32 = lambda a: be.column(_pad(np.asarray(a, np.int32).ravel()), np.int32)
+    F64 = lambda a: be.column(_pad(np.asarray(a, np.float64).ravel()), np.float64)
     g0 = scene.geometry
     tables = {
         "shape_base": U(shape_base), "kind": U(kind_col), "tex": U(tex_col),
-        "clip": mi.Int32(_pad(clip_col.astype(np.int32))), "aux": U(aux_col),
+        "clip": I32((clip_col.astype(np.int32))), "aux": U(aux_col),
         "slot": U(table.slot),
         "has_spheres": len(built.sphere_center) > 0,
         "sphere_center": P3(built.sphere_center),
         "sphere_radius": F(built.sphere_radius if len(built.sphere_radius) else [0.0]),
         # the same in double, re-centred from the float64 model (see TachyonIntegrator.refine_t)
-        "sphere_center64": mi.Float64(_pad((scene.geometry.spheres.center - origin).ravel()
+        "sphere_center64": F64(((scene.geometry.spheres.center - origin).ravel()
                                            if len(scene.geometry.spheres) else np.zeros(3))),
-        "sphere_radius64": mi.Float64(_pad(scene.geometry.spheres.radius.astype(np.float64)
+        "sphere_radius64": F64((scene.geometry.spheres.radius.astype(np.float64)
                                            if len(scene.geometry.spheres) else np.zeros(1))),
         "has_tris": len(built.tri_ng) > 0,
         "tri_ng": V3(built.tri_ng), "tri_n": V3(built.tri_n.reshape(-1, 3)),
@@ -250,9 +268,9 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "cyl_rad": F(built.cyl_rad if len(built.cyl_rad) else [0.0]),
         "has_boxes": len(built.box_center) > 0, "box_center": P3(built.box_center),
         # boxes in double (exact slab distances: Tachyon's normal rule ties along diagonals)
-        "box_min64": mi.Float64(_pad((np.minimum(g0.boxes.min, g0.boxes.max) - origin).ravel()
+        "box_min64": F64(((np.minimum(g0.boxes.min, g0.boxes.max) - origin).ravel()
                                      if len(g0.boxes) else np.zeros(3))),
-        "box_max64": mi.Float64(_pad((np.maximum(g0.boxes.min, g0.boxes.max) - origin).ravel()
+        "box_max64": F64(((np.maximum(g0.boxes.min, g0.boxes.max) - origin).ravel()
                                      if len(g0.boxes) else np.zeros(3))),
         "has_rings": len(built.ring_center) > 0,
         "ring_center": P3(built.ring_center), "ring_normal": V3(built.ring_normal),
@@ -272,7 +290,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
             extra[m] = col[aux_col[m]]
     if np.any(extra < 1):
         tables["has_dup_filter"] = True
-        tables["dup_filter"] = mi.Float(_pad(extra.astype(np.float32)))
+        tables["dup_filter"] = F(extra)
     g = scene.geometry
     # neighbour lists over the proxied primitives: spheres 0..S-1, then cylinders S..S+C-1
     S, C = len(g.spheres), len(built.cyl_base)
@@ -306,15 +324,17 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
             from .geometry import CYL_SELF
             ids = np.where(nb_index >= S, (nb_index - S) | CYL_SELF, nb_index).astype(np.uint32)
             tables["has_neighbours"] = True
-            tables["nb_start"] = mi.UInt32(nb_start.astype(np.uint32))
-            tables["nb_index"] = mi.UInt32(ids)
+            tables["nb_start"] = be.column(nb_start, np.uint32)
+            tables["nb_index"] = be.column(ids, np.uint32)
             tables["nb_cyl_base"] = S
     tables["cyl_tex"] = U(g.cylinders.texture if C else [0])
-    tables["cyl_clip"] = mi.Int32(_pad(g.cylinders.clip.astype(np.int32) if C else np.array([-1], np.int32)))
+    tables["cyl_clip"] = I32((g.cylinders.clip.astype(np.int32) if C else np.array([-1], np.int32)))
     tables["sphere_tex"] = U(g.spheres.texture if len(g.spheres) else [0])
-    tables["sphere_clip"] = mi.Int32(_pad(g.spheres.clip.astype(np.int32) if len(g.spheres) else np.array([-1], np.int32)))
-    bsdf.prim_tex = mi.UInt32(tex_col)
-    bsdf.shape_base = mi.UInt32(shape_base)
+    tables["sphere_clip"] = I32((g.spheres.clip.astype(np.int32) if len(g.spheres) else np.array([-1], np.int32)))
+    bsdf.prim_tex = be.column(tex_col, np.uint32)
+    bsdf.shape_base = be.column(shape_base, np.uint32)
+    tables["shape_base_by_name"] = bases
+    bsdf.shape_base_by_name = bases
 
     planes, icyls = _analytic(scene, origin)
     clip_planes = []

@@ -29,6 +29,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from . import backend
+
 # fractional part of the golden ratio: the second lattice coordinate of sample k is k·G mod 1
 GOLDEN = 0.6180339887498949
 
@@ -86,7 +88,7 @@ class AmbientOcclusionTerm:
         n = dr.width(p)
         S = self.samples
         if rng is None:
-            rng = mi.PCG32(size=n, initstate=mi.UInt64(0x853C49E6748FEC1B), initseq=dr.arange(mi.UInt64, n))
+            rng = backend.rng(n, mi.UInt64(0x853C49E6748FEC1B), getattr(integ, "_lane", 0) if backend.scalar() else 0)
         frame = mi.Frame3f(mi.Vector3f(N))
         # opaque: one compiled kernel serves every sample count
         S = dr.opaque(mi.UInt32, S)

@@ -5,6 +5,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from . import backend
+from .backend import NOT, gather
+
 MINCONTRIB = 0.001959          # spec §6: contributions below this are skipped
 # the per-texture fields exposed as parameters (tachyon2mi.api: texture.<name>.<field>)
 ROW_FIELDS = ("ambient", "diffuse", "specular", "opacity", "phong", "phong_size", "color")
@@ -62,8 +65,8 @@ class TachyonBSDF(mi.BSDF):
     def __init__(self, props=None):
         props = props if props is not None else mi.Properties()
         mi.BSDF.__init__(self, props)
-        get = lambda k, d: float(props.get(k, d)) if props.has_property(k) else d
-        color = props.get("color", None) if props.has_property("color") else None
+        get = lambda k, d: float(props.get(k, d)) if (k in props) else d
+        color = props.get("color", None) if ("color" in props) else None
         if color is None:
             rgb = [1.0, 1.0, 1.0]
         else:
@@ -75,7 +78,7 @@ class TachyonBSDF(mi.BSDF):
             ambient=np.array([get("ambient", 0.1)]), diffuse=np.array([get("diffuse", 0.9)]),
             specular=np.array([get("specular", 0.0)]), opacity=np.array([get("opacity", 1.0)]),
             phong=np.array([get("phong", 0.0)]), phong_size=np.array([get("phong_size", 100.0)]),
-            metal=np.array([1.0 if props.get("metal", False) else 0.0]) if props.has_property("metal") else np.array([0.0]),
+            metal=np.array([1.0 if props.get("metal", False) else 0.0]) if ("metal" in props) else np.array([0.0]),
             r3d=np.array([0.0]), outline=np.array([0.0]), outline_width=np.array([0.0]),
             color=np.array([rgb], np.float64)))
         flags = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
@@ -96,7 +99,8 @@ class TachyonBSDF(mi.BSDF):
             a = np.asarray(a, np.float32).ravel()
             # at least two entries (an unused pad row): Dr.Jit treats one-entry arrays
             # specially, and their kernels were seen to recompile between renders
-            return mi.Float(a if a.size >= 2 else np.concatenate([a, np.zeros(2 - a.size, a.dtype)]))
+            return backend.column(a if a.size >= 2 else np.concatenate([a, np.zeros(2 - a.size, a.dtype)]),
+                                  np.float32)
         self.ambient = F(cols["ambient"])
         self.diffuse = F(cols["diffuse"])
         self.specular = F(cols["specular"])
@@ -111,7 +115,8 @@ class TachyonBSDF(mi.BSDF):
         self.rows = len(np.asarray(cols["ambient"]).ravel())
         # per-texture parameters (tachyon2mi.api): detached base columns, the per-row
         # variables handed out so far, and the JIT/AD ids the table was assembled from
-        self._base = {f: mi.Float(getattr(self, f)) for f in ROW_FIELDS}
+        copy = np.array if backend.scalar() else mi.Float
+        self._base = {f: copy(getattr(self, f)) for f in ROW_FIELDS}
         self._host = {f: np.asarray(cols[f], np.float32).ravel().copy() for f in ROW_FIELDS}
         self._rowvars = {f: {} for f in ROW_FIELDS}
         self._created = {f: {} for f in ROW_FIELDS}
@@ -160,6 +165,8 @@ class TachyonBSDF(mi.BSDF):
         changed; called by the integrator through :meth:`row` at every render level."""
         for hook in self.sync_hooks:
             hook()
+        if backend.scalar():
+            return                  # per-texture parameters are a JIT-variant feature
         for f in ROW_FIELDS:
             vs = self._rowvars[f]
             if not vs:
@@ -212,10 +219,10 @@ class TachyonBSDF(mi.BSDF):
     def row(self, tex: mi.UInt32, active=True):
         """The texture parameters of row ``tex`` (a dict of gathered arrays)."""
         self.sync()
-        g = lambda a: dr.gather(mi.Float, a, tex, active)
-        c = mi.Color3f(dr.gather(mi.Float, self.color, tex * 3 + 0, active),
-                       dr.gather(mi.Float, self.color, tex * 3 + 1, active),
-                       dr.gather(mi.Float, self.color, tex * 3 + 2, active))
+        g = lambda a: gather(mi.Float, a, tex, active)
+        c = mi.Color3f(gather(mi.Float, self.color, tex * 3 + 0, active),
+                       gather(mi.Float, self.color, tex * 3 + 1, active),
+                       gather(mi.Float, self.color, tex * 3 + 2, active))
         return dict(ambient=g(self.ambient), diffuse=g(self.diffuse), specular=g(self.specular),
                     opacity=g(self.opacity), phong=g(self.phong), phong_size=g(self.phong_size),
                     metal=g(self.metal), r3d=g(self.r3d), outline=g(self.outline),
@@ -224,8 +231,11 @@ class TachyonBSDF(mi.BSDF):
     def texture_color(self, tex, slot, p_world, opticdist, color, active):
         """Colour of the texture function at ``p_world`` (spec §8); ``color`` is COLOR."""
         c = mi.Color3f(color)
+        scalar = backend.scalar()
         for k, fn in self.texfuncs:
             m = active & (slot == k)
+            if scalar and not m:
+                continue            # one ray: a texture it does not use is not evaluated
             c = dr.select(m, fn.eval(p_world, opticdist, color, m), c)
         return c
 
@@ -234,9 +244,8 @@ class TachyonBSDF(mi.BSDF):
         if self.prim_tex is None:
             tex = mi.UInt32(0)
         else:
-            sid = dr.reinterpret_array(mi.UInt32, si.shape)
-            base = dr.gather(mi.UInt32, self.shape_base, sid, active)
-            tex = dr.gather(mi.UInt32, self.prim_tex, base + si.prim_index, active)
+            base = backend.shape_base(si.shape, self.shape_base, getattr(self, "shape_base_by_name", {}), active)
+            tex = gather(mi.UInt32, self.prim_tex, base + si.prim_index, active)
         return self.row(tex, active)
 
     def eval(self, ctx, si, wo, active=True):
@@ -276,8 +285,8 @@ class TachyonBSDF(mi.BSDF):
         u = sample1 * total
         bs = mi.BSDFSample3f()
         choose_r = u < pr
-        choose_t = ~choose_r & (u < pr + pt)
-        choose_d = ~choose_r & ~choose_t
+        choose_t = NOT(choose_r) & (u < pr + pt)
+        choose_d = NOT(choose_r) & NOT(choose_t)
         sgn = dr.sign(mi.Frame3f.cos_theta(si.wi))
         wd = mi.warp.square_to_cosine_hemisphere(sample2)
         wd = mi.Vector3f(wd.x, wd.y, wd.z * sgn)
@@ -303,6 +312,8 @@ class TachyonBSDF(mi.BSDF):
         return mi.Color3f(0.0)
 
     def traverse(self, cb):
+        if backend.scalar():
+            return                  # numpy tables: nothing to expose
         D, N = mi.ParamFlags.Differentiable, mi.ParamFlags.NonDifferentiable
         for k in ("ambient", "diffuse", "specular", "opacity", "phong", "color"):
             cb.put(k, getattr(self, k), D)

@@ -86,6 +86,8 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
     """
     W, H = cam.width, cam.height
     n = W * H * spp
+    if not dr.is_jit_v(mi.Float):
+        return _scalar_rays(cam, spp, seed, sample_offset, double)
     idx = dr.arange(mi.UInt32, n)
     pix = idx // spp
     s = idx - pix * spp + sample_offset
@@ -104,35 +106,69 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
     # the camera enters the kernel as opaque values, so that frames of a camera path or a
     # VMD movie reuse one compiled kernel
     f = lambda v: dr.opaque(F64, float(v))
+    lens = None
+    if cam.projection == "perspective_dof" and cam.aperture > 0:
+        lens = (dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0),
+                dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0))
+    o, d = _ray(cam, x, y, jx, jy, lens, f, dr.zeros(mi.Point3d, n))
+    o32, d32 = mi.Point3f(o), mi.Vector3f(d)
+    if double:
+        return pix, o32, d32, o, d
+    return pix, o32, d32
+
+
+def _scalar_rays(cam, spp, seed, sample_offset, double):
+    """The rays of :func:`primary_rays` one at a time (scalar variants), in the same order
+    and with the same jitter streams (stream i of the seed's PCG32 state)."""
+    W, H = cam.width, cam.height
+    state = (0x853C49E6748FEA9B + 7919 * seed + 104729 * sample_offset) % 2 ** 64
+    for i in range(W * H * spp):
+        pix = i // spp
+        s = i - pix * spp + sample_offset
+        col, row = pix % W, pix // W
+        jitter = s > 0
+        rng = mi.PCG32(initstate=state, initseq=i)
+        jx = rng.next_float32() - 0.5 if jitter else 0.0
+        jy = rng.next_float32() - 0.5 if jitter else 0.0
+        lens = None
+        if cam.projection == "perspective_dof" and cam.aperture > 0:
+            lens = ((rng.next_float32() - 0.5 if jitter else 0.0),
+                    (rng.next_float32() - 0.5 if jitter else 0.0))
+        o, d = _ray(cam, float(col + 1), float(H - row), jx, jy, lens, float, mi.Point3d(0.0))
+        if double:
+            yield pix, mi.Point3f(o), mi.Vector3f(d), o, d
+        else:
+            yield pix, mi.Point3f(o), mi.Vector3f(d)
+
+
+def _ray(cam, x, y, jx, jy, lens, f, zero):
+    """Origin and direction in double of the ray through lattice point (x, y) (Tachyon's
+    1-based, bottom-up pixel coordinates) with jitter (jx, jy) and lens sample ``lens``
+    (spec §5); ``f`` makes a camera constant (opaque under JIT)."""
     v3 = lambda a: mi.Vector3d(f(a[0]), f(a[1]), f(a[2]))
     sx = f(cam.left) + (x + jx) * f(cam.dx)
     sy = f(cam.bottom) + (y + jy) * f(cam.dy)
     V, R, U = v3(cam.view), v3(cam.right), v3(cam.up)
     proj = cam.projection
-    zero = dr.zeros(mi.Point3d, n)
     if proj == "orthographic":
         o = mi.Point3d(R * sx + U * sy)
-        d = dr.zeros(mi.Vector3d, n) + V
+        d = mi.Vector3d(zero) + V
     elif proj == "fisheye":
         # latitude/longitude: θ horizontal, φ vertical, in radians (spec §5)
         ct, st = dr.cos(sx), dr.sin(sx)
         cp, sp = dr.cos(sy), dr.sin(sy)
         d = _unit64(cp * (ct * V + st * R) + sp * U)
         o = zero
-    elif proj == "perspective_dof" and cam.aperture > 0:
+    elif lens is not None:
         # focal plane at distance 1 (FOCALLENGTH is ignored, spec §3.2); rectangular lens
-        lx = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
-        ly = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
+        lx, ly = lens
         o = mi.Point3d(R * (lx * f(cam.aperture * cam.px)) + U * (ly * f(cam.aperture * cam.py)))
         target = V + R * sx + U * sy
         d = _unit64(target - o)
     else:
         d = _unit64(V + R * sx + U * sy)
         o = zero
-    o32, d32 = mi.Point3f(o), mi.Vector3f(d)
-    if double:
-        return pix, o32, d32, o, d
-    return pix, o32, d32
+    return o, d
 
 
 VARIANT = mi.variant()

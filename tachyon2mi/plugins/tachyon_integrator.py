@@ -18,6 +18,8 @@ import numpy as np
 
 from ..compile.geometry import (CYL_SELF, K_BOX, K_CYL, K_LIGHT, K_RING, K_SPHERE, K_STRI, K_TRI,
                                 K_VCSTRI, OPAQUE)
+from . import backend
+from .backend import NOT, div, gather
 from .tachyon_bsdf import MINCONTRIB
 from .tachyon_camera import CameraFrame, primary_rays
 
@@ -60,8 +62,8 @@ class InfCylSpec:
 def _take(x, idx):
     """x[idx] for flat and 3-vector Dr.Jit arrays (gather needs flat sources)."""
     if dr.depth_v(x) > 1:
-        return type(x)(*[dr.gather(type(x[k]), x[k], idx) for k in range(len(x))])
-    return dr.gather(type(x), x, idx)
+        return type(x)(*[gather(type(x[k]), x[k], idx) for k in range(len(x))])
+    return gather(type(x), x, idx)
 
 
 def _sphere_roots(f, d, r):
@@ -73,7 +75,7 @@ def _sphere_roots(f, d, r):
     l = f + b * d
     disc = r * r - dr.squared_norm(l)
     q = b + dr.copysign(dr.sqrt(dr.maximum(disc, 0.0)), b)
-    return (dr.squared_norm(f) - r * r) / q, q, disc
+    return div(dr.squared_norm(f) - r * r, q), q, disc
 
 
 def _tube_roots(oc, d, a, r):
@@ -83,10 +85,10 @@ def _tube_roots(oc, d, a, r):
     dp = d - dr.dot(d, a) * a
     op = oc - dr.dot(oc, a) * a
     A = dr.squared_norm(dp)
-    tc = -dr.dot(op, dp) / A
+    tc = div(-dr.dot(op, dp), A)
     l = op + tc * dp
     disc = r * r - dr.squared_norm(l)
-    half = dr.sqrt(dr.maximum(disc, 0.0) / A)
+    half = dr.sqrt(div(dr.maximum(disc, 0.0), A))
     return tc - half, tc + half, (disc >= 0) & (A > 0)
 
 
@@ -103,7 +105,7 @@ def _slab_roots(o, d, lo, hi):
         t1, t2 = (lo[a] - oa) / den, (hi[a] - oa) / den
         tn = dr.select(zero, -dr.inf, dr.minimum(t1, t2))
         tf = dr.select(zero, dr.inf, dr.maximum(t1, t2))
-        inside = ~zero | ((oa >= lo[a]) & (oa <= hi[a]))
+        inside = NOT(zero) | ((oa >= lo[a]) & (oa <= hi[a]))
         t_near = tn if t_near is None else dr.maximum(t_near, tn)
         t_far = tf if t_far is None else dr.minimum(t_far, tf)
         ok = inside if ok is None else ok & inside
@@ -216,12 +218,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for i, pl in reversed(list(enumerate(self.planes))):
             nrm = _v3(pl.normal)
             den = dr.dot(nrm, d)
-            t = (pl.dist - dr.dot(nrm, o)) / den
+            t = div(pl.dist - dr.dot(nrm, o), den)
             ok = active & (den != 0) & (t > tmin) & (t < best_t)
             if self_id is not None:
                 ok &= self_id != (ANALYTIC_SELF | i)
             if pl.clip >= 0:
-                ok &= ~self._clipped(o + t * d, mi.Int32(pl.clip), ok)
+                ok &= NOT(self._clipped(o + t * d, mi.Int32(pl.clip), ok))
             best_t = dr.select(ok, t, best_t)
             best_i = dr.select(ok, i, best_i)
         P = len(self.planes)
@@ -231,9 +233,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
             own = mi.Bool(False) if self_id is None else (self_id == (ANALYTIC_SELF | (P + j)))
             leaving = mi.Bool(False) if self_out is None else self_out
             for t, skip in ((t1, own & leaving), (t0, own)):   # t0 last: the nearer root wins
-                ok = base_ok & (t > tmin) & (t < best_t) & ~skip
+                ok = base_ok & (t > tmin) & (t < best_t) & NOT(skip)
                 if cy.clip >= 0:
-                    ok &= ~self._clipped(o + t * d, mi.Int32(cy.clip), ok)
+                    ok &= NOT(self._clipped(o + t * d, mi.Int32(cy.clip), ok))
                 best_t = dr.select(ok, t, best_t)
                 best_i = dr.select(ok, P + j, best_i)
         return best_t, best_i
@@ -251,23 +253,22 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return use, t, kind, tex, clip
 
     def _prim(self, pi, valid):
-        sid = dr.reinterpret_array(mi.UInt32, pi.shape)
-        base = dr.gather(mi.UInt32, self.t["shape_base"], sid, valid)
+        base = backend.shape_base(pi.shape, self.t["shape_base"], self.t.get("shape_base_by_name"), valid)
         g = base + pi.prim_index
-        kind = dr.gather(mi.UInt32, self.t["kind"], g, valid)
-        tex = dr.gather(mi.UInt32, self.t["tex"], g, valid)
-        clip = dr.gather(mi.Int32, self.t["clip"], g, valid)
-        aux = dr.gather(mi.UInt32, self.t["aux"], g, valid)
+        kind = gather(mi.UInt32, self.t["kind"], g, valid)
+        tex = gather(mi.UInt32, self.t["tex"], g, valid)
+        clip = gather(mi.Int32, self.t["clip"], g, valid)
+        aux = gather(mi.UInt32, self.t["aux"], g, valid)
         return kind, tex, clip, aux, g
 
     def _ring_reject(self, p, kind, aux, m):
         m = m & (kind == K_RING)
         if not self.t.get("has_rings", False):
             return dr.zeros(mi.Bool, dr.width(p))
-        c = dr.gather(mi.Point3f, self.t["ring_center"], aux, m)
+        c = gather(mi.Point3f, self.t["ring_center"], aux, m)
         r = dr.norm(p - c)
-        lo = dr.gather(mi.Float, self.t["ring_inner"], aux, m)
-        hi = dr.gather(mi.Float, self.t["ring_outer"], aux, m)
+        lo = gather(mi.Float, self.t["ring_inner"], aux, m)
+        hi = gather(mi.Float, self.t["ring_outer"], aux, m)
         return m & ((r <= lo) | (r >= hi))
 
     # ------------------------------------------------------------ closest hit
@@ -275,16 +276,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         """Exact ray/sphere distance along the original ray (robust form: the
         perpendicular offset, not the raw discriminant). A ray leaving its own sphere
         outward cannot meet it again; one entering it meets only the far side."""
-        c = dr.gather(mi.Point3f, self.t["sphere_center"], aux, m)
-        r = dr.gather(mi.Float, self.t["sphere_radius"], aux, m)
+        c = gather(mi.Point3f, self.t["sphere_center"], aux, m)
+        r = gather(mi.Float, self.t["sphere_radius"], aux, m)
         ta, tb, disc = _sphere_roots(o - c, d, r)
         t0 = dr.minimum(ta, tb)
         t1 = dr.maximum(ta, tb)
         own = aux == self_sph
         tiny = 1e-6 * r
         ok = m & (disc >= 0)
-        n0 = ok & (t0 > tiny) & ~own
-        n1 = ok & (t1 > tiny) & ~(own & self_out)
+        n0 = ok & (t0 > tiny) & NOT(own)
+        n1 = ok & (t1 > tiny) & NOT(own & self_out)
         if both:
             return dr.select(n0, t0, dr.inf), dr.select(n1, t1, dr.inf)
         return dr.select(n0, t0, dr.select(n1, t1, dr.inf))
@@ -292,10 +293,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
     def _cyl_t(self, o, d, aux, self_id, self_out, m, both=False):
         """Exact distance to a capless FCYLINDER along the original ray (spec §7.2: a hit
         counts only if 0 < (p − base)·â < |apex − base|), robust to far origins."""
-        b = dr.gather(mi.Point3f, self.t["cyl_base"], aux, m)
-        a = dr.gather(mi.Vector3f, self.t["cyl_axis"], aux, m)
-        ln = dr.gather(mi.Float, self.t["cyl_len"], aux, m)
-        r = dr.gather(mi.Float, self.t["cyl_rad"], aux, m)
+        b = gather(mi.Point3f, self.t["cyl_base"], aux, m)
+        a = gather(mi.Vector3f, self.t["cyl_axis"], aux, m)
+        ln = gather(mi.Float, self.t["cyl_len"], aux, m)
+        r = gather(mi.Float, self.t["cyl_rad"], aux, m)
         oc = o - b
         t0, t1, hit = _tube_roots(oc, d, a, r)
         h0 = dr.dot(oc + t0 * d, a)
@@ -304,8 +305,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         in1 = (h1 > 0) & (h1 < ln)
         own = (aux | CYL_SELF) == self_id
         tiny = 1e-6 * r
-        ok0 = in0 & (t0 > tiny) & ~own
-        ok1 = in1 & (t1 > tiny) & ~(own & self_out)
+        ok0 = in0 & (t0 > tiny) & NOT(own)
+        ok1 = in1 & (t1 > tiny) & NOT(own & self_out)
         ok = m & hit
         if both:
             return dr.select(ok & ok0, t0, dr.inf), dr.select(ok & ok1, t1, dr.inf)
@@ -318,16 +319,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         that rays running exactly along an edge, which slip between the triangles of a
         mesh box, hit as they do in Tachyon's slab test. ``ray64``: the same ray in double
         (a ray that grazes an edge hits or misses by the last bit of its direction)."""
-        lo = dr.gather(mi.Point3d, self.t["box_min64"], aux, m)
-        hi = dr.gather(mi.Point3d, self.t["box_max64"], aux, m)
+        lo = gather(mi.Point3d, self.t["box_min64"], aux, m)
+        hi = gather(mi.Point3d, self.t["box_max64"], aux, m)
         o64, d64 = ray64 if ray64 is not None else (mi.Point3d(o), mi.Vector3d(d))
         t0, t1, hit = _slab_roots(o64, d64, lo, hi)
         t0, t1 = mi.Float(t0), mi.Float(t1)
         flat_self = ((self_id >> 30) == 3) & (self_id != NO_SPHERE)
         g0 = self_id & ~mi.UInt32(FLAT_SELF)
         mo = m & flat_self
-        own = mo & (dr.gather(mi.UInt32, self.t["kind"], g0, mo) == K_BOX) \
-            & (dr.gather(mi.UInt32, self.t["aux"], g0, mo) == aux)
+        own = mo & (gather(mi.UInt32, self.t["kind"], g0, mo) == K_BOX) \
+            & (gather(mi.UInt32, self.t["aux"], g0, mo) == aux)
         size = dr.max(hi - lo)
         tiny = 1e-7 * mi.Float(size)
         # leaving outward: through a face it lies on (Tachyon's normal is diagonal on edges,
@@ -338,8 +339,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             leaving |= ((dr.abs(o64[a] - lo[a]) <= tol) & (d64[a] < 0)) | \
                        ((dr.abs(o64[a] - hi[a]) <= tol) & (d64[a] > 0))
         ok = m & hit
-        n0 = ok & (t0 > tiny) & ~own
-        n1 = ok & (t1 > tiny) & ~(own & leaving)
+        n0 = ok & (t0 > tiny) & NOT(own)
+        n1 = ok & (t1 > tiny) & NOT(own & leaving)
         if both:
             return dr.select(n0, t0, dr.inf), dr.select(n1, t1, dr.inf)
         return dr.select(n0, t0, dr.select(n1, t1, dr.inf))
@@ -376,8 +377,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has = active & ((self_id >> 30) != 3) & ((self_id >> 30) != 1)   # spheres, cylinders
         is_cyl = (self_id & CYL_SELF) != 0
         u = dr.select(is_cyl, (self_id & ~mi.UInt32(CYL_SELF)) + T["nb_cyl_base"], self_id)
-        j0 = dr.gather(mi.UInt32, T["nb_start"], u, has)
-        j1 = dr.gather(mi.UInt32, T["nb_start"], u + 1, has)
+        j0 = gather(mi.UInt32, T["nb_start"], u, has)
+        j1 = gather(mi.UInt32, T["nb_start"], u + 1, has)
         has_clip = len(self.clip_planes) > 0
         has_cyl = T.get("has_cyls", False)
         has_sph = T.get("has_spheres", False)
@@ -388,22 +389,22 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         def body(j, best, kind, tex, clip, aux):
             m = has & (j < j1)
-            e = dr.gather(mi.UInt32, T["nb_index"], j, m)
+            e = gather(mi.UInt32, T["nb_index"], j, m)
             bc = (e & CYL_SELF) != 0
             b = e & ~mi.UInt32(CYL_SELF)
             t = dr.full(mi.Float, dr.inf, dr.width(e))
             if has_sph:
-                t = dr.select(m & ~bc, self._sphere_t(o, d, b, none, mi.Bool(False), m & ~bc), t)
+                t = dr.select(m & NOT(bc), self._sphere_t(o, d, b, none, mi.Bool(False), m & NOT(bc)), t)
             if has_cyl:
                 t = dr.select(m & bc, self._cyl_t(o, d, b, none, mi.Bool(False), m & bc), t)
-            cl = dr.select(bc, dr.gather(mi.Int32, T["cyl_clip"], b, m & bc),
-                           dr.gather(mi.Int32, T["sphere_clip"], b, m & ~bc))
+            cl = dr.select(bc, gather(mi.Int32, T["cyl_clip"], b, m & bc),
+                           gather(mi.Int32, T["sphere_clip"], b, m & NOT(bc)))
             ok = m & (t < best)
             if has_clip:
                 mc = ok & (cl >= 0)
-                ok &= ~(mc & self._clipped(o + t * d, cl, mc))
-            tx = dr.select(bc, dr.gather(mi.UInt32, T["cyl_tex"], b, ok & bc),
-                           dr.gather(mi.UInt32, T["sphere_tex"], b, ok & ~bc))
+                ok &= NOT(mc & self._clipped(o + t * d, cl, mc))
+            tx = dr.select(bc, gather(mi.UInt32, T["cyl_tex"], b, ok & bc),
+                           gather(mi.UInt32, T["sphere_tex"], b, ok & NOT(bc)))
             best = dr.select(ok, t, best)
             kind = dr.select(ok, dr.select(bc, mi.UInt32(K_CYL), mi.UInt32(K_SPHERE)), kind)
             tex = dr.select(ok, tx, tex)
@@ -439,7 +440,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t_abs = tacc + pi.t
             p = oc + pi.t * d
             prox = valid & ((k == K_SPHERE) | (k == K_CYL) | (k == K_BOX))
-            exact = valid & ~prox
+            exact = valid & NOT(prox)
             t_cand = t_abs
             if has_sph or has_cyl or has_box:
                 # near root, or the far one where the near one is clipped away (see inside)
@@ -457,8 +458,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # a light's RAD sphere is not seen from inside
             if self.light_spheres:
                 ml = exact & (k == K_LIGHT)
-                lc = dr.gather(mi.Point3f, self.t["light_sphere_center"], ax, ml)
-                lr = dr.gather(mi.Float, self.t["light_sphere_rad"], ax, ml)
+                lc = gather(mi.Point3f, self.t["light_sphere_center"], ax, ml)
+                lr = gather(mi.Float, self.t["light_sphere_rad"], ax, ml)
                 reject |= ml & (dr.squared_norm(o - lc) < lr * lr)
             if has_clip:
                 mc = exact & (cl >= 0)
@@ -466,7 +467,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # on an exact tie between coincident spheres / cylinders the one declared last
             # wins, as in Tachyon (its object list runs in reverse order)
             tie = prox & (t_cand == best) & (k == kind) & (ax > aux)
-            acc = valid & ~reject & ((t_cand < best) | tie)
+            acc = valid & NOT(reject) & ((t_cand < best) | tie)
             best = dr.select(acc, t_cand, best)
             prim = dr.select(acc, gid, prim)
             uv = dr.select(acc, pi.prim_uv, uv)
@@ -476,7 +477,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             aux = dr.select(acc, ax, aux)
             # an accepted exact surface is the nearest thing left; anything else: go on
             step = self._eps(p)
-            cont = valid & ~(acc & exact) & (it < MAX_SKIPS)
+            cont = valid & NOT(acc & exact) & (it < MAX_SKIPS)
             oc = dr.select(cont, p + d * step, oc)
             tacc = dr.select(cont, t_abs + step, tacc)
             return oc, tacc, cont, best, prim, uv, kind, tex, clip, aux, it + 1
@@ -526,8 +527,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         T = self.t
         if T.get("has_spheres", False):
             m = active & (kind == K_SPHERE)
-            c64 = dr.gather(mi.Point3d, T["sphere_center64"], aux, m)
-            rad64 = dr.gather(mi.Float64, T["sphere_radius64"], aux, m)
+            c64 = gather(mi.Point3d, T["sphere_center64"], aux, m)
+            rad64 = gather(mi.Float64, T["sphere_radius64"], aux, m)
             v64 = (p64 - c64) / dr.sqrt(dr.squared_norm(p64 - c64))
             v = mi.Vector3f(v64)
             N = dr.select(m, v, N)
@@ -539,17 +540,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
             N64 = (m, dr.select(dr.dot(v64, d64) > 0, -v64, v64))
         if T.get("has_tris", False):
             m = active & ((kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI))
-            g = dr.gather(mi.Vector3f, T["tri_ng"], aux, m)
+            g = gather(mi.Vector3f, T["tri_ng"], aux, m)
             Ng = dr.select(m, g, Ng)
             N = dr.select(m, g, N)
             ms = m & (kind != K_TRI)
-            n0 = dr.gather(mi.Vector3f, T["tri_n"], aux * 3 + 0, ms)
-            n1 = dr.gather(mi.Vector3f, T["tri_n"], aux * 3 + 1, ms)
-            n2 = dr.gather(mi.Vector3f, T["tri_n"], aux * 3 + 2, ms)
+            n0 = gather(mi.Vector3f, T["tri_n"], aux * 3 + 0, ms)
+            n1 = gather(mi.Vector3f, T["tri_n"], aux * 3 + 1, ms)
+            n2 = gather(mi.Vector3f, T["tri_n"], aux * 3 + 2, ms)
             b1, b2 = uv.x, uv.y
             ni = n0 * (1.0 - b1 - b2) + n1 * b1 + n2 * b2
             ln = dr.norm(ni)
-            ni = dr.select(ln > 0, ni / ln, g)
+            ni = dr.select(ln > 0, ni * div(1.0, ln) if backend.scalar() else ni / ln, g)
             fix = self.settings.normal_fixup
             if fix == "flip":
                 neg = dr.dot(g, d) < 0
@@ -561,16 +562,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
             N = dr.select(ms, ni, N)
         if T.get("has_cyls", False):
             m = active & (kind == K_CYL)
-            b = dr.gather(mi.Point3f, T["cyl_base"], aux, m)
-            a = dr.gather(mi.Vector3f, T["cyl_axis"], aux, m)
+            b = gather(mi.Point3f, T["cyl_base"], aux, m)
+            a = gather(mi.Vector3f, T["cyl_axis"], aux, m)
             q = p - b
             v = dr.normalize(q - dr.dot(q, a) * a)
             N = dr.select(m, v, N)
             out = dr.select(m, v, out)
         if T.get("has_boxes", False):
             m = active & (kind == K_BOX)
-            lo = dr.gather(mi.Point3d, T["box_min64"], aux, m)
-            hi = dr.gather(mi.Point3d, T["box_max64"], aux, m)
+            lo = gather(mi.Point3d, T["box_min64"], aux, m)
+            hi = gather(mi.Point3d, T["box_max64"], aux, m)
             q = p64 - 0.5 * (lo + hi)
             aq = dr.abs(q)
             mx = dr.maximum(aq.x, dr.maximum(aq.y, aq.z))
@@ -583,7 +584,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             out = dr.select(m, dr.normalize(v), out)
         if T.get("has_rings", False):
             m = active & (kind == K_RING)
-            v = dr.gather(mi.Vector3f, T["ring_normal"], aux, m)
+            v = gather(mi.Vector3f, T["ring_normal"], aux, m)
             N = dr.select(m, v, N)
         P = len(self.planes)
         for i, pl in enumerate(self.planes):
@@ -598,7 +599,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             out = dr.select(m, v, out)
         is_tri = (kind == K_TRI) | (kind == K_STRI) | (kind == K_VCSTRI)
         # every surface is two-sided: face the ray (STRI keeps the §7.3 rule)
-        N = dr.select(~((kind == K_STRI) | (kind == K_VCSTRI)) & (dr.dot(N, d) > 0), -N, N)
+        N = dr.select(NOT((kind == K_STRI) | (kind == K_VCSTRI)) & (dr.dot(N, d) > 0), -N, N)
         Ng = dr.select(is_tri, Ng, N)
         Ng = dr.select(dr.dot(Ng, d) > 0, -Ng, Ng)
         N64f = mi.Vector3d(N)
@@ -642,7 +643,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             valid &= tacc + t < dist
             q = o + t * L
             prox = valid & ((k == K_SPHERE) | (k == K_CYL) | (k == K_BOX))
-            real = valid & ~prox
+            real = valid & NOT(prox)
             prox_open = dr.zeros(mi.Bool, n)
             if has_sph or has_cyl or has_box:
                 # a proxy face: does the ray really cross this sphere / cylinder before the
@@ -651,33 +652,33 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 real |= prox & (dr.minimum(r0, r1) < dist)
                 u0 = self._unclipped(p, L, r0, cl, prox)
                 u1 = self._unclipped(p, L, r1, cl, prox)
-                prox_open = prox & ~(dr.minimum(u0, u1) < dist)
+                prox_open = prox & NOT(dr.minimum(u0, u1) < dist)
                 q = dr.select(prox, p + dr.minimum(r0, r1) * L, q)
-            op = dr.gather(mi.Float, opac, tx, real)
+            op = gather(mi.Float, opac, tx, real)
             light = real & (k == K_LIGHT)
             hole = self._ring_reject(q, k, ax, real & (k < 100))
             clipped = dr.zeros(mi.Bool, n)
             if has_clip:
-                clipped = real & ~prox & (cl >= 0) & self._clipped(q, cl, real & ~prox & (cl >= 0))
+                clipped = real & NOT(prox) & (cl >= 0) & self._clipped(q, cl, real & NOT(prox) & (cl >= 0))
                 clipped |= real & prox_open
             passing = light | hole | (own_flat & (k < 100))
-            opaque = real & ~passing & (op >= OPAQUE)
-            blocked = blocked | (opaque & ~clipped)
+            opaque = real & NOT(passing) & (op >= OPAQUE)
+            blocked = blocked | (opaque & NOT(clipped))
             if filtering:
                 # a volume box blocks all direct light behind it (spec §9.2)
                 for vm in self.volumes:
                     blocked = blocked | (live & vm.shadow_blocked(o, L, dist - tacc, live))
-            transp = real & ~passing & (op < OPAQUE)
+            transp = real & NOT(passing) & (op < OPAQUE)
             if filtering:
                 # the opacity test comes before the clip test (spec §3.8 quirk)
                 atten = dr.select(transp, atten * (1.0 - op), atten)
                 if self.t.get("has_dup_filter", False):
                     # identical transparent copies dropped by the compiler filter here too
                     mt = transp & (k < 100)
-                    atten = dr.select(mt, atten * dr.gather(mi.Float, self.t["dup_filter"], gid, mt), atten)
+                    atten = dr.select(mt, atten * gather(mi.Float, self.t["dup_filter"], gid, mt), atten)
             pf = o + t * L
             step = self._eps(pf)
-            live = valid & ~blocked & (it < 4 * MAX_SKIPS)
+            live = valid & NOT(blocked) & (it < 4 * MAX_SKIPS)
             o = dr.select(live, pf + L * step, o)
             tacc = dr.select(live, tacc + t + step, tacc)
             return o, tacc, atten, blocked, live, it + 1
@@ -685,7 +686,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         state = (mi.Point3f(o0), dr.zeros(mi.Float, n), dr.full(mi.Float, 1.0, n), dr.zeros(mi.Bool, n),
                  mi.Bool(active), dr.zeros(mi.UInt32, n))
         _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
-        return active & ~blocked, atten
+        return active & NOT(blocked), atten
 
     # ------------------------------------------------------------ background, fog
     def background_of(self, o, d):
@@ -724,9 +725,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return dr.select(x > 0, dr.power(dr.maximum(x, 1e-30), e), 0.0)
         H = L - d
         nh = dr.dot(N, H)
-        h = nh / dr.norm(H)
+        h = div(nh, dr.norm(H))
         if mode == "blinn_fast":
-            return dr.select(h > 0, h / (e - e * h + h), 0.0)
+            return dr.select(h > 0, div(h, e - e * h + h), 0.0)
         return dr.select(nh > MINCONTRIB, dr.power(dr.maximum(h, 1e-30), e), 0.0)
 
     def direct(self, scene, p, N, Ng, d, C, row, self_sph, out, active, rng=None, exact_self=False):
@@ -748,12 +749,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
             else:
                 Lv = self.light_pos[li] - p
                 ln = dr.norm(Lv)
-                L = Lv / ln
+                L = Lv * div(1.0, ln) if backend.scalar() else Lv / ln
                 dist = ln + 1e-9
                 att = mi.Float(1.0)
                 if l.atten is not None:
                     kc, kl, kq = l.atten
-                    att = 1.0 / (kc + (kl + kq * dist) * dist)
+                    att = div(1.0, kc + (kl + kq * dist) * dist)
                 if l.spot_dir is not None:
                     sd = dr.normalize(_v3(l.spot_dir))
                     gam = dr.acos(dr.clip(-dr.dot(sd, L), -1.0, 1.0))
@@ -785,8 +786,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         t64 = mi.Float64(t)
         if self.t.get("has_spheres", False):
             m = found & (kind == K_SPHERE)
-            c = dr.gather(mi.Point3d, self.t["sphere_center64"], aux, m)
-            r = dr.gather(mi.Float64, self.t["sphere_radius64"], aux, m)
+            c = gather(mi.Point3d, self.t["sphere_center64"], aux, m)
+            r = gather(mi.Float64, self.t["sphere_radius64"], aux, m)
             r0, r1, disc = _sphere_roots(o64 - c, d64, r)
             tt = mi.Float64(t)
             # the root the float32 search chose
@@ -794,8 +795,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t64 = dr.select(m & (disc >= 0), pick, t64)
         if self.t.get("has_boxes", False):
             m = found & (kind == K_BOX)
-            lo = dr.gather(mi.Point3d, self.t["box_min64"], aux, m)
-            hi = dr.gather(mi.Point3d, self.t["box_max64"], aux, m)
+            lo = gather(mi.Point3d, self.t["box_min64"], aux, m)
+            hi = gather(mi.Point3d, self.t["box_max64"], aux, m)
             t_near, t_far, hit = _slab_roots(o64, d64, lo, hi)
             tt = mi.Float64(t)
             pick = dr.select(dr.abs(t_near - tt) <= dr.abs(t_far - tt), t_near, t_far)
@@ -803,7 +804,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for i, pl in enumerate(self.planes):
             m = found & (kind == 100 + i)
             nrm = mi.Vector3d(*[float(x) for x in pl.normal])
-            t64 = dr.select(m, (float(pl.dist) - dr.dot(nrm, o64)) / dr.dot(nrm, d64), t64)
+            t64 = dr.select(m, div(float(pl.dist) - dr.dot(nrm, o64), dr.dot(nrm, d64)), t64)
         return t64
 
     def level(self, scene, w, o, d, depth, tc, optic, ssph, sout, o64, d64, primary, image, pix):
@@ -812,10 +813,13 @@ class TachyonIntegrator(mi.CppADIntegrator):
         n = dr.width(d)
         active = dr.full(mi.Bool, True, n)
         found, t, uv, kind, tex, aux = self.closest_hit(scene, o, d, ssph, sout, active, (o64, d64))
-        miss = ~found
+        miss = NOT(found)
         if self._coverage is not None:
             # alpha: the share of a pixel's primary rays that hit something
-            dr.scatter_reduce(dr.ReduceOp.Add, self._coverage, dr.select(found, 1.0, 0.0), pix, primary)
+            if backend.scalar():
+                self._coverage[pix] += 1.0 if (found and primary) else 0.0
+            else:
+                dr.scatter_reduce(dr.ReduceOp.Add, self._coverage, dr.select(found, 1.0, 0.0), pix, primary)
         L = dr.zeros(mi.Color3f, n)
 
         mode = S.shader_mode
@@ -844,14 +848,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
         row = self.bsdf.row(tex, hit)
         is_light = hit & (kind == K_LIGHT)
         if self.light_spheres:
-            lcol = dr.gather(mi.Color3f, self.t["light_sphere_color"], aux, is_light)
+            lcol = gather(mi.Color3f, self.t["light_sphere_color"], aux, is_light)
             L = dr.select(is_light, lcol, L)
-        surf = hit & ~is_light
+        surf = hit & NOT(is_light)
         is_vol = hit & (kind >= 200)
         vcol = dr.zeros(mi.Color3f, n)
         vsum = dr.zeros(mi.Float, n)
         if self.volumes:
-            surf &= ~is_vol
+            surf &= NOT(is_vol)
             for i, vm in enumerate(self.volumes):
                 m = is_vol & (kind == 200 + i)
                 _, _, col, sm = vm.shade(o, d, m)
@@ -859,14 +863,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 vsum = dr.select(m, sm, vsum)
 
         # texture colour (spec §8); VCSTRI colours replace it
-        slot = dr.gather(mi.UInt32, self.t["slot"], tex, surf)
+        slot = gather(mi.UInt32, self.t["slot"], tex, surf)
         C = self.bsdf.texture_color(tex, slot, p64 + mi.Vector3d(*[float(x) for x in self.origin]),
                                     optic + t, row["color"], surf)
         if self.t.get("has_vcstri", False):
             mv = surf & (kind == K_VCSTRI)
-            c0 = dr.gather(mi.Color3f, self.t["tri_c"], aux * 3 + 0, mv)
-            c1 = dr.gather(mi.Color3f, self.t["tri_c"], aux * 3 + 1, mv)
-            c2 = dr.gather(mi.Color3f, self.t["tri_c"], aux * 3 + 2, mv)
+            c0 = gather(mi.Color3f, self.t["tri_c"], aux * 3 + 0, mv)
+            c1 = gather(mi.Color3f, self.t["tri_c"], aux * 3 + 1, mv)
+            c2 = gather(mi.Color3f, self.t["tri_c"], aux * 3 + 2, mv)
             C = dr.select(mv, c0 * (1.0 - uv.x - uv.y) + c1 * uv.x + c2 * uv.y, C)
 
         if mode == "low":
@@ -876,10 +880,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         opac = row["opacity"]
         skip = surf & (opac < 1.0) & (tc < 1)        # transparency budget spent: pass through
-        shade = surf & ~skip
+        shade = surf & NOT(skip)
 
         state = dr.opaque(mi.UInt64, (0x2545F4914F6CDD1D + 65537 * self._level + 1000003 * self._seed) % 2 ** 64)
-        rng = mi.PCG32(size=n, initstate=state, initseq=dr.arange(mi.UInt64, n))
+        rng = backend.rng(n, state, self._lane if backend.scalar() else 0)
         # opaque spheres and cylinders are found through proxies and exclude themselves
         # analytically, so rays leaving them need no offset (an offset perturbs deep mirror
         # chains far more than float32 rounding); Mitsuba's own sphere shapes keep one
@@ -939,8 +943,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         # children
         cut = self.weight_cutoff
-        spawn_r = want_r & ~last & (dr.max(w * w_r) >= cut)
-        spawn_t = do_t & ~last & (dr.max(w * w_t) >= cut)
+        spawn_r = want_r & NOT(last) & (dr.max(w * w_r) >= cut)
+        spawn_t = do_t & NOT(last) & (dr.max(w * w_t) >= cut)
         eps = mi.Float64(dr.select(exact_self, 0.0, self._eps(p)))
         Ng64 = mi.Vector3d(Ng)
         # children in double (the float32 rays for the BVH are rounded from them)
@@ -954,6 +958,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         fields = [(m, (ww, mi.Point3f(oo), mi.Vector3f(dd), depth - 1, tcc, optic + t, my_sph,
                        dr.dot(out, mi.Vector3f(dd)) > 0, oo, dd, pix))
                   for m, oo, dd, ww, tcc in branches]
+        if backend.scalar():
+            return [f for m, f in fields if m]
         # one kernel for the whole level: evaluating the masks alone would make every
         # later gather re-run the intersection and shading from scratch
         tk = time.perf_counter()
@@ -972,12 +978,18 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return tuple(_concat(a, b) for a, b in zip(*kids))
 
     def _add(self, image, pix, value, active):
+        if backend.scalar():
+            if active:
+                image[3 * pix:3 * pix + 3] += [value[0], value[1], value[2]]
+            return
         for c in range(3):
             dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active)
 
     # ------------------------------------------------------------ whole image
     def render_image(self, scene, seed=0, spp=None, sample_offset=0):
         """Sum of the samples' colours per pixel (not yet divided), as a flat Float (H·W·3)."""
+        if backend.scalar():
+            return self._render_image_scalar(scene, seed, spp, sample_offset)
         cam = self.cam
         spp = self.spp if spp is None else int(spp)
         W, H = cam.width, cam.height
@@ -1003,6 +1015,32 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if state is not None:
                 dr.eval(state)
         self.last_levels = levels
+        return image
+
+    def _render_image_scalar(self, scene, seed=0, spp=None, sample_offset=0):
+        """:meth:`render_image` under a scalar variant: each camera ray's tree is walked
+        depth first, one ray at a time, through the same :meth:`level` (a flat numpy image).
+        The ambient-occlusion streams are seeded per ray, not per wavefront lane, so AO
+        noise differs from the JIT variants; everything else is the same arithmetic."""
+        cam = self.cam
+        spp = self.spp if spp is None else int(spp)
+        image = np.zeros(cam.width * cam.height * 3, np.float64)
+        self._coverage = np.zeros(cam.width * cam.height, np.float64)
+        self.kernel_s = 0.0
+        self._seed = int(seed) * 7919 + int(sample_offset)
+        deepest = 0
+        for lane, (pix, o, d, o64, d64) in enumerate(primary_rays(cam, spp, seed, sample_offset, double=True)):
+            stack = [(0, (mi.Color3f(1.0), o, d, self.raydepth, self._tc0(), 0.0, NO_SPHERE, False,
+                          o64, d64, pix))]
+            while stack:
+                lvl, (w, o, d, depth, tc, optic, ssph, sout, o64, d64, pix) = stack.pop()
+                self._level, self._lane = lvl, lane
+                kids = self.level(scene, w, o, d, depth, tc, optic, ssph, sout, o64, d64,
+                                  lvl == 0, image, pix)
+                deepest = max(deepest, lvl + 1)
+                for k in reversed(kids or []):
+                    stack.append((lvl + 1, k))
+        self.last_levels = deepest
         return image
 
     def _tc0(self):

@@ -42,12 +42,15 @@ import mitsuba as mi
 import numpy as np
 
 from ..volumes import VolumeData
+from .backend import NOT, column, gather
 
 EPSILON_HIT = 1e-9          # Tachyon's hit epsilon (spec §6): hits need t > EPSILON
 
 
 def _f64():
     """The Float64 / Array3f64 types of the active variant's backend."""
+    if not dr.is_jit_v(mi.Float):
+        return mi.Float64, mi.Vector3d
     if dr.backend_v(mi.Float) == dr.JitBackend.CUDA:
         import drjit.cuda.ad as m
     else:
@@ -85,9 +88,9 @@ class VolumeMarch:
         self.color = mi.Color3f(*[float(c) for c in vol.color])
         self.clip = int(vol.clip)
         if self.stand_in:
-            self.density = mi.Float(0.0)
+            self.density = column([0.0, 0.0], np.float32)
         else:
-            self.density = mi.Float(np.ascontiguousarray(vol.density()).ravel())
+            self.density = column(vol.density(), np.float32)
 
     # ------------------------------------------------------------ box
     def slab64(self, o, d, active=True):
@@ -105,8 +108,8 @@ class VolumeMarch:
             lo, hi = float(self.lo[a]), float(self.hi[a])
             oa, da = o[a], d[a]
             par = da == 0.0
-            ok &= ~(par & ((oa < lo) | (oa > hi)))
-            inv = dr.select(par, 1.0, 1.0 / dr.select(par, 1.0, da))
+            ok &= NOT(par & ((oa < lo) | (oa > hi)))
+            inv = 1.0 / dr.select(par, 1.0, da)
             t1 = (lo - oa) * inv
             t2 = (hi - oa) * inv
             tn = dr.select(par, tn, dr.maximum(tn, dr.minimum(t1, t2)))
@@ -192,7 +195,7 @@ class VolumeMarch:
                 i = dr.clip(i, 0, dims[a] - 1)
                 idx = idx + mi.UInt32(i) * stride
                 stride *= dims[a]
-            v = dr.gather(mi.Float, density, idx, live)
+            v = gather(mi.Float, density, idx, live)
             ks = k * v
             ns = s + ks
             under = ns < 1.0

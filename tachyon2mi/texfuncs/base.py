@@ -16,6 +16,8 @@ SPHERE_PI = 3.1415926
 
 def f64(v):
     """A mi.Float-like value as the matching double-precision Dr.Jit type."""
+    if not dr.is_jit_v(mi.Float):
+        return float(v)
     return dr.float64_array_t(mi.Float)(v)
 
 

@@ -18,11 +18,14 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..plugins.backend import gather
 from ..images import mipmap_levels, stand_in
 
 
 def _upload(T, values):
     """A host array as an evaluated (opaque) Dr.Jit array: created once, never traced."""
+    if not dr.is_jit_v(T):                  # scalar variants gather from numpy
+        return np.asarray(values)
     arr = T(values)
     dr.make_opaque(arr)
     return arr
@@ -58,9 +61,9 @@ class MipMap:
         """Level ``level`` (mi.UInt32 per lane) at (u, v) ∈ [0,1]² (Float64): texel
         centres on the integer lattice, x = (xres−1)·u, y = (yres−1)·v, result / 255."""
         F64 = type(u)
-        off = dr.gather(mi.UInt32, self.offset, level, active)
-        xr = dr.gather(mi.UInt32, self.xres, level, active)
-        yr = dr.gather(mi.UInt32, self.yres, level, active)
+        off = gather(mi.UInt32, self.offset, level, active)
+        xr = gather(mi.UInt32, self.xres, level, active)
+        yr = gather(mi.UInt32, self.yres, level, active)
         x = F64(xr - 1) * u
         y = F64(yr - 1) * v
         tx, ty = dr.trunc(x), dr.trunc(y)
@@ -71,7 +74,7 @@ class MipMap:
 
         def texel(cx, cy):
             base = off + (cy * xr + cx) * 3        # off counts uint8 values
-            return [F64(dr.gather(mi.Float, self.data, base + k, active)) for k in range(3)]
+            return [F64(gather(mi.Float, self.data, base + k, active)) for k in range(3)]
 
         t00, t10 = texel(ix, iy), texel(ix1, iy)
         t01, t11 = texel(ix, iy1), texel(ix1, iy1)
@@ -123,7 +126,7 @@ class Volume:
 
         def texel(ix, iy, iz):
             base = ((iz * self.yres + iy) * self.xres + ix) * 3
-            return [F64(dr.gather(mi.Float, self.data, base + k, active)) for k in range(3)]
+            return [F64(gather(mi.Float, self.data, base + k, active)) for k in range(3)]
 
         out = []
         corners = {}

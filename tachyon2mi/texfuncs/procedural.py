@@ -11,6 +11,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .. import noise
+from ..plugins.backend import float_bits
 from .base import TexFunc, TWO_PI, c_mod, f64, odd_even_colour
 
 
@@ -52,16 +53,17 @@ class Grit(TexFunc):
     @staticmethod
     def _mix(h):
         h = h ^ (h >> 16)
-        h = h * 0x7FEB352D
+        # the masks keep Python ints (scalar variants) at 32 bits, as UInt32 wraps
+        h = (h * 0x7FEB352D) & 0xFFFFFFFF
         h = h ^ (h >> 15)
-        h = h * 0x846CA68B
+        h = (h * 0x846CA68B) & 0xFFFFFFFF
         return h ^ (h >> 16)
 
     def uniform(self, p):
         """The 12-bit uniform u of :class:`Grit` at point ``p`` (mi.Float)."""
         h = self._mix(self.seed ^ 0x9E3779B9)
         for c in (p.x, p.y, p.z):
-            h = self._mix(h ^ dr.reinterpret_array(mi.UInt32, mi.Float(c)))
+            h = self._mix(h ^ float_bits(c))
         return mi.Float(h >> 20) * (1.0 / 4096.0)
 
     def eval(self, p, opticdist, color, active=True):

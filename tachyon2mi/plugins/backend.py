@@ -1,0 +1,91 @@
+"""The few operations that differ between the JIT variants and ``scalar_rgb``.
+
+The integrator, BSDF, camera and texture code is written once against Mitsuba's types.
+Under ``llvm_ad_rgb`` / ``cuda_ad_rgb`` those are Dr.Jit arrays (one lane per ray);
+under ``scalar_rgb`` they are Python ``float``/``int``/``bool`` and static 3-vectors, and
+the same code runs one ray at a time (``--variant scalar_rgb``: a debugging aid, about
+three orders of magnitude slower).  Three things do not carry over by themselves:
+
+* ``dr.gather`` has no scalar form: tables are numpy arrays there and :func:`gather`
+  indexes them;
+* ``~mask`` on a Python ``bool`` is integer negation (``~True == -2``, which is truthy):
+  masks are negated with :func:`NOT`;
+* a shape's id cannot be reinterpreted from its pointer: :func:`shape_base` looks the
+  shape up by name.
+"""
+from __future__ import annotations
+
+import struct
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+def scalar() -> bool:
+    """True under a scalar variant (``mi.Float`` is the Python ``float``)."""
+    return not dr.is_jit_v(mi.Float)
+
+
+def NOT(m):
+    """Logical not of a mask, for JIT masks and Python bools alike."""
+    if isinstance(m, (bool, np.bool_)):
+        return not m
+    return ~m
+
+
+def gather(T, source, index, active=True):
+    """``dr.gather(T, source, index, active)``; under scalar variants ``source`` is a flat
+    numpy array and a vector type reads its components from ``index·size`` on."""
+    if dr.is_jit_v(T):
+        return dr.gather(T, source, index, active)
+    if not active:
+        return dr.zeros(T)
+    i = int(index)
+    if T in (float, int, bool):
+        return T(source[i])
+    n = dr.size_v(T)
+    return T(*[float(v) for v in source[n * i:n * i + n]])
+
+
+def column(values, dtype):
+    """A table column: a Dr.Jit array of ``dtype`` (float32, float64, uint32, int32) under
+    JIT variants, a flat numpy array under scalar ones."""
+    a = np.ascontiguousarray(np.asarray(values).ravel(), dtype=dtype)
+    if scalar():
+        return a
+    return {np.dtype(np.float32): mi.Float, np.dtype(np.float64): mi.Float64,
+            np.dtype(np.uint32): mi.UInt32, np.dtype(np.int32): mi.Int32}[np.dtype(dtype)](a)
+
+
+def float_bits(x):
+    """The IEEE bits of a float32 value (``dr.reinterpret_array(mi.UInt32, x)``)."""
+    if scalar():
+        return struct.unpack("<I", struct.pack("<f", float(x)))[0]
+    return dr.reinterpret_array(mi.UInt32, mi.Float(x))
+
+
+def shape_base(shape, table, by_name, active=True):
+    """First global primitive id of ``shape`` (an intersection's shape pointer)."""
+    if scalar():
+        return by_name.get(shape.id(), 0) if (active and shape is not None) else 0
+    sid = dr.reinterpret_array(mi.UInt32, shape)
+    return dr.gather(mi.UInt32, table, sid, active)
+
+
+def rng(n, state, seq):
+    """A PCG32 per lane (lane i: stream ``seq`` + i under JIT; stream ``seq`` in scalar)."""
+    if scalar():
+        return mi.PCG32(initstate=int(state), initseq=int(seq))
+    return mi.PCG32(size=n, initstate=state, initseq=mi.UInt64(seq) + dr.arange(mi.UInt64, n))
+
+
+def div(a, b):
+    """``a / b`` with IEEE semantics also for Python floats (x/0 → ±inf, 0/0 → nan, where
+    Python raises); for Dr.Jit arrays exactly ``a / b``."""
+    if isinstance(b, (float, int)) and not isinstance(b, bool):
+        if b == 0:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return float(np.float64(a) / np.float64(b))
+        return a / b
+    return a / b
