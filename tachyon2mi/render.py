@@ -118,7 +118,13 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     plan = memory.passes(W, H, spp, None if budget is None else budget // 2)
     integ = comp.integrator
     t2 = time.perf_counter()
-    prog = Progress(len(plan), options.progress, estimate_s=1e-7 * W * H * spp, stream=stream)
+    scalar = variant.startswith("scalar")
+    # scalar variants trace about 1 ms per camera ray here (balls.dat), the JIT ones ~0.1 µs
+    per_ray = 1e-3 if scalar else 1e-7
+    prog = Progress(len(plan), options.progress, estimate_s=per_ray * W * H * spp, stream=stream)
+    if scalar:
+        # one pass can take minutes: report progress within it (fraction of its rays)
+        integ.progress_hook = lambda frac: prog.update(frac)
     total = None
     coverage = None
     offset = 0
@@ -134,6 +140,8 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         if len(plan) > 1 and not isinstance(total, np.ndarray):
             dr.eval(total, coverage)
         offset += n
+        if scalar:
+            integ.progress_hook = lambda frac, i=i + 1: prog.update(i + frac)
         prog.update(i + 1)
     prog.close()
     image = np.array(total * (1.0 / spp), dtype=np.float32).reshape(H, W, 3)

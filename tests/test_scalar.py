@@ -5,8 +5,9 @@ variant at a time, and the rest of the suite runs under llvm_ad_rgb); the refere
 the llvm_ad_rgb render of the same scene in this process.  Scalar arithmetic on the
 Python side is double where the JIT variants use float32, so pixels on an exact edge
 (a texel boundary, a silhouette) may differ: measured on every example scene at 16×16,
-all but imagedef (4 px at texel edges), sc98ao (AO streams differ), model2 and umr
-(≤ 2 px, max 3/255) are identical.
+all but imagedef (4 px at texel edges), sc98ao (8 px: AO streams below the first level
+differ), model2 and umr (≤ 2 px, max 3/255) are identical.  Jittered samples use the same
+PCG32 streams as the JIT variants, so antialiased images agree too.
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ for key, job in jobs.items():
     sc = parse(job["path"]) if "path" in job else parse_string(job["text"], name="<t>")
     if job.get("res"):
         sc = apply(sc, Overrides(res=tuple(job["res"])))
-    r = render(sc, RenderOptions(progress="off", variant="scalar_rgb", spp=1))
+    r = render(sc, RenderOptions(progress="off", variant="scalar_rgb", spp=job.get("spp", 1)))
     np.save(job["npy"], r.image)
     out[key] = r.stats["variant"]
 print(json.dumps(out))
@@ -63,7 +64,7 @@ def _llvm(job: dict) -> np.ndarray:
     sc = parse(job["path"]) if "path" in job else parse_string(job["text"], name="<t>")
     if job.get("res"):
         sc = apply(sc, Overrides(res=tuple(job["res"])))
-    return render(sc, RenderOptions(progress="off", variant="llvm_ad_rgb", spp=1)).image
+    return render(sc, RenderOptions(progress="off", variant="llvm_ad_rgb", spp=job.get("spp", 1))).image
 
 
 def _q8(img):
@@ -98,6 +99,16 @@ def test_scalar_renders_example_scenes_as_llvm_does():
         print(f"{n}: within 2/255 {100 * within:.2f}%, max {e.max()}")
         assert variant == "scalar_rgb" and np.isfinite(a).all()
         assert within >= 0.99, n
+
+
+@pytest.mark.skipif(not os.path.isdir(EXAMPLES), reason=f"Tachyon's example scenes are not installed ({EXAMPLES})")
+def test_scalar_jitter_streams_are_the_jit_ones():
+    job = {"path": os.path.join(EXAMPLES, "2balls.dat"), "res": [16, 16], "spp": 4}
+    (variant, a), = _scalar({"aa": dict(job)}).values()
+    b = _llvm(job)
+    d = float(np.abs(a - b).max())
+    print(f"\n2balls 16x16 at 4 spp, scalar vs llvm: max |diff| {d:.2e}")
+    assert d < 1e-5
 
 
 def test_cli_scalar_variant(tmp_path):

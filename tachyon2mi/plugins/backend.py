@@ -74,10 +74,19 @@ def shape_base(shape, table, by_name, active=True):
 
 
 def rng(n, state, seq):
-    """A PCG32 per lane (lane i: stream ``seq`` + i under JIT; stream ``seq`` in scalar)."""
+    """A PCG32 per lane. Under JIT, lane i gets what Dr.Jit's sized constructor gives it:
+    state + i and stream ``seq`` + 2i (the constructor adds the lane index to both
+    arguments, and the stream argument is ``seq`` + i). Under scalar variants ``seq`` is
+    the lane, and :func:`lane_pcg` reproduces that lane's generator."""
     if scalar():
-        return mi.PCG32(initstate=int(state), initseq=int(seq))
+        return lane_pcg(int(state), 0, int(seq))
     return mi.PCG32(size=n, initstate=state, initseq=mi.UInt64(seq) + dr.arange(mi.UInt64, n))
+
+
+def lane_pcg(state, seq, lane):
+    """The scalar PCG32 equal to lane ``lane`` of ``mi.PCG32(size=n, initstate=state,
+    initseq=seq + dr.arange(mi.UInt64, n))``."""
+    return mi.PCG32(initstate=(int(state) + lane) % 2 ** 64, initseq=(int(seq) + 2 * lane) % 2 ** 64)
 
 
 def div(a, b):

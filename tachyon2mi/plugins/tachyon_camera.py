@@ -118,6 +118,7 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
 
 
 def _scalar_rays(cam, spp, seed, sample_offset, double):
+    from .backend import lane_pcg
     """The rays of :func:`primary_rays` one at a time (scalar variants), in the same order
     and with the same jitter streams (stream i of the seed's PCG32 state)."""
     W, H = cam.width, cam.height
@@ -127,7 +128,7 @@ def _scalar_rays(cam, spp, seed, sample_offset, double):
         s = i - pix * spp + sample_offset
         col, row = pix % W, pix // W
         jitter = s > 0
-        rng = mi.PCG32(initstate=state, initseq=i)
+        rng = lane_pcg(state, 0, i)
         jx = rng.next_float32() - 0.5 if jitter else 0.0
         jy = rng.next_float32() - 0.5 if jitter else 0.0
         lens = None

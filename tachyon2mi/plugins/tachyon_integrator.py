@@ -1029,7 +1029,11 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.kernel_s = 0.0
         self._seed = int(seed) * 7919 + int(sample_offset)
         deepest = 0
+        hook = getattr(self, "progress_hook", None)
+        total = cam.width * cam.height * spp
         for lane, (pix, o, d, o64, d64) in enumerate(primary_rays(cam, spp, seed, sample_offset, double=True)):
+            if hook is not None and lane % 256 == 0:
+                hook(lane / total)
             stack = [(0, (mi.Color3f(1.0), o, d, self.raydepth, self._tc0(), 0.0, NO_SPHERE, False,
                           o64, d64, pix))]
             while stack:
