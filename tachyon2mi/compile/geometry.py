@@ -230,15 +230,30 @@ def earlier_duplicates(rows: np.ndarray, eligible: np.ndarray):
     if len(idx) < 2:
         return out, kept
     r = np.ascontiguousarray(rows[idx], np.float64) + 0.0      # -0.0 and 0.0 are one point
-    key = r.view(np.dtype((np.void, r.dtype.itemsize * r.shape[1]))).ravel()
-    order = np.argsort(key, kind="stable")                        # copies in declaration order
-    sk = key[order]
+    # a 64-bit hash of each row's bits finds the candidates (one integer sort, fast at 10⁶);
+    # only rows whose hash repeats are compared in full
+    bits = r.view(np.uint64)
+    h = np.zeros(len(r), np.uint64)
+    with np.errstate(over="ignore"):
+        for k in range(bits.shape[1]):
+            h = (h ^ bits[:, k]) * np.uint64(0x100000001B3) + np.uint64(k + 1)
+    order = np.argsort(h, kind="stable")
+    hs = h[order]
+    rep = np.r_[hs[1:] == hs[:-1], False] | np.r_[False, hs[1:] == hs[:-1]]
+    cand = order[rep]                       # rows sharing a hash, in hash order
+    if len(cand) == 0:
+        return out, kept
+    sub = r[cand]
+    key = sub.view(np.dtype((np.void, sub.dtype.itemsize * sub.shape[1]))).ravel()
+    o2 = np.lexsort((cand, key))            # identical rows together, in declaration order
+    sk = key[o2]
     new_group = np.r_[True, sk[1:] != sk[:-1]]
     gid = np.cumsum(new_group) - 1
     last = np.r_[np.nonzero(new_group)[0][1:], len(sk)] - 1       # last member of each group
-    rep = idx[order[last[gid]]]
-    out[idx[order]] = rep != idx[order]
-    kept[idx[order]] = rep
+    members = idx[cand[o2]]
+    keep_as = members[last[gid]]
+    out[members] = keep_as != members
+    kept[members] = keep_as
     return out, kept
 
 
