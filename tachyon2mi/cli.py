@@ -698,6 +698,14 @@ def _run(args: Args) -> int:
     return status
 
 
+def console_main() -> int:
+    """The ``tachyon2mi`` command and ``python -m tachyon2mi``: :func:`main` in a process of
+    its own, which may skip what only library users need (``render.LEAN_START``)."""
+    from . import render
+    render.LEAN_START = True
+    return main()
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the command line; returns the exit status (never raises, never a traceback)."""
     argv = sys.argv[1:] if argv is None else list(argv)

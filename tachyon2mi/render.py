@@ -52,10 +52,33 @@ def select_variant(name: str = "auto", stream=None) -> str:
         raise SceneError("--variant cuda_ad_rgb: no working CUDA device/driver was found "
                          "(use --variant llvm_ad_rgb for the CPU)")
     if mi.variant() != name:
-        mi.set_variant(name)
+        _set_variant(mi, name)
     # the plugins register themselves for the active variant
     _register_plugins()
     return name
+
+
+# The CLI sets this: Mitsuba's own differentiable integrators (prb, prbvolpath, …), which
+# set_variant imports and @dr.syntax rewrites from source (~0.2 s of every process start
+# here), are never used by a command-line render, so they are registered unrewritten. A
+# library user's process is left alone.
+LEAN_START = False
+
+
+def _set_variant(mi, name: str) -> None:
+    if not LEAN_START:
+        mi.set_variant(name)
+        return
+    import drjit as dr
+    real = dr.syntax
+
+    def unrewritten(f=None, **_):
+        return f if f is not None else (lambda g: g)
+    dr.syntax = unrewritten
+    try:
+        mi.set_variant(name)
+    finally:
+        dr.syntax = real
 
 
 def _register_plugins():
