@@ -96,6 +96,100 @@ def _lights(scene: model.Scene, origin):
     return out
 
 
+INNER_MAX = 16      # longest inner list for which the search may stop on a primitive
+
+
+def _neighbour_tables(tables, g, built, table, warn) -> None:
+    """Neighbour lists of the proxied primitives (spheres, then cylinders) as "self ids"
+    (sphere index, or cylinder index | CYL_SELF); the integrator tests them analytically.
+
+    ``nb_*``: for A, every B whose proxy may contain a point of A's surface: a ray leaving
+    A may start inside B's proxy and meet B before any proxy face (only primitives that
+    spawn mirror rays need them). ``in_*``: for A, every C whose surface may lie inside
+    A's proxy. Once the search accepts A's exact surface, a nearer one lies between A's
+    proxy face and A, inside A's proxy: testing A's inner list then ends the search
+    without another traversal. That is allowed (``in_stop``) only where no other kind of
+    primitive (triangle, box, ring, light sphere) reaches into A's proxy and the list is
+    at most INNER_MAX long (a large sphere among many small ones keeps traversing).
+    """
+    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OCTA_INFLATE, proxy_neighbours
+    from ..plugins import backend as be
+    S, C = len(g.spheres), len(built.cyl_base)
+    P = S + C
+    sr = g.spheres.radius.astype(np.float64)
+    present = np.zeros(S, bool)              # drawn: not zero-radius, not a dropped copy
+    present[built.opaque_spheres] = True
+    present[built.single_spheres] = True
+    cen = [g.spheres.center - built.origin]
+    surf = [np.where(present, sr, 0.0)]
+    ext = [np.where(present, sr * OCTA_INFLATE, 0.0)]
+    ok = [present]
+    if C:
+        half = 0.5 * built.cyl_len.astype(np.float64)
+        cen.append(built.cyl_base + 0.5 * built.cyl_len[:, None] * built.cyl_axis)
+        rr = built.cyl_rad.astype(np.float64)
+        surf.append(np.hypot(half, rr))
+        ext.append(np.hypot(half, rr * 1.3))
+        ok.append((rr > 0) & (half > 0))
+    # every other bounded surface, by its bounding sphere
+    m = built.mesh
+    if m is not None:
+        other = ~np.isin(m.kind, (KS, KC))
+        if np.any(other):
+            v = m.positions[m.faces[other]]                  # (F, 3, 3)
+            c = v.mean(axis=1)
+            # float32 positions: a margin, so that a face touching a proxy counts
+            r = np.linalg.norm(v - c[:, None, :], axis=2).max(axis=1)
+            r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1))
+            cen.append(c); surf.append(r); ext.append(r); ok.append(np.zeros(len(c), bool))
+    for (lc, rad, _) in built.light_spheres:
+        cen.append(np.asarray(lc, np.float64)[None])
+        surf.append(np.array([float(rad)])); ext.append(np.array([float(rad)]))
+        ok.append(np.zeros(1, bool))
+    cen, surf, ext, ok = (np.concatenate(a) for a in (cen, surf, ext, ok))
+    n_all = len(cen)
+    member_ok = ok[:P]
+
+    def lists(radius, reach, sources):
+        """CSR over the P proxied primitives; drops members that are not drawn, and
+        reports which sources have a non-proxied primitive in their list."""
+        start, index = proxy_neighbours(cen, radius, reach, np.r_[sources, np.zeros(n_all - P, bool)])
+        start, index = start[:P + 1], index[:start[P]]
+        owner = np.repeat(np.arange(P), np.diff(start))
+        dirty = np.zeros(P, bool)
+        np.logical_or.at(dirty, owner[index >= P], True)
+        keep = index < P
+        keep[keep] = member_ok[index[keep]]
+        index, owner = index[keep], owner[keep]
+        st = np.zeros(P + 1, np.int64)
+        np.add.at(st, owner + 1, 1)
+        ids = np.where(index >= S, (index - S) | CYL_SELF, index).astype(np.uint32)
+        return np.cumsum(st), ids, dirty
+
+    refl = np.r_[table.specular[g.spheres.texture] > 0.001959 if S else np.zeros(0, bool),
+                 table.specular[g.cylinders.texture] > 0.001959 if C else np.zeros(0, bool)]
+    try:
+        nb_start, nb_ids, _ = lists(surf, ext, refl & member_ok)
+    except ValueError as e:
+        if warn is not None:
+            warn(f"mirror rays between overlapping spheres may miss close neighbours: {e}", None)
+        nb_start, nb_ids = np.zeros(P + 1, np.int64), np.zeros(0, np.uint32)
+    tables["has_neighbours"] = len(nb_ids) > 0
+    tables["nb_start"] = be.column(nb_start, np.uint32)
+    tables["nb_index"] = be.column(nb_ids if len(nb_ids) else np.zeros(2), np.uint32)
+    tables["nb_cyl_base"] = S
+    try:
+        in_start, in_ids, dirty = lists(ext, surf, member_ok)
+    except ValueError:
+        return                               # too dense: the search keeps traversing
+    stop = member_ok & ~dirty & (np.diff(in_start) <= INNER_MAX)
+    tables["has_in_stop"] = bool(np.any(stop))
+    tables["has_inner"] = len(in_ids) > 0
+    tables["in_start"] = be.column(in_start, np.uint32)
+    tables["in_index"] = be.column(in_ids if len(in_ids) else np.zeros(2), np.uint32)
+    tables["in_stop"] = be.column(np.r_[stop.astype(np.uint32), 0, 0], np.uint32)
+
+
 def _analytic(scene: model.Scene, origin):
     from ..plugins.tachyon_integrator import InfCylSpec, PlaneSpec
     g = scene.geometry
@@ -294,39 +388,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     g = scene.geometry
     # neighbour lists over the proxied primitives: spheres 0..S-1, then cylinders S..S+C-1
     S, C = len(g.spheres), len(built.cyl_base)
-    if len(built.opaque_spheres) + C > 1:
-        from .geometry import OCTA_INFLATE, proxy_neighbours
-        sr = g.spheres.radius.astype(np.float64)
-        cen = [g.spheres.center]
-        surf = [sr]
-        ext = [sr * OCTA_INFLATE]
-        if C:
-            half = 0.5 * built.cyl_len.astype(np.float64)
-            cen.append(g.cylinders.base + 0.5 * (g.cylinders.apex - g.cylinders.base))
-            rr = built.cyl_rad.astype(np.float64)
-            surf.append(np.hypot(half, rr))
-            ext.append(np.hypot(half, rr * 1.3))
-        # only primitives that spawn mirror rays need lists (shadow and AO rays search
-        # their whole length, so they always meet the proxy faces they start inside)
-        refl = table.specular > 0.001959
-        src = [refl[g.spheres.texture] if S else np.zeros(0, bool)]
-        if C:
-            src.append(refl[g.cylinders.texture])
-        try:
-            nb_start, nb_index = proxy_neighbours(np.concatenate(cen), np.concatenate(surf),
-                                                  np.concatenate(ext), np.concatenate(src))
-        except ValueError as e:
-            if warn is not None:
-                warn(f"mirror rays between overlapping spheres may miss close neighbours: {e}", None)
-            nb_start, nb_index = np.zeros(S + C + 1, np.int64), np.zeros(0, np.int64)
-        if len(nb_index):
-            # store neighbours as "self ids": sphere index, or cylinder index | CYL_SELF
-            from .geometry import CYL_SELF
-            ids = np.where(nb_index >= S, (nb_index - S) | CYL_SELF, nb_index).astype(np.uint32)
-            tables["has_neighbours"] = True
-            tables["nb_start"] = be.column(nb_start, np.uint32)
-            tables["nb_index"] = be.column(ids, np.uint32)
-            tables["nb_cyl_base"] = S
+    if len(built.opaque_spheres) + C > 0:
+        _neighbour_tables(tables, g, built, table, warn)
     tables["cyl_tex"] = U(g.cylinders.texture if C else [0])
     tables["cyl_clip"] = I32((g.cylinders.clip.astype(np.int32) if C else np.array([-1], np.int32)))
     tables["sphere_tex"] = U(g.spheres.texture if len(g.spheres) else [0])

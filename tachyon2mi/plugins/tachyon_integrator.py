@@ -283,7 +283,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         t1 = dr.maximum(ta, tb)
         own = aux == self_sph
         tiny = 1e-6 * r
-        ok = m & (disc >= 0)
+        # a tangent ray (disc = 0) misses, as in Tachyon's sphere test (measured on an exactly
+        # tangent camera ray: the shape test and tachyon-nox both miss it)
+        ok = m & (disc > 0)
         n0 = ok & (t0 > tiny) & NOT(own)
         n1 = ok & (t1 > tiny) & NOT(own & self_out)
         if both:
@@ -370,33 +372,41 @@ class TachyonIntegrator(mi.CppADIntegrator):
         mc = m & (cl >= 0) & (t < dr.inf)
         return dr.select(mc & self._clipped(o + t * d, cl, mc), dr.inf, t)
 
-    def _neighbours_first(self, o, d, self_id, active, best, kind, tex, clip, aux):
-        """A ray leaving a sphere or cylinder A may start inside the proxy of a neighbour B
-        and meet B before any proxy face: test A's neighbours (precomputed) analytically."""
+    def _neighbours_first(self, o, d, self_id, active, best, kind, tex, clip, aux,
+                          ray_self=None, ray_out=None, table="nb"):
+        """Test the neighbours (precomputed lists) of the sphere or cylinder ``self_id``
+        analytically; keep the nearest hit before ``best``.
+
+        Used where a ray leaves A (it may start inside the proxy of a neighbour B and meet
+        B before any proxy face) and where the search accepted A's surface (a nearer one
+        lies inside A's proxy). ``ray_self``/``ray_out``: the primitive the ray leaves and
+        whether outward (its own-surface rules), where that is not ``self_id``. ``table``:
+        ``nb`` (lists of rays leaving A) or ``in`` (inner lists, see the compiler)."""
         T = self.t
         has = active & ((self_id >> 30) != 3) & ((self_id >> 30) != 1)   # spheres, cylinders
         is_cyl = (self_id & CYL_SELF) != 0
         u = dr.select(is_cyl, (self_id & ~mi.UInt32(CYL_SELF)) + T["nb_cyl_base"], self_id)
-        j0 = gather(mi.UInt32, T["nb_start"], u, has)
-        j1 = gather(mi.UInt32, T["nb_start"], u + 1, has)
+        j0 = gather(mi.UInt32, T[table + "_start"], u, has)
+        j1 = gather(mi.UInt32, T[table + "_start"], u + 1, has)
         has_clip = len(self.clip_planes) > 0
         has_cyl = T.get("has_cyls", False)
         has_sph = T.get("has_spheres", False)
-        none = mi.UInt32(NO_SPHERE)
+        none = mi.UInt32(NO_SPHERE) if ray_self is None else ray_self
+        out_ = mi.Bool(False) if ray_out is None else ray_out
 
         def cond(j, best, kind, tex, clip, aux):
             return has & (j < j1)
 
         def body(j, best, kind, tex, clip, aux):
             m = has & (j < j1)
-            e = gather(mi.UInt32, T["nb_index"], j, m)
+            e = gather(mi.UInt32, T[table + "_index"], j, m)
             bc = (e & CYL_SELF) != 0
             b = e & ~mi.UInt32(CYL_SELF)
             t = dr.full(mi.Float, dr.inf, dr.width(e))
             if has_sph:
-                t = dr.select(m & NOT(bc), self._sphere_t(o, d, b, none, mi.Bool(False), m & NOT(bc)), t)
+                t = dr.select(m & NOT(bc), self._sphere_t(o, d, b, none, out_, m & NOT(bc)), t)
             if has_cyl:
-                t = dr.select(m & bc, self._cyl_t(o, d, b, none, mi.Bool(False), m & bc), t)
+                t = dr.select(m & bc, self._cyl_t(o, d, b, none, out_, m & bc), t)
             cl = dr.select(bc, gather(mi.Int32, T["cyl_clip"], b, m & bc),
                            gather(mi.Int32, T["sphere_clip"], b, m & NOT(bc)))
             ok = m & (t < best)
@@ -428,6 +438,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_cyl = self.t.get("has_cyls", False)
         has_box = self.t.get("has_boxes", False)
         starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
+        T = self.t
+        has_stop = T.get("has_in_stop", False)
+        nb_cyl = T.get("nb_cyl_base", 0)
 
         def cond(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
             return live
@@ -466,7 +479,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 reject |= mc & self._clipped(q, cl, mc)
             # on an exact tie between coincident spheres / cylinders the one declared last
             # wins, as in Tachyon (its object list runs in reverse order)
-            tie = prox & (t_cand == best) & (k == kind) & (ax > aux)
+            tie = prox & (t_cand == best) & (t_cand < dr.inf) & (k == kind) & (ax > aux)
             acc = valid & NOT(reject) & ((t_cand < best) | tie)
             best = dr.select(acc, t_cand, best)
             prim = dr.select(acc, gid, prim)
@@ -475,9 +488,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
             tex = dr.select(acc, tx, tex)
             clip = dr.select(acc, cl, clip)
             aux = dr.select(acc, ax, aux)
-            # an accepted exact surface is the nearest thing left; anything else: go on
+            # an accepted exact surface is the nearest thing left; so is an accepted sphere or
+            # cylinder whose proxy holds nothing but listed neighbours (tested after the
+            # loop); anything else: go on
+            done = exact
+            if has_stop:
+                sc = prox & ((k == K_SPHERE) | (k == K_CYL))
+                u = dr.select(k == K_CYL, ax + nb_cyl, ax)
+                done = done | (sc & (gather(mi.UInt32, T["in_stop"], u, acc & sc) != 0))
             step = self._eps(p)
-            cont = valid & NOT(acc & exact) & (it < MAX_SKIPS)
+            cont = valid & NOT(acc & done) & (it < MAX_SKIPS)
             oc = dr.select(cont, p + d * step, oc)
             tacc = dr.select(cont, t_abs + step, tacc)
             return oc, tacc, cont, best, prim, uv, kind, tex, clip, aux, it + 1
@@ -496,6 +516,15 @@ class TachyonIntegrator(mi.CppADIntegrator):
         state = dr.while_loop(state, cond, body, label="tachyon_closest")
         _, _, _, t_hit, prim, uv, kind, tex, clip, aux, _ = state
         found = t_hit < dr.inf
+        if has_stop and T.get("has_inner", False):
+            # the search stopped on a sphere / cylinder: a nearer surface can only be one
+            # of its listed neighbours
+            sc = found & ((kind == K_SPHERE) | (kind == K_CYL))
+            u = dr.select(kind == K_CYL, aux + nb_cyl, aux)
+            post = sc & (gather(mi.UInt32, T["in_stop"], u, sc) != 0)
+            owner = dr.select(kind == K_CYL, aux | CYL_SELF, aux)
+            t_hit, kind, tex, clip, aux = self._neighbours_first(
+                o, d, owner, post, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
 
         # analytic planes and infinite cylinders (exact horizons, spec §7.2)
         if self.planes or self.icyls:
