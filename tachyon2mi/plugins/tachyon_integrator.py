@@ -183,6 +183,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.background = op3(mi.Color3f, settings.background)
         self.fog_color = op3(mi.Color3f, settings.fog.color)
         self.fog_density = op(settings.fog.density)
+        # the local frame follows the camera: everything expressed in it (the frame's
+        # origin, planes' offsets, infinite cylinders' centres, clip planes) changes when
+        # the camera moves, so it is opaque too, and a camera path reuses the kernels
+        op64 = lambda x: dr.opaque(mi.Float64, float(x))
+        self.origin64 = mi.Vector3d(op64(self.origin[0]), op64(self.origin[1]), op64(self.origin[2]))
+        self.origin32 = op3(mi.Vector3f, self.origin)
+        self.plane_dist = [op(pl.dist) for pl in planes]
+        self.plane_dist64 = [op64(pl.dist) for pl in planes]
+        self.icyl_center = [op3(mi.Vector3f, cy.center) for cy in icyls]
+        self.clip_d = [[op(d) for (_, _, _, d) in group] for group in clip_planes]
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._level = 0
@@ -197,7 +207,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         out = dr.zeros(mi.Bool, dr.width(p))
         for k, planes in enumerate(self.clip_planes):
             m = active & (clip == k)
-            for a, b, c, d in planes:
+            for (a, b, c, _), d in zip(planes, self.clip_d[k]):
                 out |= m & (a * p.x + b * p.y + c * p.z > d)
         return out
 
@@ -218,7 +228,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for i, pl in reversed(list(enumerate(self.planes))):
             nrm = _v3(pl.normal)
             den = dr.dot(nrm, d)
-            t = div(pl.dist - dr.dot(nrm, o), den)
+            t = div(self.plane_dist[i] - dr.dot(nrm, o), den)
             ok = active & (den != 0) & (t > tmin) & (t < best_t)
             if self_id is not None:
                 ok &= self_id != (ANALYTIC_SELF | i)
@@ -228,7 +238,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             best_i = dr.select(ok, i, best_i)
         P = len(self.planes)
         for j, cy in enumerate(self.icyls):
-            t0, t1, hit = _tube_roots(o - _v3(cy.center), d, _v3(cy.axis), cy.radius)
+            t0, t1, hit = _tube_roots(o - self.icyl_center[j], d, _v3(cy.axis), cy.radius)
             base_ok = active & hit
             own = mi.Bool(False) if self_id is None else (self_id == (ANALYTIC_SELF | (P + j)))
             leaving = mi.Bool(False) if self_out is None else self_out
@@ -622,7 +632,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for j, cy in enumerate(self.icyls):
             m = active & (kind == 100 + P + j)
             a = _v3(cy.axis)
-            q = p - _v3(cy.center)
+            q = p - self.icyl_center[j]
             v = dr.normalize(q - dr.dot(q, a) * a)
             N = dr.select(m, v, N)
             out = dr.select(m, v, out)
@@ -724,7 +734,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return dr.zeros(mi.Color3f, dr.width(d)) + self.background
         U = _v3(g.updir)
         if g.kind == "sky_ortho_plane":
-            x = dr.dot(o + _v3(self.origin), U)
+            x = dr.dot(o + self.origin32, U)
         else:
             x = dr.dot(d, U)
         v = dr.clip((x - g.bottomval) / (g.topval - g.bottomval), 0.0, 1.0)
@@ -833,7 +843,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for i, pl in enumerate(self.planes):
             m = found & (kind == 100 + i)
             nrm = mi.Vector3d(*[float(x) for x in pl.normal])
-            t64 = dr.select(m, div(float(pl.dist) - dr.dot(nrm, o64), dr.dot(nrm, d64)), t64)
+            t64 = dr.select(m, div(self.plane_dist64[i] - dr.dot(nrm, o64), dr.dot(nrm, d64)), t64)
         return t64
 
     def level(self, scene, w, o, d, depth, tc, optic, ssph, sout, o64, d64, primary, image, pix):
@@ -893,7 +903,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         # texture colour (spec §8); VCSTRI colours replace it
         slot = gather(mi.UInt32, self.t["slot"], tex, surf)
-        C = self.bsdf.texture_color(tex, slot, p64 + mi.Vector3d(*[float(x) for x in self.origin]),
+        C = self.bsdf.texture_color(tex, slot, p64 + self.origin64,
                                     optic + t, row["color"], surf)
         if self.t.get("has_vcstri", False):
             mv = surf & (kind == K_VCSTRI)
