@@ -85,6 +85,25 @@ def test_batch_of_three_frames(capsys, tmp_path, frames):
     assert "frame 1/3" not in err                     # no progress line on a pipe
 
 
+def test_a_camera_path_reuses_the_kernels(capsys, tmp_path):
+    # the local frame follows the camera: plane offsets, the frame origin (textures),
+    # clip planes and infinite cylinders must not be baked into the kernels as literals
+    scene = tmp_path / "path.dat"
+    scene.write_text(TINY.replace("END_SCENE", "PLANE CENTER 0 -1 0 NORMAL 0 1 0 t\n"
+                                  "CYLINDER CENTER 2 0 3 AXIS 0 1 0 RAD 0.2 t\n"
+                                  "SPHERE CENTER 0 0 1 RAD 0.3 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 "
+                                  "SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 1 CENTER 0 0 0 "
+                                  "ROTATE 0 0 0 SCALE 0.2 0.2 0.2\nEND_SCENE"))
+    cam = tmp_path / "path.cam"
+    cam.write_text("".join(f"0 0 1  0 1 0  {0.05 * k} {0.02 * k} -5\n" for k in range(4)))
+    rc, _, err = run(capsys, scene, "-camfile", cam, "-o", f"{tmp_path}/out/", "--stats")
+    assert rc == 0, err
+    per_frame = [b for b in parse_stats(err) if b["target"] != "batch"]
+    assert len(per_frame) == 4
+    for b in per_frame[1:]:
+        assert b["kernels"]["compiled"] == 0, b["kernels"]
+
+
 def test_bad_frame_in_the_middle(capsys, tmp_path, frames):
     frames[1].write_text(frames[1].read_text().replace("SPHERE CENTER", "SPHERE CENTRE", 1))
     rc, _, err = run(capsys, *frames, "-o", f"{tmp_path}/out/", "-V")
