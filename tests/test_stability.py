@@ -175,3 +175,23 @@ def test_earlier_duplicates_keeps_the_last_copy_of_each_group():
     dropped, factor = _dedupe(rows, np.ones(5, bool), casts, op)
     assert dropped.tolist() == [True, True, False, False, False]
     np.testing.assert_allclose(factor, [1, 1, 0.75, 1, 1])
+
+
+@pytest.mark.parametrize("spread", [1.0, 1e6])
+def test_proxy_neighbours_equals_brute_force(spread):
+    """The grid (a spatial hash) and the big-sphere path find exactly the pairs a brute
+    force finds, also for a scene a million cells wide and with entries that reach nowhere."""
+    from tachyon2mi.compile.geometry import proxy_neighbours
+    rng = np.random.default_rng(7)
+    n = 400
+    c = rng.uniform(-1, 1, (n, 3)) * np.array([spread, 1, 1])
+    r = rng.uniform(0.01, 0.08, n)
+    r[:5] = [0.9, 0.0, 0.0, 0.5, 2.0]          # big ones, and two that are not drawn
+    ext = r * 1.8
+    src = rng.uniform(size=n) < 0.7
+    start, index = proxy_neighbours(c, r, ext, src)
+    got = {(a, int(b)) for a in range(n) for b in index[start[a]:start[a + 1]]}
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    want = {(a, b) for a in range(n) for b in range(n)
+            if a != b and src[a] and d[a, b] < r[a] + ext[b] and r[a] + ext[a] > 0 and r[b] + ext[b] > 0}
+    assert got == want

@@ -446,16 +446,22 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
     # spheres much larger than typical are few: pair them by brute force; the rest go
     # through a grid whose cell is the largest reach between two of them
-    typical = float(np.median(radius + ext))
-    big = np.nonzero(radius + ext > 4 * typical)[0]
-    small = np.nonzero(radius + ext <= 4 * typical)[0]
+    # entries that reach nowhere (not drawn) take no part
+    live = (radius + ext) > 0
+    if np.count_nonzero(live) < 2:
+        return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
+    typical = float(np.median((radius + ext)[live]))
+    big = np.nonzero(live & (radius + ext > 4 * typical))[0]
+    small = np.nonzero(live & (radius + ext <= 4 * typical))[0]
     pairs_a, pairs_b = [], []
     if len(small) > 1:
         h = max(float(radius[small].max() + ext[small].max()), 1e-30)
         cs = center[small]
         cells = np.floor((cs - cs.min(0)) / h).astype(np.int64)
-        dims = cells.max(0) + 3
-        key = ((cells[:, 0] + 1) * dims[1] + (cells[:, 1] + 1)) * dims[2] + (cells[:, 2] + 1)
+        # a linear spatial hash (wrapping int64): a scene a million cells wide has no room
+        # for a dense key; colliding cells only add candidates, which the distance test drops
+        prime = np.array([73856093, 19349663, 83492791], np.int64)
+        key = cells @ prime
         order = np.argsort(key, kind="stable")
         skey = key[order]
         asel = np.nonzero(src[small])[0]
@@ -463,7 +469,7 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
                 for dz in (-1, 0, 1):
-                    k2 = akey + (dx * dims[1] + dy) * dims[2] + dz
+                    k2 = akey + (dx * prime[0] + dy * prime[1] + dz * prime[2])
                     lo = np.searchsorted(skey, k2, "left")
                     cnt = np.searchsorted(skey, k2, "right") - lo
                     tot = int(cnt.sum())
@@ -479,9 +485,9 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
     # pairs with a big sphere on either side: brute force against everything
     for L in big:
         d = np.linalg.norm(center - center[L], axis=1)
-        bs = np.nonzero((d < radius + ext[L]) & src)[0]   # A = any source, B = L
+        bs = np.nonzero((d < radius + ext[L]) & src & live)[0]   # A = any source, B = L
         pairs_a.append(bs); pairs_b.append(np.full(len(bs), L))
-        as_ = np.nonzero(d < radius[L] + ext)[0] if src[L] else np.zeros(0, np.int64)  # A = L
+        as_ = np.nonzero((d < radius[L] + ext) & live)[0] if src[L] else np.zeros(0, np.int64)  # A = L
         pairs_a.append(np.full(len(as_), L)); pairs_b.append(as_)
     if not pairs_a:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
