@@ -97,6 +97,7 @@ def _lights(scene: model.Scene, origin):
 
 
 INNER_MAX = 16      # longest inner list for which the search may stop on a primitive
+INNER_MAX_PRIMS = 200_000   # more proxied primitives: no inner lists (compile time)
 
 
 def _neighbour_tables(tables, g, built, table, warn) -> None:
@@ -150,38 +151,53 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     n_all = len(cen)
     member_ok = ok[:P]
 
-    def lists(radius, reach, sources):
-        """CSR over the P proxied primitives; drops members that are not drawn, and
-        reports which sources have a non-proxied primitive in their list."""
-        start, index = proxy_neighbours(cen, radius, reach, np.r_[sources, np.zeros(n_all - P, bool)])
-        start, index = start[:P + 1], index[:start[P]]
-        owner = np.repeat(np.arange(P), np.diff(start))
-        dirty = np.zeros(P, bool)
-        np.logical_or.at(dirty, owner[index >= P], True)
-        keep = index < P
-        keep[keep] = member_ok[index[keep]]
-        index, owner = index[keep], owner[keep]
-        st = np.zeros(P + 1, np.int64)
-        np.add.at(st, owner + 1, 1)
-        ids = np.where(index >= S, (index - S) | CYL_SELF, index).astype(np.uint32)
-        return np.cumsum(st), ids, dirty
-
     refl = np.r_[table.specular[g.spheres.texture] > 0.001959 if S else np.zeros(0, bool),
                  table.specular[g.cylinders.texture] > 0.001959 if C else np.zeros(0, bool)]
+    # one grid pass for the wider relation (proxy overlaps proxy), both lists filtered from it
+    # inner lists cost a grid pass over every primitive (~3 s per 10⁵ spheres here): beyond
+    # INNER_MAX_PRIMS the search keeps traversing instead
+    inner = P <= INNER_MAX_PRIMS
     try:
-        nb_start, nb_ids, _ = lists(surf, ext, refl & member_ok)
-    except ValueError as e:
-        if warn is not None:
-            warn(f"mirror rays between overlapping spheres may miss close neighbours: {e}", None)
-        nb_start, nb_ids = np.zeros(P + 1, np.int64), np.zeros(0, np.uint32)
+        if not inner:
+            raise ValueError("too many primitives for inner lists")
+        start, index = proxy_neighbours(cen, ext, ext, np.r_[member_ok, np.zeros(n_all - P, bool)])
+    except ValueError:
+        # too dense for inner lists (the search then keeps traversing); mirror lists only
+        inner = False
+        try:
+            start, index = proxy_neighbours(cen, surf, ext, np.r_[refl & member_ok, np.zeros(n_all - P, bool)])
+        except ValueError as e:
+            if warn is not None:
+                warn(f"mirror rays between overlapping spheres may miss close neighbours: {e}", None)
+            return
+    start, index = start[:P + 1], index[:start[P]]
+    owner = np.repeat(np.arange(P), np.diff(start))
+    dist = np.linalg.norm(cen[owner] - cen[index], axis=1)
+
+    def csr(sel):
+        """CSR over the P proxied primitives of the pairs ``sel``, drawn members only;
+        and which owners have a non-proxied primitive among their pairs."""
+        o, i = owner[sel], index[sel]
+        dirty = np.zeros(P, bool)
+        np.logical_or.at(dirty, o[i >= P], True)
+        keep = i < P
+        keep[keep] = member_ok[i[keep]]
+        o, i = o[keep], i[keep]
+        st = np.zeros(P + 1, np.int64)
+        np.add.at(st, o + 1, 1)
+        ids = np.where(i >= S, (i - S) | CYL_SELF, i).astype(np.uint32)
+        return np.cumsum(st), ids, dirty
+
+    # rays leaving A (mirror surfaces only): B's proxy may contain a point of A's surface
+    nb_start, nb_ids, _ = csr(refl[owner] & (dist < surf[owner] + ext[index]))
     tables["has_neighbours"] = len(nb_ids) > 0
     tables["nb_start"] = be.column(nb_start, np.uint32)
     tables["nb_index"] = be.column(nb_ids if len(nb_ids) else np.zeros(2), np.uint32)
     tables["nb_cyl_base"] = S
-    try:
-        in_start, in_ids, dirty = lists(ext, surf, member_ok)
-    except ValueError:
-        return                               # too dense: the search keeps traversing
+    if not inner:
+        return
+    # inner lists: C's surface may lie inside A's proxy
+    in_start, in_ids, dirty = csr(dist < ext[owner] + surf[index])
     stop = member_ok & ~dirty & (np.diff(in_start) <= INNER_MAX)
     tables["has_in_stop"] = bool(np.any(stop))
     tables["has_inner"] = len(in_ids) > 0

@@ -464,7 +464,9 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
         key = cells @ prime
         order = np.argsort(key, kind="stable")
         skey = key[order]
-        asel = np.nonzero(src[small])[0]
+        # the sources in key order: the queries below are then sorted too, and searching and
+        # gathering walk memory in order (10× faster at 10⁶ than random order)
+        asel = order[src[small][order]]
         akey = key[asel]
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
