@@ -113,7 +113,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     primitive (triangle, box, ring, light sphere) reaches into A's proxy and the list is
     at most INNER_MAX long (a large sphere among many small ones keeps traversing).
     """
-    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OCTA_INFLATE, proxy_neighbours
+    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, proxy_neighbours, proxy_reach
     from ..plugins import backend as be
     S, C = len(g.spheres), len(built.cyl_base)
     P = S + C
@@ -123,7 +123,10 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     present[built.single_spheres] = True
     cen = [g.spheres.center - built.origin]
     surf = [np.where(present, sr, 0.0)]
-    ext = [np.where(present, sr * OCTA_INFLATE, 0.0)]
+    reach = np.zeros(S)
+    reach[built.opaque_spheres] = proxy_reach(sr[built.opaque_spheres])
+    reach[built.single_spheres] = sr[built.single_spheres]       # exact sphere shapes
+    ext = [np.where(present, reach, 0.0)]
     ok = [present]
     if C:
         half = 0.5 * built.cyl_len.astype(np.float64)

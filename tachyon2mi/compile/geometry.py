@@ -82,16 +82,85 @@ _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
 OCTA_INFLATE = np.sqrt(3.0) * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
 
 
+def _geodesic(levels: int = 2):
+    """A subdivided icosahedron scaled so that every face plane is at least 1 from the
+    centre (it encloses the unit sphere): vertices, faces, circumradius."""
+    t = (1 + 5 ** 0.5) / 2
+    v = [np.array(p, np.float64) for p in
+         [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+          [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]]
+    v = [p / np.linalg.norm(p) for p in v]
+    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    for _ in range(levels):
+        mid = {}
+
+        def m(a, b):
+            k = (min(a, b), max(a, b))
+            if k not in mid:
+                p = v[a] + v[b]
+                v.append(p / np.linalg.norm(p))
+                mid[k] = len(v) - 1
+            return mid[k]
+        f = [g for a, b, c in f for g in ([a, m(a, b), m(a, c)], [b, m(b, c), m(a, b)],
+                                          [c, m(a, c), m(b, c)], [m(a, b), m(b, c), m(a, c)])]
+    V, F = np.array(v), np.array(f)
+    tri = V[F]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    inr = np.abs(np.einsum("ij,ij->i", nrm, tri[:, 0])).min()
+    V = V / inr
+    return V @ _skew_rotation().T, F, float(np.linalg.norm(V, axis=1).max())
+
+
+_GEO_V, _GEO_F, GEO_CIRCUM = _geodesic(2)
+GEO_INFLATE = GEO_CIRCUM * (1 + 1e-4)
+
+
+def big_spheres(radius):
+    """Spheres far larger than the typical one (> 8× the median radius, at most 1000 of
+    them): they get a tight 320-face proxy. An octahedron's corners reach 1.73 r out, and
+    around a big sphere that shell holds the proxies of many small ones, each of which a
+    ray crossing it would have to skip with another traversal (balls.dat)."""
+    if len(radius) < 2:
+        return np.zeros(len(radius), bool)
+    big = radius > 8 * np.median(radius)
+    if big.sum() > 1000:
+        return np.zeros(len(radius), bool)
+    return big
+
+
+def proxy_reach(radius):
+    """Distance from a sphere's centre to its proxy's farthest vertex."""
+    return radius * np.where(big_spheres(radius), GEO_INFLATE, OCTA_INFLATE)
+
+
 def sphere_proxies(center, radius):
-    """Octahedra enclosing the spheres: positions (6N,3) and faces (8N,3).
+    """Polyhedra enclosing the spheres: octahedra, and 320-face geodesic spheres for the few
+    big ones (:func:`big_spheres`). Returns positions, faces and each face's sphere (index
+    into the arguments).
 
     Mitsuba's ``ellipsoids`` shape loses hits on small spheres seen from far away
     (measured: 40 % of the rays at distance/radius ≈ 70 with radius 0.017), so spheres
     are found through these proxies and intersected exactly by the integrator."""
     n = len(center)
-    pos = center[:, None, :] + (radius[:, None, None] * OCTA_INFLATE + 1e-7 * (1 + np.abs(center[:, None, :]))) * _OCTA_V[None]
-    faces = _OCTA_F[None] + 6 * np.arange(n)[:, None, None]
-    return pos.reshape(-1, 3), faces.reshape(-1, 3)
+    big = big_spheres(radius)
+    pos, faces, owner = [], [], []
+    base = 0
+    for sel, V, F, k in ((np.nonzero(~big)[0], _OCTA_V, _OCTA_F, OCTA_INFLATE),
+                         (np.nonzero(big)[0], _GEO_V, _GEO_F, GEO_INFLATE)):
+        if len(sel) == 0:
+            continue
+        c = center[sel]
+        p = c[:, None, :] + (radius[sel, None, None] * k + 1e-7 * (1 + np.abs(c[:, None, :]))) * V[None]
+        pos.append(p.reshape(-1, 3))
+        faces.append((F[None] + base + len(V) * np.arange(len(sel))[:, None, None]).reshape(-1, 3))
+        owner.append(np.repeat(sel, len(F)))
+        base += len(sel) * len(V)
+    if not pos:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    return np.concatenate(pos), np.concatenate(faces), np.concatenate(owner)
 
 
 @dataclass
@@ -310,10 +379,11 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
     parts_v, parts_kind, parts_tex, parts_clip, parts_aux = [], [], [], [], []
     parts_p, parts_f = [], []
     if len(opaque_idx):
-        pp, ff = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
+        pp, ff, own = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
+        own = opaque_idx[own]
         parts_p.append(pp); parts_f.append(ff)
-        parts_kind.append(np.full(len(ff), K_SPHERE)); parts_tex.append(np.repeat(stex[opaque_idx], 8))
-        parts_clip.append(np.repeat(g.spheres.clip[opaque_idx], 8)); parts_aux.append(np.repeat(opaque_idx, 8))
+        parts_kind.append(np.full(len(ff), K_SPHERE)); parts_tex.append(stex[own])
+        parts_clip.append(g.spheres.clip[own]); parts_aux.append(own)
     t = g.triangles
     tri_v = t.vertices - origin if len(t) else np.zeros((0, 3, 3))
     tri_n = t.normals.reshape(-1, 9) if len(t) else np.zeros((0, 9))
