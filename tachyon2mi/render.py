@@ -178,6 +178,8 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         stats["nonfinite_pixels"] = bad
     stats.update(spp=spp, variant=variant, shapes=comp.shapes, primitives=comp.primitives,
                  passes=len(plan), levels=getattr(integ, "last_levels", None))
+    if getattr(integ, "pixel_mask", None) is not None:
+        stats["traced_pixels"] = int(np.count_nonzero(integ.pixel_mask))
     stats["total_render_call_s"] = time.perf_counter() - t0
     return RenderResult(image=image, alpha=alpha, stats=stats)
 

@@ -430,6 +430,10 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
                      origin=origin, tables=tables, light_spheres=built.light_spheres,
                      volumes=_volumes(scene, origin, warn))
+    # pixels no bounded surface can reach are background: not traced (JIT variants)
+    from .coverage import pixel_mask
+    integrator.pixel_mask = None if be.scalar() else pixel_mask(frame, built, scene, origin,
+                                                                len(planes) + len(icyls))
     if scene.settings.ao is not None:
         from ..plugins.tachyon_ao import AmbientOcclusionTerm
         integrator.ao = AmbientOcclusionTerm(scene.settings.ao)

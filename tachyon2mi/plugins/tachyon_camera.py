@@ -75,7 +75,8 @@ def _unit64(v):
     return v / dr.sqrt(dr.squared_norm(v))
 
 
-def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, double: bool = False):
+def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, double: bool = False,
+                 pixels=None):
     """Rays for every pixel and sample, pixel-major. Returns (pixel index, o, d), and with
     ``double=True`` also the Float64 origin and direction they were rounded from.
 
@@ -83,13 +84,22 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
     point; the others are jittered uniformly in [-½, ½)² (spec §6.10). The rays are built in
     double, as Tachyon does: a float32 direction is off by ~1e-7 rad, which on a sky sphere of
     radius 2·10⁶ moves a texture lookup by a tenth of a world unit.
+
+    ``pixels`` (numpy indices, row-major): rays for these pixels only; each sample keeps the
+    jitter stream it has in the full image.
     """
     W, H = cam.width, cam.height
     n = W * H * spp
     if not dr.is_jit_v(mi.Float):
         return _scalar_rays(cam, spp, seed, sample_offset, double)
-    idx = dr.arange(mi.UInt32, n)
-    pix = idx // spp
+    if pixels is None:
+        idx = dr.arange(mi.UInt32, n)
+        pix = idx // spp
+    else:
+        k = dr.arange(mi.UInt32, len(pixels) * spp)
+        pix = dr.gather(mi.UInt32, mi.UInt32(np.asarray(pixels, np.uint32)), k // spp)
+        idx = pix * spp + (k - (k // spp) * spp)      # the sample's index in the full image
+        n = len(pixels) * spp
     s = idx - pix * spp + sample_offset
     col = pix % W
     row = pix // W
@@ -99,7 +109,13 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
     # one PCG32 stream per ray; the seed and the pass (sample_offset) pick the state
     # opaque: a new seed or pass must not bake a new literal into (and recompile) the kernel
     state = dr.opaque(mi.UInt64, (0x853C49E6748FEA9B + 7919 * seed + 104729 * sample_offset) % 2 ** 64)
-    rng = mi.PCG32(size=n, initstate=state, initseq=mi.UInt64(idx))
+    if pixels is None:
+        rng = mi.PCG32(size=n, initstate=state, initseq=mi.UInt64(idx))
+    else:
+        # the sized constructor adds the lane number to both arguments: lane k of a masked
+        # set must get the stream of sample idx in the full image (state + idx, 2·idx)
+        lane, g = mi.UInt64(dr.arange(mi.UInt32, n)), mi.UInt64(idx)
+        rng = mi.PCG32(size=n, initstate=state + g - lane, initseq=g + g - lane)
     jitter = s > 0
     jx = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)
     jy = dr.select(jitter, F64(rng.next_float32()) - 0.5, 0.0)

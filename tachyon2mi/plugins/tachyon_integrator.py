@@ -753,6 +753,26 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return None
         return dr.clip(x, 0.0, 1.0)
 
+    def miss_color(self, bg):
+        """The colour of a ray that meets nothing, from its background ``bg`` (spec §6.7:
+        non-VMD fog blends in the fog colour at infinite distance)."""
+        S = self.settings
+        if S.fog.mode != "off" and not S.fog_vmd and S.shader_mode != "low":
+            f_inf = self.fog_factor(mi.Float(FHUGE))
+            return f_inf * bg + (1.0 - f_inf) * self.fog_color
+        return bg
+
+    def _background_fill(self, spp):
+        """What ``spp`` samples that all miss add to a pixel: the same float32 sum the
+        traced samples would make (all the addends are equal, so their order is not)."""
+        if self.settings.shader_mode == "lowest":
+            return np.zeros(3, np.float32)
+        c = np.array(self.miss_color(dr.zeros(mi.Color3f, 1) + self.background), np.float32).reshape(3)
+        total = np.zeros(3, np.float32)
+        for _ in range(int(spp)):
+            total = (total + c).astype(np.float32)
+        return total
+
     # ------------------------------------------------------------ shading
     def highlight(self, N, L, d, e):
         mode = self.settings.highlight
@@ -869,10 +889,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         bg = self.background_of(o, d)
         fog_on = S.fog.mode != "off"
-        miss_col = bg
-        if fog_on and not S.fog_vmd and mode != "low":
-            f_inf = self.fog_factor(mi.Float(FHUGE))
-            miss_col = f_inf * bg + (1.0 - f_inf) * self.fog_color
+        miss_col = self.miss_color(bg)
         L = dr.select(miss, miss_col, L)
 
         hit = found
@@ -1032,10 +1049,22 @@ class TachyonIntegrator(mi.CppADIntegrator):
         cam = self.cam
         spp = self.spp if spp is None else int(spp)
         W, H = cam.width, cam.height
-        image = dr.zeros(mi.Float, W * H * 3)
         self._coverage = dr.zeros(mi.Float, W * H)
         self.kernel_s = 0.0                     # time spent waiting for the levels' kernels
-        pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True)
+        mask = getattr(self, "pixel_mask", None)
+        pixels = None
+        if mask is None:
+            image = dr.zeros(mi.Float, W * H * 3)
+        else:
+            # pixels that no geometry's footprint touches are background (compile.coverage)
+            pixels = np.flatnonzero(mask)
+            fill = np.where(mask.reshape(-1, 1), np.float32(0), self._background_fill(spp)[None, :])
+            image = mi.Float(fill.astype(np.float32).ravel())
+            self.last_traced = len(pixels)
+            if len(pixels) == 0:
+                self.last_levels = 0
+                return image
+        pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
         state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
                  dr.full(mi.Int32, self._tc0(), n), dr.zeros(mi.Float, n),

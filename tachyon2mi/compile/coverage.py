@@ -1,0 +1,90 @@
+"""Which pixels can see any geometry at all (the others are background, exactly).
+
+A VMD or Sage export is mostly background: a molecule in a white frame covers a few per
+cent of the pixels, yet every pixel gets ANTIALIASING + 1 camera rays. Every camera ray
+of a pixel lands inside that pixel's jitter square (spec §5, §6.10: the lattice point
+± ½ pixel), so a pixel whose square no object's screen footprint touches sees only the
+background: its colour is the miss colour, whatever the samples. This module projects a
+conservative footprint of every bounded surface — the scene mesh's faces (which enclose
+spheres and cylinders as proxies), Mitsuba's own sphere shapes, light spheres and volume
+boxes — and rasterises their bounding rectangles, one pixel wider on each side.
+
+It gives up (returns None: trace every pixel) where the miss colour is not one constant
+or footprints are unbounded: planes and infinite cylinders, a gradient background, the
+fisheye and depth-of-field cameras, a face crossing the plane of a perspective camera.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+MAX_FACES = 4_000_000      # more: the projection would cost more than it saves
+
+
+def _corners(lo, hi):
+    """The 8 corners of each box [lo, hi] (N, 8, 3)."""
+    return np.stack([np.where(np.array([(k >> 2) & 1, (k >> 1) & 1, k & 1]) == 1, hi, lo)
+                     for k in range(8)], 1)
+
+
+def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.ndarray]:
+    """(H, W) bool: True where a pixel may see geometry; None to trace everything."""
+    s = scene.settings
+    if n_unbounded or s.gradient is not None or frame.projection not in ("perspective", "orthographic"):
+        return None
+    if frame.projection == "perspective" and scene.camera.projection == "perspective_dof":
+        return None
+    groups = []                              # (N, K, 3) point sets, local frame
+    m = built.mesh
+    if m is not None and len(m.faces):
+        if len(m.faces) > MAX_FACES:
+            return None
+        groups.append(m.positions[m.faces])
+    if len(built.single_spheres):
+        c = built.sphere_center[built.single_spheres].astype(np.float64)
+        r = built.sphere_radius[built.single_spheres].astype(np.float64)[:, None] * (1 + 1e-5)
+        groups.append(_corners(c - r, c + r))
+    if built.light_spheres:
+        c = np.array([lc for lc, _, _ in built.light_spheres], np.float64)
+        r = np.array([rad for _, rad, _ in built.light_spheres], np.float64)[:, None] * (1 + 1e-5)
+        groups.append(_corners(c - r, c + r))
+    for v in scene.geometry.volumes:
+        lo = np.minimum(v.min, v.max) - origin
+        hi = np.maximum(v.min, v.max) - origin
+        groups.append(_corners(np.asarray(lo, np.float64)[None], np.asarray(hi, np.float64)[None]))
+    W, H = frame.width, frame.height
+    mask = np.zeros((H + 1, W + 1), np.int32)   # a difference array over lattice (x, y)
+    if not groups:
+        return np.zeros((H, W), bool)
+    R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
+    for pts in groups:
+        x, y, z = pts @ R, pts @ U, pts @ V
+        if frame.projection == "perspective":
+            behind = (z <= 0).all(axis=1)      # never hit: rays leave the camera forwards
+            straddle = (z <= 1e-9 * (1 + np.abs(pts).max(axis=(1, 2)))[:, None]).any(axis=1) & ~behind
+            if straddle.any():
+                return None
+            keep = ~behind
+            x, y, z = x[keep] / z[keep], y[keep] / z[keep], None
+        if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            return None
+        # lattice coordinates of the footprint: sample screen point = l + x·dx (spec §5)
+        u0 = (x.min(axis=1) - frame.left) / frame.dx
+        u1 = (x.max(axis=1) - frame.left) / frame.dx
+        v0 = (y.min(axis=1) - frame.bottom) / frame.dy
+        v1 = (y.max(axis=1) - frame.bottom) / frame.dy
+        # a pixel with lattice point X has samples in [X - ½, X + ½]; one more pixel of margin
+        xa = np.clip(np.floor(u0 - 1.5), 1, W + 1).astype(np.int64)
+        xb = np.clip(np.ceil(u1 + 1.5), 0, W).astype(np.int64)
+        ya = np.clip(np.floor(v0 - 1.5), 1, H + 1).astype(np.int64)
+        yb = np.clip(np.ceil(v1 + 1.5), 0, H).astype(np.int64)
+        ok = (xa <= xb) & (ya <= yb)
+        xa, xb, ya, yb = xa[ok] - 1, xb[ok], ya[ok] - 1, yb[ok]      # 0-based, end exclusive
+        np.add.at(mask, (ya, xa), 1)
+        np.add.at(mask, (ya, xb), -1)
+        np.add.at(mask, (yb, xa), -1)
+        np.add.at(mask, (yb, xb), 1)
+    cover = np.cumsum(np.cumsum(mask, axis=0), axis=1)[:H, :W] > 0   # [y-1, x-1]
+    # lattice y counts from the bottom (row = H - y)
+    return cover[::-1].copy()

@@ -1,0 +1,120 @@
+"""Pixels that no geometry can reach are filled with the background instead of traced
+(tachyon2mi.compile.coverage). The filled image must be bit-identical to the traced one —
+also with antialiasing, whose jitter streams must not depend on which pixels are traced."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from tachyon2mi.compile import coverage
+from tachyon2mi.options import RenderOptions
+from tachyon2mi.overrides import Overrides, apply
+from tachyon2mi.parser import parse, parse_string
+
+CORPUS = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "corpus")
+EXAMPLES = "/usr/share/doc/tachyon/examples/scenes"
+
+
+def _scene(body, camera="", res=(64, 48), aa=0, extra=""):
+    cam = camera or ("CAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING {aa} RAYDEPTH 4\n"
+                     "  CENTER 0 0 -6 VIEWDIR 0 0 1 UPDIR 0 1 0\nEND_CAMERA").format(aa=aa)
+    return (f"BEGIN_SCENE\nRESOLUTION {res[0]} {res[1]}\n{cam}\nBACKGROUND 0.2 0.3 0.4\n{extra}\n"
+            "LIGHT CENTER 4 5 -8 RAD 0.05 COLOR 1 1 1\n"
+            "TEXDEF m AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0.3 OPACITY 1.0 PHONG PLASTIC 0.5 "
+            "PHONG_SIZE 30 COLOR 0.9 0.6 0.3 TEXFUNC 0\n"
+            "TEXDEF g AMBIENT 0.1 DIFFUSE 0.5 SPECULAR 0.0 OPACITY 0.5 COLOR 0.3 0.9 0.6 TEXFUNC 0\n"
+            f"{body}\nEND_SCENE\n")
+
+
+SPARSE = ("SPHERE CENTER -1.5 0.8 0 RAD 0.3 m\nSPHERE CENTER 1.2 -0.4 1 RAD 0.2 g\n"
+          "FCYLINDER BASE 0 0 0 APEX 0.6 0.5 0.2 RAD 0.05 m\n"
+          "TRI V0 0.8 0.8 0 V1 1.2 0.9 0 V2 1.0 1.3 0 m\n"
+          "BOX MIN -0.5 -1.2 0 MAX -0.2 -0.9 0.3 m")
+
+
+def _render(sc, monkeypatch=None, masked=True, **opts):
+    from tachyon2mi.render import render
+    if not masked:
+        monkeypatch.setattr(coverage, "pixel_mask", lambda *a, **k: None)
+    r = render(sc, RenderOptions(progress="off", **opts))
+    if not masked:
+        monkeypatch.undo()
+    return r
+
+
+@pytest.mark.parametrize("camera", ["perspective", "orthographic"])
+@pytest.mark.parametrize("aa", [0, 4])
+def test_filled_pixels_equal_traced_ones(monkeypatch, camera, aa):
+    cam = "" if camera == "perspective" else (
+        f"CAMERA PROJECTION ORTHOGRAPHIC ZOOM 0.3 ASPECTRATIO 1.0 ANTIALIASING {aa} RAYDEPTH 4\n"
+        "  CENTER 0 0 -6 VIEWDIR 0 0 1 UPDIR 0 1 0\nEND_CAMERA")
+    sc = parse_string(_scene(SPARSE, camera=cam, aa=aa))
+    a = _render(sc)
+    b = _render(sc, monkeypatch, masked=False)
+    traced = a.stats["traced_pixels"]
+    print(f"\n{camera} AA {aa}: traced {traced} of {64 * 48} pixels")
+    assert 0 < traced < 0.8 * 64 * 48
+    # filled pixels are exact; traced ones may differ in the last bit with antialiasing,
+    # where the order in which a pixel's samples are summed follows the lanes' layout
+    from tachyon2mi.compile import compile_scene
+    mask = compile_scene(sc).integrator.pixel_mask
+    np.testing.assert_array_equal(a.image[~mask], b.image[~mask])
+    np.testing.assert_allclose(a.image, b.image, rtol=0, atol=0 if aa == 0 else 2e-7)
+    np.testing.assert_array_equal(a.alpha, b.alpha)
+
+
+def test_the_mask_covers_every_pixel_that_sees_geometry():
+    """Many small random spheres seen at 1 spp: every pixel that is not background lies in
+    the mask (the mask is conservative), and most of the frame is skipped."""
+    rng = np.random.default_rng(5)
+    body = "\n".join(f"SPHERE CENTER {x:.4f} {y:.4f} {z:.4f} RAD {r:.4f} m"
+                     for x, y, z, r in zip(rng.uniform(-2.5, 2.5, 40), rng.uniform(-1.8, 1.8, 40),
+                                           rng.uniform(-1, 3, 40), rng.uniform(0.01, 0.08, 40)))
+    sc = parse_string(_scene(body, res=(160, 120)))
+    from tachyon2mi.render import render
+    r = render(sc, RenderOptions(progress="off"))
+    from tachyon2mi.compile import compile_scene
+    comp = compile_scene(sc)
+    mask = comp.integrator.pixel_mask
+    bg = np.array([0.2, 0.3, 0.4], np.float32)
+    seen = np.abs(r.image - bg).max(axis=2) > 1e-6
+    assert seen.sum() > 100
+    assert not (seen & ~mask).any()
+    assert mask.mean() < 0.5
+
+
+@pytest.mark.parametrize("what,extra,body", [
+    ("a plane", "", SPARSE + "\nPLANE CENTER 0 -2 0 NORMAL 0 1 0 m"),
+    ("an infinite cylinder", "", SPARSE + "\nCYLINDER CENTER 3 0 2 AXIS 0 1 0 RAD 0.1 m"),
+    ("a gradient background", "BACKGROUND_GRADIENT SKY_SPHERE UPDIR 0 1 0 TOPVAL 1 BOTTOMVAL -1 "
+                              "TOPCOLOR 1 1 1 BOTTOMCOLOR 0 0 0", SPARSE),
+])
+def test_no_mask_where_the_background_is_not_one_constant(what, extra, body):
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    from tachyon2mi.compile import compile_scene
+    comp = compile_scene(parse_string(_scene(body, extra=extra)))
+    assert comp.integrator.pixel_mask is None, what
+
+
+def test_depth_of_field_is_traced_everywhere():
+    cam = ("CAMERA PROJECTION PERSPECTIVE_DOF FOCALLENGTH 1 APERTURE 0.05 ZOOM 1.0 ASPECTRATIO 1.0\n"
+           "  ANTIALIASING 4 RAYDEPTH 4 CENTER 0 0 -6 VIEWDIR 0 0 1 UPDIR 0 1 0\nEND_CAMERA")
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    from tachyon2mi.compile import compile_scene
+    assert compile_scene(parse_string(_scene(SPARSE, camera=cam))).integrator.pixel_mask is None
+
+
+@pytest.mark.skipif(not os.path.isfile(os.path.join(CORPUS, "vmd_gammps_DPP.dat")),
+                    reason="../shared/corpus is not beside the checkout")
+def test_a_vmd_export_traces_a_fraction_and_is_unchanged(monkeypatch):
+    sc = apply(parse(os.path.join(CORPUS, "vmd_gammps_DPP.dat")), Overrides(res=(168, 212), aasamples=3))
+    a = _render(sc)
+    b = _render(sc, monkeypatch, masked=False)
+    frac = a.stats["traced_pixels"] / (168 * 212)
+    print(f"\nvmd_gammps_DPP 168x212 AA 3: traced {100 * frac:.1f} % of the pixels")
+    assert frac < 0.3
+    np.testing.assert_allclose(a.image, b.image, rtol=0, atol=2e-7)
