@@ -763,14 +763,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return bg
 
     def _background_fill(self, spp):
-        """What ``spp`` samples that all miss add to a pixel: the same float32 sum the
-        traced samples would make (all the addends are equal, so their order is not)."""
+        """What ``spp`` samples that all miss add to a pixel (a Color3f of width 1): the same
+        float32 sum the traced samples would make (its addends are equal, so their order is
+        not), in Dr.Jit so that gradients reach the background and fog colours."""
         if self.settings.shader_mode == "lowest":
-            return np.zeros(3, np.float32)
-        c = np.array(self.miss_color(dr.zeros(mi.Color3f, 1) + self.background), np.float32).reshape(3)
-        total = np.zeros(3, np.float32)
+            return dr.zeros(mi.Color3f, 1)
+        c = self.miss_color(dr.zeros(mi.Color3f, 1) + self.background)
+        total = dr.zeros(mi.Color3f, 1)
         for _ in range(int(spp)):
-            total = (total + c).astype(np.float32)
+            total = total + c
+        dr.eval(total)              # its own tiny kernel: spp additions, not per pixel
         return total
 
     # ------------------------------------------------------------ shading
@@ -1058,8 +1060,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         else:
             # pixels that no geometry's footprint touches are background (compile.coverage)
             pixels = np.flatnonzero(mask)
-            fill = np.where(mask.reshape(-1, 1), np.float32(0), self._background_fill(spp)[None, :])
-            image = mi.Float(fill.astype(np.float32).ravel())
+            tot = self._background_fill(spp)
+            skip = mi.Bool(np.repeat(~mask.ravel(), 3))
+            chan = mi.UInt32(np.tile(np.arange(3, dtype=np.uint32), W * H))
+            image = dr.select(skip, dr.select(chan == 0, tot.x, dr.select(chan == 1, tot.y, tot.z)), 0.0)
             self.last_traced = len(pixels)
             if len(pixels) == 0:
                 self.last_levels = 0
