@@ -703,7 +703,12 @@ def console_main() -> int:
     its own, which may skip what only library users need (``render.LEAN_START``)."""
     from . import render
     render.LEAN_START = True
-    return main()
+    rc = main()
+    # every output is written, closed and renamed by now, and Dr.Jit writes its kernel cache
+    # as it compiles: skip the interpreter's teardown of Mitsuba and Dr.Jit (~0.08 s here)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
