@@ -112,6 +112,11 @@ def main(argv=None) -> int:
         print(text, flush=True)
         report.append(text)
 
+    # whole-process timings should see the package as an install leaves it: with bytecode
+    # (an editable install under PYTHONDONTWRITEBYTECODE=1 would recompile ~30 modules,
+    # ~0.1 s, in every timed process)
+    import compileall
+    compileall.compile_dir(str(Path(__file__).resolve().parent.parent), quiet=1)
     t_all = time.perf_counter()
     if "scenes" in parts:
         from . import scenes
