@@ -31,9 +31,10 @@ def _corners(lo, hi):
 def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.ndarray]:
     """(H, W) bool: True where a pixel may see geometry; None to trace everything."""
     s = scene.settings
-    if n_unbounded or s.gradient is not None or frame.projection not in ("perspective", "orthographic"):
-        return None
-    if frame.projection == "perspective" and scene.camera.projection == "perspective_dof":
+    proj = frame.projection
+    if proj == "perspective_dof" and frame.aperture <= 0:
+        proj = "perspective"                 # no lens: plain perspective rays (spec §5)
+    if n_unbounded or s.gradient is not None or proj not in ("perspective", "orthographic"):
         return None
     groups = []                              # (N, K, 3) point sets, local frame
     m = built.mesh
@@ -60,7 +61,7 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
     R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
     for pts in groups:
         x, y, z = pts @ R, pts @ U, pts @ V
-        if frame.projection == "perspective":
+        if proj == "perspective":
             behind = (z <= 0).all(axis=1)      # never hit: rays leave the camera forwards
             straddle = (z <= 1e-9 * (1 + np.abs(pts).max(axis=(1, 2)))[:, None]).any(axis=1) & ~behind
             if straddle.any():
