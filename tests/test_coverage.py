@@ -153,3 +153,22 @@ def test_gradients_reach_the_background_of_filled_pixels():
         setv(x0)
         print(f"\nbackground[{comp}]: AD {g[comp]:.4f} FD {fd:.4f}")
         assert abs(g[comp] - fd) <= 0.02 * abs(fd)
+
+
+def test_a_surface_reaching_behind_the_camera_is_clipped_not_dropped(monkeypatch):
+    """A cylinder from behind the camera into the view, a sphere wholly behind it: the
+    part in front still masks its pixels, and the image equals the traced one."""
+    body = SPARSE + ("\nFCYLINDER BASE 1.0 0.4 -9 APEX 1.0 0.4 -3 RAD 0.15 m"
+                     "\nSPHERE CENTER 0 0 -9 RAD 0.5 m")
+    sc = parse_string(_scene(body))
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    from tachyon2mi.compile import compile_scene
+    mask = compile_scene(sc).integrator.pixel_mask
+    assert mask is not None and 0 < mask.mean() < 0.9
+    a = _render(sc)
+    b = _render(sc, monkeypatch, masked=False)
+    np.testing.assert_array_equal(a.image, b.image)
+    bg = np.array([0.2, 0.3, 0.4], np.float32)
+    seen = np.abs(b.image - bg).max(axis=2) > 1e-6
+    assert not (seen & ~mask).any()

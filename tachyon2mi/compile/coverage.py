@@ -28,6 +28,31 @@ def _corners(lo, hi):
                      for k in range(8)], 1)
 
 
+NEAR = 1e-9        # Tachyon counts hits beyond EPSILON = 1e-9 (spec §7.1)
+
+
+def _project_front(x, y, z):
+    """Screen coordinates (x/z, y/z) bounding the part of each convex point set (N, K) in
+    front of the camera (z ≥ NEAR): its points there, and where the segments between its
+    points cross z = NEAR (a set reaching behind the camera is clipped, not dropped: rays
+    leave the camera forwards only). Sets wholly behind get NaN rows (no footprint)."""
+    front = z >= NEAR
+    X = np.where(front, x / np.where(front, z, 1.0), np.nan)
+    Y = np.where(front, y / np.where(front, z, 1.0), np.nan)
+    K = z.shape[1]
+    cx, cy = [X], [Y]
+    for i in range(K):
+        for j in range(i + 1, K):
+            zi, zj = z[:, i], z[:, j]
+            cross = (zi - NEAR) * (zj - NEAR) < 0
+            w = np.where(cross, (NEAR - zi) / np.where(cross, zj - zi, 1.0), 0.0)
+            xi = x[:, i] + w * (x[:, j] - x[:, i])
+            yi = y[:, i] + w * (y[:, j] - y[:, i])
+            cx.append(np.where(cross, xi / NEAR, np.nan)[:, None])
+            cy.append(np.where(cross, yi / NEAR, np.nan)[:, None])
+    return np.concatenate(cx, axis=1), np.concatenate(cy, axis=1)
+
+
 def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.ndarray]:
     """(H, W) bool: True where a pixel may see geometry; None to trace everything."""
     s = scene.settings
@@ -62,19 +87,17 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
     for pts in groups:
         x, y, z = pts @ R, pts @ U, pts @ V
         if proj == "perspective":
-            behind = (z <= 0).all(axis=1)      # never hit: rays leave the camera forwards
-            straddle = (z <= 1e-9 * (1 + np.abs(pts).max(axis=(1, 2)))[:, None]).any(axis=1) & ~behind
-            if straddle.any():
-                return None
-            keep = ~behind
-            x, y, z = x[keep] / z[keep], y[keep] / z[keep], None
-        if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            x, y = _project_front(x, y, z)
+        seen = ~np.isnan(x).all(axis=1)            # perspective: not wholly behind
+        x, y = x[seen], y[seen]
+        if not (np.isfinite(x[~np.isnan(x)]).all() and np.isfinite(y[~np.isnan(y)]).all()):
             return None
         # lattice coordinates of the footprint: sample screen point = l + x·dx (spec §5)
-        u0 = (x.min(axis=1) - frame.left) / frame.dx
-        u1 = (x.max(axis=1) - frame.left) / frame.dx
-        v0 = (y.min(axis=1) - frame.bottom) / frame.dy
-        v1 = (y.max(axis=1) - frame.bottom) / frame.dy
+        with np.errstate(invalid="ignore"):
+            u0 = (np.nanmin(x, axis=1) - frame.left) / frame.dx
+            u1 = (np.nanmax(x, axis=1) - frame.left) / frame.dx
+            v0 = (np.nanmin(y, axis=1) - frame.bottom) / frame.dy
+            v1 = (np.nanmax(y, axis=1) - frame.bottom) / frame.dy
         # a pixel with lattice point X has samples in [X - ½, X + ½]; one more pixel of margin
         xa = np.clip(np.floor(u0 - 1.5), 1, W + 1).astype(np.int64)
         xb = np.clip(np.ceil(u1 + 1.5), 0, W).astype(np.int64)
