@@ -172,3 +172,13 @@ def test_a_surface_reaching_behind_the_camera_is_clipped_not_dropped(monkeypatch
     bg = np.array([0.2, 0.3, 0.4], np.float32)
     seen = np.abs(b.image - bg).max(axis=2) > 1e-6
     assert not (seen & ~mask).any()
+
+
+def test_filled_pixels_in_passes(monkeypatch):
+    """A memory cap splits the samples into passes (each with its own jitter streams):
+    each pass fills its own share, and the sum equals the traced passes'."""
+    sc = parse_string(_scene(SPARSE, aa=7))
+    a = _render(sc, max_memory=4_000_000)
+    b = _render(sc, monkeypatch, masked=False, max_memory=4_000_000)
+    assert a.stats["passes"] > 1
+    np.testing.assert_allclose(a.image, b.image, rtol=0, atol=2e-7)
