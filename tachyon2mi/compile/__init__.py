@@ -113,7 +113,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     primitive (triangle, box, ring, light sphere) reaches into A's proxy and the list is
     at most INNER_MAX long (a large sphere among many small ones keeps traversing).
     """
-    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, proxy_neighbours, proxy_reach
+    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OPAQUE, proxy_neighbours, proxy_reach
     from ..plugins import backend as be
     S, C = len(g.spheres), len(built.cyl_base)
     P = S + C
@@ -202,6 +202,21 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     # inner lists: C's surface may lie inside A's proxy
     in_start, in_ids, dirty = csr(dist < ext[owner] + surf[index])
     stop = member_ok & ~dirty & (np.diff(in_start) <= INNER_MAX)
+    # shadow rays leaving an opaque proxied sphere outward may start at the edge of its
+    # reach (the integrator tests the inner list over the part skipped): only where every
+    # listed neighbour casts shadows (filtering would need each crossing)
+    casts = np.r_[table.opacity[g.spheres.texture] >= OPAQUE if S else np.zeros(0, bool),
+                  table.opacity[g.cylinders.texture] >= OPAQUE if C else np.zeros(0, bool)]
+    own = np.repeat(np.arange(P), np.diff(in_start))
+    member = np.where((in_ids & CYL_SELF) != 0, (in_ids & ~np.uint32(CYL_SELF)).astype(np.int64) + S, in_ids)
+    weak = np.zeros(P, bool)
+    np.logical_or.at(weak, own, ~casts[member])
+    opaque_proxied = np.zeros(P, bool)
+    opaque_proxied[built.opaque_spheres] = True
+    jump = stop & opaque_proxied & ~weak
+    tables["has_in_jump"] = bool(np.any(jump))
+    tables["in_jump"] = be.column(np.r_[jump.astype(np.uint32), 0, 0], np.uint32)
+    tables["sphere_reach"] = be.column(np.r_[reach, 0, 0], np.float32)
     tables["has_in_stop"] = bool(np.any(stop))
     tables["has_inner"] = len(in_ids) > 0
     tables["in_start"] = be.column(in_start, np.uint32)

@@ -383,7 +383,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return dr.select(mc & self._clipped(o + t * d, cl, mc), dr.inf, t)
 
     def _neighbours_first(self, o, d, self_id, active, best, kind, tex, clip, aux,
-                          ray_self=None, ray_out=None, table="nb"):
+                          ray_self=None, ray_out=None, table="nb", both_roots=False):
         """Test the neighbours (precomputed lists) of the sphere or cylinder ``self_id``
         analytically; keep the nearest hit before ``best``.
 
@@ -391,7 +391,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         B before any proxy face) and where the search accepted A's surface (a nearer one
         lies inside A's proxy). ``ray_self``/``ray_out``: the primitive the ray leaves and
         whether outward (its own-surface rules), where that is not ``self_id``. ``table``:
-        ``nb`` (lists of rays leaving A) or ``in`` (inner lists, see the compiler)."""
+        ``nb`` (lists of rays leaving A) or ``in`` (inner lists, see the compiler).
+        ``both_roots``: a far root counts where the near one is clipped away (shadows)."""
         T = self.t
         has = active & ((self_id >> 30) != 3) & ((self_id >> 30) != 1)   # spheres, cylinders
         is_cyl = (self_id & CYL_SELF) != 0
@@ -413,16 +414,30 @@ class TachyonIntegrator(mi.CppADIntegrator):
             bc = (e & CYL_SELF) != 0
             b = e & ~mi.UInt32(CYL_SELF)
             t = dr.full(mi.Float, dr.inf, dr.width(e))
-            if has_sph:
-                t = dr.select(m & NOT(bc), self._sphere_t(o, d, b, none, out_, m & NOT(bc)), t)
-            if has_cyl:
-                t = dr.select(m & bc, self._cyl_t(o, d, b, none, out_, m & bc), t)
             cl = dr.select(bc, gather(mi.Int32, T["cyl_clip"], b, m & bc),
                            gather(mi.Int32, T["sphere_clip"], b, m & NOT(bc)))
-            ok = m & (t < best)
-            if has_clip:
-                mc = ok & (cl >= 0)
-                ok &= NOT(mc & self._clipped(o + t * d, cl, mc))
+            if both_roots:
+                t1 = dr.full(mi.Float, dr.inf, dr.width(e))
+                if has_sph:
+                    a0, a1 = self._sphere_t(o, d, b, none, out_, m & NOT(bc), both=True)
+                    t, t1 = dr.select(m & NOT(bc), a0, t), dr.select(m & NOT(bc), a1, t1)
+                if has_cyl:
+                    a0, a1 = self._cyl_t(o, d, b, none, out_, m & bc, both=True)
+                    t, t1 = dr.select(m & bc, a0, t), dr.select(m & bc, a1, t1)
+                if has_clip:
+                    t = self._unclipped(o, d, t, cl, m)
+                    t1 = self._unclipped(o, d, t1, cl, m)
+                t = dr.minimum(t, t1)
+                ok = m & (t < best)
+            else:
+                if has_sph:
+                    t = dr.select(m & NOT(bc), self._sphere_t(o, d, b, none, out_, m & NOT(bc)), t)
+                if has_cyl:
+                    t = dr.select(m & bc, self._cyl_t(o, d, b, none, out_, m & bc), t)
+                ok = m & (t < best)
+                if has_clip:
+                    mc = ok & (cl >= 0)
+                    ok &= NOT(mc & self._clipped(o + t * d, cl, mc))
             tx = dr.select(bc, gather(mi.UInt32, T["cyl_tex"], b, ok & bc),
                            gather(mi.UInt32, T["sphere_tex"], b, ok & NOT(bc)))
             best = dr.select(ok, t, best)
@@ -722,10 +737,43 @@ class TachyonIntegrator(mi.CppADIntegrator):
             tacc = dr.select(live, tacc + t + step, tacc)
             return o, tacc, atten, blocked, live, it + 1
 
-        state = (mi.Point3f(o0), dr.zeros(mi.Float, n), dr.full(mi.Float, 1.0, n), dr.zeros(mi.Bool, n),
-                 mi.Bool(active), dr.zeros(mi.UInt32, n))
+        tacc0 = dr.zeros(mi.Float, n)
+        blocked0 = dr.zeros(mi.Bool, n)
+        if self.t.get("has_in_jump", False) and not self.volumes:
+            o0, tacc0, blocked0 = self._shadow_jump(p, L, dist, self_sph, self_out, active, o0)
+        state = (mi.Point3f(o0), tacc0, dr.full(mi.Float, 1.0, n), blocked0,
+                 mi.Bool(active) & NOT(blocked0), dr.zeros(mi.UInt32, n))
         _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
         return active & NOT(blocked), atten
+
+    def _shadow_jump(self, p, L, dist, self_sph, self_out, active, o0):
+        """Start a shadow ray that leaves an opaque sphere A outward at the edge of A's reach
+        (its proxy's bounding sphere) instead of on A: the first traversal would only find
+        A's own proxy face. Every surface the skipped segment can meet is in A's inner list
+        (compiler: ``in_jump``), tested here analytically (all of them cast shadows), and no
+        plane or infinite cylinder may cross it (else the ray starts on A as usual).
+        Returns (origin, distance travelled, blocked)."""
+        T = self.t
+        sph = active & ((self_sph >> 30) == 0) & self_out
+        A = dr.select(sph, self_sph, 0)
+        sph &= gather(mi.UInt32, T["in_jump"], A, sph) != 0
+        c = gather(mi.Point3f, T["sphere_center"], A, sph)
+        R = gather(mi.Float, T["sphere_reach"], A, sph)
+        f = p - c
+        b = dr.dot(f, L)
+        te = -b + dr.sqrt(dr.maximum(b * b - (dr.squared_norm(f) - R * R), 0.0))
+        jump = sph & (te > 0) & (te < dist)
+        if self.planes or self.icyls:
+            ta, ia = self._analytic(p, L, te, jump, self_sph, self_out)
+            jump &= ia < 0
+        # A's listed neighbours over (0, te): the nearest root that is not clipped away
+        t_hit, _, _, _, _ = self._neighbours_first(
+            p, L, self_sph, jump, te, dr.zeros(mi.UInt32, dr.width(p)), dr.zeros(mi.UInt32, dr.width(p)),
+            dr.full(mi.Int32, -1, dr.width(p)), dr.zeros(mi.UInt32, dr.width(p)),
+            self_sph, self_out, table="in", both_roots=True)
+        blocked = jump & (t_hit < te)
+        o = dr.select(jump & NOT(blocked), p + L * te, o0)
+        return o, dr.select(jump, te, 0.0), blocked
 
     # ------------------------------------------------------------ background, fog
     def background_of(self, o, d):

@@ -1,0 +1,77 @@
+"""Shadow rays that leave an opaque sphere outward start at the edge of its proxy's reach
+(TachyonIntegrator._shadow_jump): the skipped segment is covered by the sphere's inner list
+(tested analytically) and by the plane test. The image must be the one the plain shadow
+loop gives: a small sphere close in front of a big one, lit from the front (its whole
+proxy lies in the skipped segment, so only the inner-list test sees it), a stack of
+overlapping spheres under a light straight above, a sphere beside a wall with a light behind it (the wall
+crosses the skipped segment), a sphere clipped by a clip group, a cylinder into
+a sphere, a transparent neighbour (no jump)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tachyon2mi.options import RenderOptions
+from tachyon2mi.parser import parse_string
+
+SCENE = """BEGIN_SCENE
+RESOLUTION 96 72
+CAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 4
+  CENTER 0 1.2 -6 VIEWDIR 0 -0.2 1 UPDIR 0 1 0
+END_CAMERA
+BACKGROUND 0.2 0.3 0.4
+LIGHT CENTER 3 6 -4 RAD 0.05 COLOR 0.6 0.6 0.6
+LIGHT CENTER -4 3 -2 RAD 0.05 COLOR 0.5 0.5 0.5
+DIRECTIONAL_LIGHT DIRECTION 0.3 -1 0.4 COLOR 0.3 0.3 0.3
+LIGHT CENTER 0.2 9 -0.3 RAD 0.05 COLOR 0.5 0.5 0.5
+LIGHT CENTER 5 2 -5 RAD 0.05 COLOR 0.5 0.5 0.5
+TEXDEF m AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0.2 OPACITY 1.0 PHONG PLASTIC 0.4 PHONG_SIZE 30 COLOR 0.9 0.6 0.3 TEXFUNC 0
+TEXDEF b AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0.0 OPACITY 1.0 COLOR 0.2 0.3 1.0 TEXFUNC 0
+TEXDEF g AMBIENT 0.1 DIFFUSE 0.5 SPECULAR 0.0 OPACITY 0.5 COLOR 0.3 0.9 0.6 TEXFUNC 0
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 b
+PLANE CENTER 1.8 0 0 NORMAL 1 0 0 m
+LIGHT CENTER 5 0.3 -1.5 RAD 0.05 COLOR 0.7 0.7 0.7
+SPHERE CENTER 0 0 0 RAD 1.0 m
+SPHERE CENTER 1.2 -0.2 -0.3 RAD 0.45 b
+SPHERE CENTER 0.5 0.9 -0.5 RAD 0.3 m
+SPHERE CENTER -1.0 -0.55 -0.6 RAD 0.45 m
+SPHERE CENTER -1.9 -0.7 0.2 RAD 0.3 b
+SPHERE CENTER -2.5 -0.6 0.3 RAD 0.25 g
+SPHERE CENTER 0.05 0.3 -1.3 RAD 0.12 b
+SPHERE CENTER 0.1 1.35 -0.4 RAD 0.4 b
+SPHERE CENTER 0.15 1.95 -0.45 RAD 0.3 m
+FCYLINDER BASE 0 0 0 APEX 1.8 1.2 -0.8 RAD 0.08 m
+START_CLIPGROUP NUMPLANES 1 1 0 0 1.6 
+SPHERE CENTER 1.9 0.5 0.4 RAD 0.5 m
+END_CLIPGROUP
+END_SCENE
+"""
+
+
+def _render(jump: bool, monkeypatch):
+    from tachyon2mi.render import render
+    import tachyon2mi.compile as C
+    if not jump:
+        orig = C._neighbour_tables
+
+        def no_jump(tables, *a, **k):
+            orig(tables, *a, **k)
+            tables["has_in_jump"] = False
+        monkeypatch.setattr(C, "_neighbour_tables", no_jump)
+    r = render(parse_string(SCENE), RenderOptions(progress="off"))
+    monkeypatch.undo()
+    return r
+
+
+def test_jumped_shadow_rays_match_the_plain_loop(monkeypatch):
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    from tachyon2mi.compile import compile_scene
+    t = compile_scene(parse_string(SCENE)).integrator.t
+    assert t.get("has_in_jump")                      # the case is exercised
+    a = _render(True, monkeypatch).image
+    b = _render(False, monkeypatch).image
+    q = lambda x: np.trunc(np.clip(x, 0, 1) * 255)
+    e = np.abs(q(a) - q(b)).max(axis=2)
+    print(f"\njump vs plain loop: {int((e > 1).sum())} px differ by more than 1/255, max {e.max():.0f}")
+    assert (e > 1).sum() == 0
