@@ -1,7 +1,8 @@
-"""Shadow rays that leave an opaque sphere outward start at the edge of its proxy's reach
-(TachyonIntegrator._shadow_jump): the skipped segment is covered by the sphere's inner list
-(tested analytically) and by the plane test. The image must be the one the plain shadow
-loop gives: a small sphere close in front of a big one, lit from the front (its whole
+"""Shadow and mirror rays that leave an opaque sphere outward start at the edge of its
+proxy's reach (TachyonIntegrator._reach_exit, _shadow_jump, closest_hit): the skipped
+segment is covered by the sphere's inner list (tested analytically) and, for shadows, by the
+plane test. The image must be the one the plain loops give (each cover, dropped on purpose,
+changed 69–128 pixels here): a small sphere close in front of a big one, lit from the front (its whole
 proxy lies in the skipped segment, so only the inner-list test sees it), a stack of
 overlapping spheres under a light straight above, a sphere beside a wall with a light behind it (the wall
 crosses the skipped segment), a sphere clipped by a clip group, a cylinder into

@@ -532,10 +532,24 @@ class TachyonIntegrator(mi.CppADIntegrator):
         tex0 = dr.zeros(mi.UInt32, n)
         clip0 = dr.full(mi.Int32, -1, n)
         aux0 = dr.zeros(mi.UInt32, n)
+        oc0, tacc0, live0 = mi.Point3f(o), dr.zeros(mi.Float, n), mi.Bool(active)
+        jump = dr.zeros(mi.Bool, n)
+        if T.get("has_in_jump", False):
+            # a ray leaving an opaque sphere outward starts at the edge of its reach (as
+            # shadow rays do, see _shadow_jump): what lies before is in the inner list
+            te, jump = self._reach_exit(o, d, self_sph, self_out, active)
+            best0, kind0, tex0, clip0, aux0 = self._neighbours_first(
+                o, d, self_sph, jump, dr.select(jump, te, best0), kind0, tex0, clip0, aux0,
+                self_sph, self_out, table="in")
+            near = jump & (best0 < te)           # the nearest surface: nothing to search
+            best0 = dr.select(jump & NOT(near), dr.inf, best0)
+            live0 &= NOT(near)
+            oc0 = dr.select(jump & NOT(near), o + d * te, oc0)
+            tacc0 = dr.select(jump & NOT(near), te, tacc0)
         if self.t.get("has_neighbours", False):
             best0, kind0, tex0, clip0, aux0 = self._neighbours_first(
-                o, d, self_sph, active, best0, kind0, tex0, clip0, aux0)
-        state = (mi.Point3f(o), dr.zeros(mi.Float, n), mi.Bool(active),
+                o, d, self_sph, active & NOT(jump), best0, kind0, tex0, clip0, aux0)
+        state = (oc0, tacc0, live0,
                  best0, dr.zeros(mi.UInt32, n), dr.zeros(mi.Point2f, n),
                  kind0, tex0, clip0, aux0, dr.zeros(mi.UInt32, n))
         state = dr.while_loop(state, cond, body, label="tachyon_closest")
@@ -746,6 +760,20 @@ class TachyonIntegrator(mi.CppADIntegrator):
         _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
         return active & NOT(blocked), atten
 
+    def _reach_exit(self, o, d, self_sph, self_out, active):
+        """(distance, eligible): where a ray leaving sphere A outward leaves the ball of A's
+        proxy reach, for A flagged ``in_jump`` by the compiler."""
+        T = self.t
+        sph = active & ((self_sph >> 30) == 0) & self_out
+        A = dr.select(sph, self_sph, 0)
+        sph &= gather(mi.UInt32, T["in_jump"], A, sph) != 0
+        c = gather(mi.Point3f, T["sphere_center"], A, sph)
+        R = gather(mi.Float, T["sphere_reach"], A, sph)
+        f = o - c
+        b = dr.dot(f, d)
+        te = -b + dr.sqrt(dr.maximum(b * b - (dr.squared_norm(f) - R * R), 0.0))
+        return te, sph & (te > 0)
+
     def _shadow_jump(self, p, L, dist, self_sph, self_out, active, o0):
         """Start a shadow ray that leaves an opaque sphere A outward at the edge of A's reach
         (its proxy's bounding sphere) instead of on A: the first traversal would only find
@@ -753,16 +781,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         (compiler: ``in_jump``), tested here analytically (all of them cast shadows), and no
         plane or infinite cylinder may cross it (else the ray starts on A as usual).
         Returns (origin, distance travelled, blocked)."""
-        T = self.t
-        sph = active & ((self_sph >> 30) == 0) & self_out
-        A = dr.select(sph, self_sph, 0)
-        sph &= gather(mi.UInt32, T["in_jump"], A, sph) != 0
-        c = gather(mi.Point3f, T["sphere_center"], A, sph)
-        R = gather(mi.Float, T["sphere_reach"], A, sph)
-        f = p - c
-        b = dr.dot(f, L)
-        te = -b + dr.sqrt(dr.maximum(b * b - (dr.squared_norm(f) - R * R), 0.0))
-        jump = sph & (te > 0) & (te < dist)
+        te, jump = self._reach_exit(p, L, self_sph, self_out, active)
+        jump &= te < dist
         if self.planes or self.icyls:
             ta, ia = self._analytic(p, L, te, jump, self_sph, self_out)
             jump &= ia < 0
