@@ -123,37 +123,14 @@ def test_a_vmd_export_traces_a_fraction_and_is_unchanged(monkeypatch):
 def test_gradients_reach_the_background_of_filled_pixels():
     """The fill is built in Dr.Jit: d(image)/d(background) is the same as when every pixel
     is traced (AD against central differences, 1 spp, a scene whose mask is active)."""
-    import drjit as dr
-    import mitsuba as mi
     import tachyon2mi
+    from test_ad import ad_vs_fd
     ts = tachyon2mi.load_string(_scene(SPARSE), spp=1)
     assert ts.compiled.integrator.pixel_mask is not None
-    p = ts.params
-    x = p["background"]
-    x0 = np.array(x, np.float64).ravel()
-    wts = np.random.default_rng(3).uniform(0, 1, (48, 64, 3)).astype(np.float32)
-
-    def setv(arr):
-        p["background"] = type(x)(*[float(a) for a in arr])
-        p.update()
-
-    dr.enable_grad(x)
-    img = ts.render()
-    dr.backward(dr.sum(img.array * mi.Float(wts.ravel())))
-    g = np.array(dr.grad(x), np.float64).ravel()
-    dr.disable_grad(x)
-    h = 1e-2
     for comp in range(3):
-        def loss(v):
-            arr = x0.copy()
-            arr[comp] = v
-            setv(arr)
-            return float(np.sum(ts.numpy(ts.render()).astype(np.float64) * wts))
-        fd = (loss(x0[comp] + h) - loss(x0[comp] - h)) / (2 * h)
-        setv(x0)
-        print(f"\nbackground[{comp}]: AD {g[comp]:.4f} FD {fd:.4f}")
-        assert abs(g[comp] - fd) <= 0.02 * abs(fd)
-
+        g, fd = ad_vs_fd(ts, "background", comp, 1e-2)
+        print(f"\nbackground[{comp}]: AD {g:.4f} FD {fd:.4f}")
+        assert abs(g - fd) <= 0.02 * abs(fd)
 
 def test_a_surface_reaching_behind_the_camera_is_clipped_not_dropped(monkeypatch):
     """A cylinder from behind the camera into the view, a sphere wholly behind it: the
