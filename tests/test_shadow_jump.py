@@ -10,7 +10,6 @@ a sphere, a transparent neighbour (no jump)."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from tachyon2mi.options import RenderOptions
 from tachyon2mi.parser import parse_string

@@ -113,7 +113,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     primitive (triangle, box, ring, light sphere) reaches into A's proxy and the list is
     at most INNER_MAX long (a large sphere among many small ones keeps traversing).
     """
-    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OPAQUE, proxy_neighbours, proxy_reach
+    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OPAQUE, proxy_neighbours
     from ..plugins import backend as be
     S, C = len(g.spheres), len(built.cyl_base)
     P = S + C
@@ -123,9 +123,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     present[built.single_spheres] = True
     cen = [g.spheres.center - built.origin]
     surf = [np.where(present, sr, 0.0)]
-    reach = np.zeros(S)
-    reach[built.opaque_spheres] = proxy_reach(sr[built.opaque_spheres])
-    reach[built.single_spheres] = sr[built.single_spheres]       # exact sphere shapes
+    reach = built.sphere_reach
     ext = [np.where(present, reach, 0.0)]
     ok = [present]
     if C:
@@ -420,8 +418,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         tables["has_dup_filter"] = True
         tables["dup_filter"] = F(extra)
     g = scene.geometry
-    # neighbour lists over the proxied primitives: spheres 0..S-1, then cylinders S..S+C-1
-    S, C = len(g.spheres), len(built.cyl_base)
+    # neighbour lists over the proxied primitives: spheres, then cylinders
+    C = len(built.cyl_base)
     if len(built.opaque_spheres) + C > 0:
         _neighbour_tables(tables, g, built, table, warn)
     tables["cyl_tex"] = U(g.cylinders.texture if C else [0])

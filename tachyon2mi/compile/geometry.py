@@ -131,21 +131,17 @@ def big_spheres(radius):
     return big
 
 
-def proxy_reach(radius):
-    """Distance from a sphere's centre to its proxy's farthest vertex."""
-    return radius * np.where(big_spheres(radius), GEO_INFLATE, OCTA_INFLATE)
-
-
 def sphere_proxies(center, radius):
     """Polyhedra enclosing the spheres: octahedra, and 320-face geodesic spheres for the few
-    big ones (:func:`big_spheres`). Returns positions, faces and each face's sphere (index
-    into the arguments).
+    big ones (:func:`big_spheres`). Returns positions, faces, each face's sphere (index
+    into the arguments) and each sphere's reach (distance from its centre to its proxy's
+    farthest vertex: the neighbour lists and the integrator's jumps are built on it).
 
     Mitsuba's ``ellipsoids`` shape loses hits on small spheres seen from far away
     (measured: 40 % of the rays at distance/radius ≈ 70 with radius 0.017), so spheres
     are found through these proxies and intersected exactly by the integrator."""
-    n = len(center)
     big = big_spheres(radius)
+    reach = radius * np.where(big, GEO_INFLATE, OCTA_INFLATE)
     pos, faces, owner = [], [], []
     base = 0
     for sel, V, F, k in ((np.nonzero(~big)[0], _OCTA_V, _OCTA_F, OCTA_INFLATE),
@@ -159,8 +155,8 @@ def sphere_proxies(center, radius):
         owner.append(np.repeat(sel, len(F)))
         base += len(sel) * len(V)
     if not pos:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
-    return np.concatenate(pos), np.concatenate(faces), np.concatenate(owner)
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64), reach
+    return np.concatenate(pos), np.concatenate(faces), np.concatenate(owner), reach
 
 
 @dataclass
@@ -169,6 +165,7 @@ class Built:
     origin: np.ndarray                           # world position of the local frame's origin
     sphere_center: np.ndarray                    # (S,3) float32, local frame (opaque + transparent)
     sphere_radius: np.ndarray
+    sphere_reach: np.ndarray                     # (S,) proxy reach (exact radius for shapes)
     opaque_spheres: np.ndarray                   # indices into sphere arrays -> one ellipsoids shape
     single_spheres: np.ndarray                   # indices -> individual sphere shapes (inside is seen)
     light_spheres: list                          # (center_local, rad, light index)
@@ -369,6 +366,8 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats["spheres_dropped_as_duplicates"] = int(dup.sum())
     opaque_idx = np.nonzero(keep & ~transparent)[0]
     single_idx = np.nonzero(keep & transparent)[0]
+    reach = np.zeros(len(sr))
+    reach[single_idx] = sr[single_idx]          # exact sphere shapes; proxies' below
 
     lights = []
     for li, l in enumerate(scene.lights):
@@ -379,7 +378,7 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
     parts_v, parts_kind, parts_tex, parts_clip, parts_aux = [], [], [], [], []
     parts_p, parts_f = [], []
     if len(opaque_idx):
-        pp, ff, own = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
+        pp, ff, own, reach[opaque_idx] = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
         own = opaque_idx[own]
         parts_p.append(pp); parts_f.append(ff)
         parts_kind.append(np.full(len(ff), K_SPHERE)); parts_tex.append(stex[own])
@@ -486,7 +485,7 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
 
     return Built(
         origin=origin,
-        sphere_center=_f32(sc.reshape(-1, 3)), sphere_radius=_f32(sr),
+        sphere_center=_f32(sc.reshape(-1, 3)), sphere_radius=_f32(sr), sphere_reach=reach,
         opaque_spheres=opaque_idx, single_spheres=single_idx, light_spheres=lights,
         mesh=mesh,
         tri_ng=_f32(ng.reshape(-1, 3)), sphere_shadow=sphere_shadow, tri_shadow=tri_shadow, tri_n=_f32(tri_n), tri_c=_f32(tri_c),

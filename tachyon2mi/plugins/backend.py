@@ -15,6 +15,7 @@ three orders of magnitude slower).  Three things do not carry over by themselves
 """
 from __future__ import annotations
 
+import math
 import struct
 
 import drjit as dr
@@ -90,11 +91,9 @@ def lane_pcg(state, seq, lane):
 
 
 def div(a, b):
-    """``a / b`` with IEEE semantics also for Python floats (x/0 → ±inf, 0/0 → nan, where
-    Python raises); for Dr.Jit arrays exactly ``a / b``."""
-    if isinstance(b, (float, int)) and not isinstance(b, bool):
-        if b == 0:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                return float(np.float64(a) / np.float64(b))
-        return a / b
+    """``a / b`` with IEEE semantics also where ``b`` is a Python float (x/0 → ±inf, 0/0 →
+    nan, where Python raises; ``a`` may be a float or a vector); for Dr.Jit arrays exactly
+    ``a / b``."""
+    if isinstance(b, (float, int)) and not isinstance(b, bool) and b == 0:
+        return a * math.copysign(math.inf, b)
     return a / b

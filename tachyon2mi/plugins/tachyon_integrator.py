@@ -618,7 +618,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             b1, b2 = uv.x, uv.y
             ni = n0 * (1.0 - b1 - b2) + n1 * b1 + n2 * b2
             ln = dr.norm(ni)
-            ni = dr.select(ln > 0, ni * div(1.0, ln) if backend.scalar() else ni / ln, g)
+            ni = dr.select(ln > 0, div(ni, ln), g)
             fix = self.settings.normal_fixup
             if fix == "flip":
                 neg = dr.dot(g, d) < 0
@@ -878,7 +878,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             else:
                 Lv = self.light_pos[li] - p
                 ln = dr.norm(Lv)
-                L = Lv * div(1.0, ln) if backend.scalar() else Lv / ln
+                L = div(Lv, ln)
                 dist = ln + 1e-9
                 att = mi.Float(1.0)
                 if l.atten is not None:
