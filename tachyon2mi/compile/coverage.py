@@ -19,13 +19,9 @@ from typing import Optional
 
 import numpy as np
 
+from .geometry import box_corners
+
 MAX_FACES = 4_000_000      # more: the projection would cost more than it saves
-
-
-def _corners(lo, hi):
-    """The 8 corners of each box [lo, hi] (N, 8, 3)."""
-    return np.stack([np.where(np.array([(k >> 2) & 1, (k >> 1) & 1, k & 1]) == 1, hi, lo)
-                     for k in range(8)], 1)
 
 
 NEAR = 1e-9        # Tachyon counts hits beyond EPSILON = 1e-9 (spec §7.1)
@@ -70,15 +66,15 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
     if len(built.single_spheres):
         c = built.sphere_center[built.single_spheres].astype(np.float64)
         r = built.sphere_radius[built.single_spheres].astype(np.float64)[:, None] * (1 + 1e-5)
-        groups.append(_corners(c - r, c + r))
+        groups.append(box_corners(c - r, c + r))
     if built.light_spheres:
         c = np.array([lc for lc, _, _ in built.light_spheres], np.float64)
         r = np.array([rad for _, rad, _ in built.light_spheres], np.float64)[:, None] * (1 + 1e-5)
-        groups.append(_corners(c - r, c + r))
+        groups.append(box_corners(c - r, c + r))
     for v in scene.geometry.volumes:
         lo = np.minimum(v.min, v.max) - origin
         hi = np.maximum(v.min, v.max) - origin
-        groups.append(_corners(np.asarray(lo, np.float64)[None], np.asarray(hi, np.float64)[None]))
+        groups.append(box_corners(np.asarray(lo, np.float64)[None], np.asarray(hi, np.float64)[None]))
     W, H = frame.width, frame.height
     mask = np.zeros((H + 1, W + 1), np.int32)   # a difference array over lattice (x, y)
     if not groups:

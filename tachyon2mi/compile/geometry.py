@@ -276,11 +276,16 @@ _BOX_FACES = np.array([
     [2, 6, 7], [2, 7, 3], [0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5]])
 
 
+def box_corners(lo, hi):
+    """The 8 corners of each box [lo, hi]: (B, 8, 3), corner k takes hi on the axes of
+    its bits (x: 4, y: 2, z: 1)."""
+    return np.stack([np.where(np.array([(k >> 2) & 1, (k >> 1) & 1, k & 1]) == 1, hi, lo)
+                     for k in range(8)], 1)
+
+
 def box_triangles(bmin, bmax):
     lo, hi = np.minimum(bmin, bmax), np.maximum(bmin, bmax)
-    corners = np.stack([np.where(np.array([(k >> 2) & 1, (k >> 1) & 1, k & 1]) == 1, hi, lo)
-                        for k in range(8)], 1)          # (B, 8, 3)
-    faces = corners[:, _BOX_FACES]                       # (B, 12, 3, 3)
+    faces = box_corners(lo, hi)[:, _BOX_FACES]           # (B, 12, 3, 3)
     return faces.reshape(-1, 3, 3), np.repeat(np.arange(len(lo)), 12)
 
 
