@@ -195,3 +195,34 @@ def test_proxy_neighbours_equals_brute_force(spread):
     want = {(a, b) for a in range(n) for b in range(n)
             if a != b and src[a] and d[a, b] < r[a] + ext[b] and r[a] + ext[a] > 0 and r[b] + ext[b] > 0}
     assert got == want
+
+
+@pytest.mark.parametrize("n", [10, 4001])
+def test_sphere_proxies_enclose_their_spheres_tightly(n):
+    """Every proxy face lies on a plane tangent to its sphere (plus the float margin) or
+    outside it, the proxies are closed, each sphere's reach is its farthest vertex, and
+    the truncated cube (up to TCUBE_MAX spheres) fills exactly the sphere's bounding box."""
+    from tachyon2mi.compile.geometry import TCUBE_MAX, sphere_proxies
+    rng = np.random.default_rng(3)
+    c = rng.uniform(-5, 5, (n, 3))
+    r = rng.uniform(0.2, 0.4, n)
+    pos, faces, owner, reach = sphere_proxies(c, r)
+    per = 44 if n <= TCUBE_MAX else 8
+    assert len(faces) == per * n
+    tri = pos[faces]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    plane = np.abs(np.einsum("ij,ij->i", nrm, tri[:, 0] - c[owner]))
+    rel = plane / r[owner]
+    assert rel.min() >= 1.0 and rel.max() < 1.0 + 2e-4
+    # closed: every edge is shared by exactly two faces
+    e = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], 1).reshape(-1, 2), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    assert (counts == 2).all()
+    far = np.zeros(n)
+    np.maximum.at(far, np.repeat(owner, 3), np.linalg.norm(pos[faces.ravel()] - c[np.repeat(owner, 3)], axis=1))
+    assert np.all(reach >= far) and np.all(reach < far * (1 + 1e-6) + 1e-6)
+    if per == 44:
+        lo = np.full((n, 3), np.inf)
+        np.minimum.at(lo, np.repeat(owner, 3), pos[faces.ravel()])
+        np.testing.assert_allclose(c - lo, np.repeat(r[:, None], 3, 1), rtol=2e-4, atol=1e-6)

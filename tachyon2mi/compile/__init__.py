@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import model
 from ..errors import SceneError
-from .geometry import K_LIGHT, K_SPHERE, K_STRI, K_TRI, K_VCSTRI, build as build_geometry
+from .geometry import K_SPHERE, K_STRI, K_TRI, K_VCSTRI, build as build_geometry
 from .materials import TextureTable, build_table
 
 
@@ -110,7 +110,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     A's proxy. Once the search accepts A's exact surface, a nearer one lies between A's
     proxy face and A, inside A's proxy: testing A's inner list then ends the search
     without another traversal. That is allowed (``in_stop``) only where no other kind of
-    primitive (triangle, box, ring, light sphere) reaches into A's proxy and the list is
+    primitive (triangle, box, ring) reaches into A's proxy and the list is
     at most INNER_MAX long (a large sphere among many small ones keeps traversing).
     """
     from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OPAQUE, proxy_neighbours
@@ -144,10 +144,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
             r = np.linalg.norm(v - c[:, None, :], axis=2).max(axis=1)
             r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1))
             cen.append(c); surf.append(r); ext.append(r); ok.append(np.zeros(len(c), bool))
-    for (lc, rad, _) in built.light_spheres:
-        cen.append(np.asarray(lc, np.float64)[None])
-        surf.append(np.array([float(rad)])); ext.append(np.array([float(rad)]))
-        ok.append(np.zeros(1, bool))
+    # (lights' RAD spheres are tested after every search, so they never hold one up)
     cen, surf, ext, ok = (np.concatenate(a) for a in (cen, surf, ext, ok))
     n_all = len(cen)
     member_ok = ok[:P]
@@ -304,12 +301,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         shapes[key] = {"type": "sphere", "center": [float(x) for x in built.sphere_center[i]],
                        "radius": float(built.sphere_radius[i]), "bsdf": bsdf}
         parts.append((key, K_SPHERE, [sph_tex[i]], [sph_clip[i]], [i]))
-    light_colors = []
-    for j, (c, rad, li) in enumerate(built.light_spheres):
-        key = f"light_{j}"
-        shapes[key] = {"type": "sphere", "center": [float(x) for x in c], "radius": float(rad), "bsdf": bsdf}
-        parts.append((key, K_LIGHT, [0], [-1], [j]))
-        light_colors.append(scene.lights[li].color)
+    # lights' RAD spheres are not Mitsuba shapes: the integrator tests them analytically
+    light_colors = [scene.lights[li].color for (_, _, li) in built.light_spheres]
     mesh = built.mesh
     if mesh is not None:
         m = mi.Mesh("tachyon_mesh", vertex_count=len(mesh.positions), face_count=len(mesh.faces),
@@ -439,10 +432,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                for a, b, c, d in pl]
         clip_planes.append(loc)
     nspp = int(spp) if spp else int(cam.antialiasing) + 1
+    volumes = _volumes(scene, origin, warn)
     integrator.setup(bsdf=bsdf, cam=frame, raydepth=cam.raydepth, spp=nspp, settings=scene.settings,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
                      origin=origin, tables=tables, light_spheres=built.light_spheres,
-                     volumes=_volumes(scene, origin, warn))
+                     volumes=volumes)
     # pixels no bounded surface can reach are background: not traced (JIT variants)
     from .coverage import pixel_mask
     integrator.pixel_mask = None if be.scalar() else pixel_mask(frame, built, scene, origin,

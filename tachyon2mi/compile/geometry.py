@@ -82,6 +82,44 @@ _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
 OCTA_INFLATE = np.sqrt(3.0) * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
 
 
+def _truncated_cube():
+    """The axis-aligned cube around the unit sphere with its corners cut off by the
+    octahedron's planes |x| + |y| + |z| = √3: every face is tangent to the sphere, the
+    bounding box is the sphere's own, and the corners reach 1.24 (a cube's reach 1.73).
+    Vertices (unit length), faces (6 diamonds and 8 hexagons as 44 triangles), circumradius.
+
+    Why this shape: Embree's BVH separates neighbouring proxies only as well as their
+    bounding boxes do. A skewed octahedron's box is 1.7× wider than the sphere's and camera
+    rays into 820spheres took 48 ms to traverse; cubes 28 ms but 43 % of their hits miss the
+    sphere (each costs another traversal); this shape 37 ms with 19 % (measured)."""
+    a = np.sqrt(3.0) - 1.0
+    V = []
+    for ax in range(3):
+        for sgn in (-1.0, 1.0):
+            for u, w in ((a, 0.0), (-a, 0.0), (0.0, a), (0.0, -a)):
+                v = [0.0, 0.0, 0.0]
+                v[ax], v[(ax + 1) % 3], v[(ax + 2) % 3] = sgn, u, w
+                V.append(v)
+    V = np.array(V)
+    planes = [np.eye(3)[k] * sg for k in range(3) for sg in (-1, 1)]
+    planes += [np.array([x, y, z]) / np.sqrt(3.0) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+    F = []
+    for nrm in planes:
+        on = np.nonzero(np.abs(V @ nrm - 1.0) < 1e-9)[0]
+        c = V[on].mean(axis=0)
+        e1 = V[on[0]] - c
+        e2 = np.cross(nrm, e1)
+        ang = np.arctan2((V[on] - c) @ e2, (V[on] - c) @ e1)
+        ring = on[np.argsort(ang)]
+        F += [[ring[0], ring[i], ring[i + 1]] for i in range(1, len(ring) - 1)]
+    circ = float(np.linalg.norm(V[0]))
+    return V / circ, np.array(F), circ
+
+
+_TCUBE_V, _TCUBE_F, TCUBE_CIRCUM = _truncated_cube()
+TCUBE_INFLATE = TCUBE_CIRCUM * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
+
+
 def _geodesic(levels: int = 2):
     """A subdivided icosahedron scaled so that every face plane is at least 1 from the
     centre (it encloses the unit sphere): vertices, faces, circumradius."""
@@ -131,21 +169,34 @@ def big_spheres(radius):
     return big
 
 
+# up to this many (non-big) spheres the 44-face truncated cube; beyond, the 8-face octahedron:
+# building the BVH costs ~1 µs per triangle here, and the tighter proxy saves traversal per
+# ray, not per sphere (dna, 1904 spheres: kernels −31 %, compile +0.08 s; balls, 7381:
+# kernels −11 %, compile +0.35 s; measured)
+TCUBE_MAX = 4000
+
+
 def sphere_proxies(center, radius):
-    """Polyhedra enclosing the spheres: octahedra, and 320-face geodesic spheres for the few
-    big ones (:func:`big_spheres`). Returns positions, faces, each face's sphere (index
-    into the arguments) and each sphere's reach (distance from its centre to its proxy's
-    farthest vertex: the neighbour lists and the integrator's jumps are built on it).
+    """Polyhedra enclosing the spheres: truncated cubes (octahedra beyond TCUBE_MAX spheres),
+    and 320-face geodesic spheres for the few big ones (:func:`big_spheres`). Returns
+    positions, faces, each face's sphere (index into the arguments) and each sphere's reach
+    (distance from its centre to its proxy's farthest vertex: the neighbour lists and the
+    integrator's jumps are built on it).
 
     Mitsuba's ``ellipsoids`` shape loses hits on small spheres seen from far away
     (measured: 40 % of the rays at distance/radius ≈ 70 with radius 0.017), so spheres
     are found through these proxies and intersected exactly by the integrator."""
     big = big_spheres(radius)
-    reach = radius * np.where(big, GEO_INFLATE, OCTA_INFLATE)
+    small = np.nonzero(~big)[0]
+    if len(small) <= TCUBE_MAX:
+        SV, SF, SK = _TCUBE_V, _TCUBE_F, TCUBE_INFLATE
+    else:
+        SV, SF, SK = _OCTA_V, _OCTA_F, OCTA_INFLATE
+    # (the float margin of the vertices included)
+    reach = radius * np.where(big, GEO_INFLATE, SK) + 1e-7 * (1 + np.abs(center).max(axis=1, initial=0.0))
     pos, faces, owner = [], [], []
     base = 0
-    for sel, V, F, k in ((np.nonzero(~big)[0], _OCTA_V, _OCTA_F, OCTA_INFLATE),
-                         (np.nonzero(big)[0], _GEO_V, _GEO_F, GEO_INFLATE)):
+    for sel, V, F, k in ((small, SV, SF, SK), (np.nonzero(big)[0], _GEO_V, _GEO_F, GEO_INFLATE)):
         if len(sel) == 0:
             continue
         c = center[sel]

@@ -179,6 +179,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         op3 = lambda T, a: T(op(a[0]), op(a[1]), op(a[2]))
         self.light_color = [op3(mi.Color3f, l.color) for l in lights]
         self.light_pos = [op3(mi.Vector3f, l.position) for l in lights]
+        self.light_sphere_geo = [(op3(mi.Point3f, c), op(r)) for (c, r, _) in light_spheres]
         self.light_scale = op(settings.light_scale)
         self.background = op3(mi.Color3f, settings.background)
         self.fog_color = op3(mi.Color3f, settings.fog.color)
@@ -493,12 +494,6 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # ... nor a coplanar neighbour at t ≈ 0 (a BOX face's other triangle): Tachyon
             # ignores hits closer than its EPSILON, float32 needs a relative one
             reject |= exact & starts_on_flat & (t_abs < self._eps(o))
-            # a light's RAD sphere is not seen from inside
-            if self.light_spheres:
-                ml = exact & (k == K_LIGHT)
-                lc = gather(mi.Point3f, self.t["light_sphere_center"], ax, ml)
-                lr = gather(mi.Float, self.t["light_sphere_rad"], ax, ml)
-                reject |= ml & (dr.squared_norm(o - lc) < lr * lr)
             if has_clip:
                 mc = exact & (cl >= 0)
                 reject |= mc & self._clipped(q, cl, mc)
@@ -565,6 +560,21 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t_hit, kind, tex, clip, aux = self._neighbours_first(
                 o, d, owner, post, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
 
+        # lights' RAD spheres: few, tested analytically (a Mitsuba sphere shape costs every
+        # traversal that passes near it, and on the LLVM backend reports hits beyond the
+        # ray's maxt, so each shadow ray would meet its own light once more)
+        for j, (lc, lr) in enumerate(self.light_sphere_geo):
+            f = o - lc
+            b = -dr.dot(f, d)
+            disc = lr * lr - dr.squared_norm(f + b * d)
+            tl = b - dr.sqrt(dr.maximum(disc, 0.0))
+            # not seen from inside (as in Tachyon: its light spheres are drawn from outside)
+            ok = active & (disc > 0) & (dr.squared_norm(f) >= lr * lr) & (tl > 0) & (tl < t_hit)
+            t_hit = dr.select(ok, tl, t_hit)
+            kind = dr.select(ok, mi.UInt32(K_LIGHT), kind)
+            tex = dr.select(ok, mi.UInt32(0), tex)
+            aux = dr.select(ok, mi.UInt32(j), aux)
+            found = found | ok
         # analytic planes and infinite cylinders (exact horizons, spec §7.2)
         if self.planes or self.icyls:
             ta, ia = self._analytic(o, d, t_hit, active, self_sph, self_out)
@@ -679,7 +689,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
     def shadow(self, scene, p, Ng, L, dist, self_sph, self_out, active, exact_self=False):
         """(visible, filter) for a shadow ray from p toward a light (spec §6.1, §6.5):
         opaque hits block, transparent ones multiply by (1 - opacity) at every crossing,
-        light spheres are ignored."""
+        light spheres are ignored (they are not in the Mitsuba scene)."""
         n = dr.width(p)
         filtering = bool(self.settings.shadow_filter)
         side = dr.sign(dr.dot(Ng, L))
@@ -723,13 +733,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 prox_open = prox & NOT(dr.minimum(u0, u1) < dist)
                 q = dr.select(prox, p + dr.minimum(r0, r1) * L, q)
             op = gather(mi.Float, opac, tx, real)
-            light = real & (k == K_LIGHT)
             hole = self._ring_reject(q, k, ax, real & (k < 100))
             clipped = dr.zeros(mi.Bool, n)
             if has_clip:
                 clipped = real & NOT(prox) & (cl >= 0) & self._clipped(q, cl, real & NOT(prox) & (cl >= 0))
                 clipped |= real & prox_open
-            passing = light | hole | (own_flat & (k < 100))
+            passing = hole | (own_flat & (k < 100))
             opaque = real & NOT(passing) & (op >= OPAQUE)
             blocked = blocked | (opaque & NOT(clipped))
             if filtering:
