@@ -65,21 +65,33 @@ def test_filled_pixels_equal_traced_ones(monkeypatch, camera, aa):
     np.testing.assert_array_equal(a.alpha, b.alpha)
 
 
-def test_the_mask_covers_every_pixel_that_sees_geometry():
-    """Many small random spheres seen at 1 spp: every pixel that is not background lies in
-    the mask (the mask is conservative), and most of the frame is skipped."""
-    rng = np.random.default_rng(5)
-    body = "\n".join(f"SPHERE CENTER {x:.4f} {y:.4f} {z:.4f} RAD {r:.4f} m"
-                     for x, y, z, r in zip(rng.uniform(-2.5, 2.5, 40), rng.uniform(-1.8, 1.8, 40),
-                                           rng.uniform(-1, 3, 40), rng.uniform(0.01, 0.08, 40)))
-    sc = parse_string(_scene(body, res=(160, 120)))
-    from tachyon2mi.render import render
-    r = render(sc, RenderOptions(progress="off"))
+def _random_bodies(kind, n=14, seed=5):
+    # big enough (several pixels) that the mask's margin of 1.5 pixels cannot hide an error
+    rng = np.random.default_rng(seed)
+    x, y, z = rng.uniform(-2.5, 2.5, n), rng.uniform(-1.8, 1.8, n), rng.uniform(-1, 3, n)
+    r = rng.uniform(0.1, 0.3, n) if kind == "spheres" else rng.uniform(0.05, 0.15, n)
+    if kind == "spheres":
+        return "\n".join(f"SPHERE CENTER {a:.4f} {b:.4f} {c:.4f} RAD {q:.4f} m" for a, b, c, q in zip(x, y, z, r))
+    # capless cylinders of every orientation, some along the axes (a box edge-on)
+    ax = rng.normal(size=(n, 3))
+    ax[:6] = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [1, 1, 0], [0, 1, 1]]
+    ax = ax / np.linalg.norm(ax, axis=1, keepdims=True) * rng.uniform(0.3, 1.0, (n, 1))
+    return "\n".join(f"FCYLINDER BASE {a:.4f} {b:.4f} {c:.4f} APEX {a + u:.4f} {b + v:.4f} {c + w:.4f} RAD {q:.4f} m"
+                     for a, b, c, q, (u, v, w) in zip(x, y, z, r, ax))
+
+
+@pytest.mark.parametrize("kind", ["spheres", "cylinders"])
+def test_the_mask_covers_every_pixel_that_sees_geometry(monkeypatch, kind):
+    """Random spheres / cylinders seen at 1 spp: every pixel of the fully traced image that
+    is not background lies in the mask (the mask is conservative), and most of the frame
+    is skipped."""
+    sc = parse_string(_scene(_random_bodies(kind), res=(160, 120)))
+    r = _render(sc, monkeypatch, masked=False)
     from tachyon2mi.compile import compile_scene
-    comp = compile_scene(sc)
-    mask = comp.integrator.pixel_mask
+    mask = compile_scene(sc).integrator.pixel_mask
     bg = np.array([0.2, 0.3, 0.4], np.float32)
     seen = np.abs(r.image - bg).max(axis=2) > 1e-6
+    print(f"\n{kind}: {seen.sum()} pixels see geometry, mask holds {mask.sum()}")
     assert seen.sum() > 100
     assert not (seen & ~mask).any()
     assert mask.mean() < 0.5

@@ -5,9 +5,10 @@ cent of the pixels, yet every pixel gets ANTIALIASING + 1 camera rays. Every cam
 of a pixel lands inside that pixel's jitter square (spec §5, §6.10: the lattice point
 ± ½ pixel), so a pixel whose square no object's screen footprint touches sees only the
 background: its colour is the miss colour, whatever the samples. This module projects a
-conservative footprint of every bounded surface — the scene mesh's faces (which enclose
-spheres and cylinders as proxies), Mitsuba's own sphere shapes, light spheres and volume
-boxes — and rasterises their bounding rectangles, one pixel wider on each side.
+conservative footprint of every bounded surface — the bounding boxes of spheres, cylinders,
+light spheres and volumes, the scene mesh's other faces — and rasterises their bounding
+rectangles, one pixel wider on each side. (A ray that meets only a sphere's proxy misses:
+the sphere's own box is enough, 8 corners where its proxy has 44 faces.)
 
 It gives up (returns None: trace every pixel) where the miss colour is not one constant
 or footprints are unbounded: planes and infinite cylinders, a gradient background, the
@@ -19,9 +20,9 @@ from typing import Optional
 
 import numpy as np
 
-from .geometry import box_corners
+from .geometry import K_CYL, K_SPHERE, box_corners
 
-MAX_FACES = 4_000_000      # more: the projection would cost more than it saves
+MAX_POINTS = 12_000_000    # more: the projection would cost more than it saves
 
 
 NEAR = 1e-9        # Tachyon counts hits beyond EPSILON = 1e-9 (spec §7.1)
@@ -60,13 +61,26 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
     groups = []                              # (N, K, 3) point sets, local frame
     m = built.mesh
     if m is not None and len(m.faces):
-        if len(m.faces) > MAX_FACES:
-            return None
-        groups.append(m.positions[m.faces])
-    if len(built.single_spheres):
-        c = built.sphere_center[built.single_spheres].astype(np.float64)
-        r = built.sphere_radius[built.single_spheres].astype(np.float64)[:, None] * (1 + 1e-5)
+        # sphere and cylinder proxies are replaced by their primitives' boxes (below)
+        other = ~np.isin(m.kind, (K_SPHERE, K_CYL))
+        if np.any(other):
+            groups.append(m.positions[m.faces[other]])
+    sph = np.r_[built.opaque_spheres, built.single_spheres].astype(np.int64)
+    if len(sph):
+        c = built.sphere_center[sph].astype(np.float64)
+        r = built.sphere_radius[sph].astype(np.float64)[:, None]
+        r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1, keepdims=True))
         groups.append(box_corners(c - r, c + r))
+    if len(built.cyl_base):
+        # a capless cylinder's box: its axis segment widened by r·sqrt(1 − a_k²) per axis
+        b0 = built.cyl_base.astype(np.float64)
+        a = built.cyl_axis.astype(np.float64)
+        b1 = b0 + built.cyl_len.astype(np.float64)[:, None] * a
+        w = built.cyl_rad.astype(np.float64)[:, None] * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
+        w = w * (1 + 1e-5) + 1e-6 * (1 + np.abs(b0).max(axis=1, keepdims=True) + np.abs(b1).max(axis=1, keepdims=True))
+        groups.append(box_corners(np.minimum(b0, b1) - w, np.maximum(b0, b1) + w))
+    if sum(g.shape[0] * g.shape[1] for g in groups) > MAX_POINTS:
+        return None
     if built.light_spheres:
         c = np.array([lc for lc, _, _ in built.light_spheres], np.float64)
         r = np.array([rad for _, rad, _ in built.light_spheres], np.float64)[:, None] * (1 + 1e-5)
@@ -76,7 +90,7 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         hi = np.maximum(v.min, v.max) - origin
         groups.append(box_corners(np.asarray(lo, np.float64)[None], np.asarray(hi, np.float64)[None]))
     W, H = frame.width, frame.height
-    mask = np.zeros((H + 1, W + 1), np.int32)   # a difference array over lattice (x, y)
+    mask = np.zeros((H + 1) * (W + 1))           # a difference array over lattice (x, y)
     if not groups:
         return np.zeros((H, W), bool)
     R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
@@ -101,10 +115,11 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         yb = np.clip(np.ceil(v1 + 1.5), 0, H).astype(np.int64)
         ok = (xa <= xb) & (ya <= yb)
         xa, xb, ya, yb = xa[ok] - 1, xb[ok], ya[ok] - 1, yb[ok]      # 0-based, end exclusive
-        np.add.at(mask, (ya, xa), 1)
-        np.add.at(mask, (ya, xb), -1)
-        np.add.at(mask, (yb, xa), -1)
-        np.add.at(mask, (yb, xb), 1)
+        S = W + 1
+        idx = np.concatenate([ya * S + xa, ya * S + xb, yb * S + xa, yb * S + xb])
+        sign = np.repeat([1.0, -1.0, -1.0, 1.0], len(xa))
+        mask += np.bincount(idx, weights=sign, minlength=len(mask))
+    mask = np.rint(mask).astype(np.int64).reshape(H + 1, W + 1)
     cover = np.cumsum(np.cumsum(mask, axis=0), axis=1)[:H, :W] > 0   # [y-1, x-1]
     # lattice y counts from the bottom (row = H - y)
     return cover[::-1].copy()
