@@ -71,7 +71,9 @@ def _random_bodies(kind, n=14, seed=5):
     x, y, z = rng.uniform(-2.5, 2.5, n), rng.uniform(-1.8, 1.8, n), rng.uniform(-1, 3, n)
     r = rng.uniform(0.1, 0.3, n) if kind == "spheres" else rng.uniform(0.05, 0.15, n)
     if kind == "spheres":
-        return "\n".join(f"SPHERE CENTER {a:.4f} {b:.4f} {c:.4f} RAD {q:.4f} m" for a, b, c, q in zip(x, y, z, r))
+        # and one close to the camera, off centre: strong perspective, partly off screen
+        return "\n".join(f"SPHERE CENTER {a:.4f} {b:.4f} {c:.4f} RAD {q:.4f} m" for a, b, c, q in
+                         zip(np.r_[x, -0.3], np.r_[y, 0.2], np.r_[z, -4.6], np.r_[r, 0.5]))
     # capless cylinders of every orientation, some along the axes (a box edge-on)
     ax = rng.normal(size=(n, 3))
     ax[:6] = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [1, 1, 0], [0, 1, 1]]
@@ -94,7 +96,7 @@ def test_the_mask_covers_every_pixel_that_sees_geometry(monkeypatch, kind):
     print(f"\n{kind}: {seen.sum()} pixels see geometry, mask holds {mask.sum()}")
     assert seen.sum() > 100
     assert not (seen & ~mask).any()
-    assert mask.mean() < 0.5
+    assert mask.mean() < 0.75
 
 
 @pytest.mark.parametrize("what,extra,body", [

@@ -16,6 +16,7 @@ fisheye and depth-of-field cameras, a face crossing the plane of a perspective c
 """
 from __future__ import annotations
 
+import warnings
 from typing import Optional
 
 import numpy as np
@@ -28,16 +29,28 @@ MAX_POINTS = 12_000_000    # more: the projection would cost more than it saves
 NEAR = 1e-9        # Tachyon counts hits beyond EPSILON = 1e-9 (spec §7.1)
 
 
+def _nanbounds(X, Y):
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # all-NaN rows: wholly behind
+        return np.nanmin(X, axis=1), np.nanmax(X, axis=1), np.nanmin(Y, axis=1), np.nanmax(Y, axis=1)
+
+
 def _project_front(x, y, z):
-    """Screen coordinates (x/z, y/z) bounding the part of each convex point set (N, K) in
-    front of the camera (z ≥ NEAR): its points there, and where the segments between its
-    points cross z = NEAR (a set reaching behind the camera is clipped, not dropped: rays
-    leave the camera forwards only). Sets wholly behind get NaN rows (no footprint)."""
+    """Screen bounds (min and max of x/z, of y/z) of the part of each convex point set
+    (N, K) in front of the camera (z ≥ NEAR): its points there, and where the segments
+    between its points cross z = NEAR (a set reaching behind the camera is clipped, not
+    dropped: rays leave the camera forwards only). Sets wholly behind get NaN (no footprint)."""
     front = z >= NEAR
     X = np.where(front, x / np.where(front, z, 1.0), np.nan)
     Y = np.where(front, y / np.where(front, z, 1.0), np.nan)
+    bounds = list(_nanbounds(X, Y))
+    # only the sets that straddle the near plane need the crossings
+    cut = np.nonzero(front.any(axis=1) & ~front.all(axis=1))[0]
+    if len(cut) == 0:
+        return bounds
+    x, y, z = x[cut], y[cut], z[cut]
     K = z.shape[1]
-    cx, cy = [X], [Y]
+    cx, cy = [X[cut]], [Y[cut]]
     for i in range(K):
         for j in range(i + 1, K):
             zi, zj = z[:, i], z[:, j]
@@ -47,7 +60,9 @@ def _project_front(x, y, z):
             yi = y[:, i] + w * (y[:, j] - y[:, i])
             cx.append(np.where(cross, xi / NEAR, np.nan)[:, None])
             cy.append(np.where(cross, yi / NEAR, np.nan)[:, None])
-    return np.concatenate(cx, axis=1), np.concatenate(cy, axis=1)
+    for b, v in zip(bounds, _nanbounds(np.concatenate(cx, axis=1), np.concatenate(cy, axis=1))):
+        b[cut] = v
+    return bounds
 
 
 def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.ndarray]:
@@ -65,12 +80,27 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         other = ~np.isin(m.kind, (K_SPHERE, K_CYL))
         if np.any(other):
             groups.append(m.positions[m.faces[other]])
+    R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
+    rects = []                               # screen bounds (x0, x1, y0, y1) found directly
     sph = np.r_[built.opaque_spheres, built.single_spheres].astype(np.int64)
     if len(sph):
         c = built.sphere_center[sph].astype(np.float64)
-        r = built.sphere_radius[sph].astype(np.float64)[:, None]
-        r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1, keepdims=True))
-        groups.append(box_corners(c - r, c + r))
+        r = built.sphere_radius[sph].astype(np.float64)
+        r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1))
+        # in camera coordinates a sphere lies in the box centre ± r; wholly in front, that
+        # box's screen bounds are at its corners (x/z is monotonic in x and in z there)
+        xc, yc, zc = c @ R, c @ U, c @ V
+        if proj == "perspective":
+            front = zc - r >= NEAR
+            zn, zf = (zc - r)[front], (zc + r)[front]
+            xl, xh, yl, yh = xc[front] - r[front], xc[front] + r[front], yc[front] - r[front], yc[front] + r[front]
+            rects.append((np.minimum(xl / zn, xl / zf), np.maximum(xh / zn, xh / zf),
+                          np.minimum(yl / zn, yl / zf), np.maximum(yh / zn, yh / zf)))
+            rest = ~front                    # reaching behind the camera: clipped as sets
+            if np.any(rest):
+                groups.append(box_corners(c[rest] - r[rest, None], c[rest] + r[rest, None]))
+        else:
+            rects.append((xc - r, xc + r, yc - r, yc + r))
     if len(built.cyl_base):
         # a capless cylinder's box: its axis segment widened by r·sqrt(1 − a_k²) per axis
         b0 = built.cyl_base.astype(np.float64)
@@ -91,23 +121,22 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         groups.append(box_corners(np.asarray(lo, np.float64)[None], np.asarray(hi, np.float64)[None]))
     W, H = frame.width, frame.height
     mask = np.zeros((H + 1) * (W + 1))           # a difference array over lattice (x, y)
-    if not groups:
-        return np.zeros((H, W), bool)
-    R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
     for pts in groups:
         x, y, z = pts @ R, pts @ U, pts @ V
         if proj == "perspective":
-            x, y = _project_front(x, y, z)
-        seen = ~np.isnan(x).all(axis=1)            # perspective: not wholly behind
-        x, y = x[seen], y[seen]
-        if not (np.isfinite(x[~np.isnan(x)]).all() and np.isfinite(y[~np.isnan(y)]).all()):
+            rects.append(_project_front(x, y, z))
+        else:
+            rects.append((x.min(axis=1), x.max(axis=1), y.min(axis=1), y.max(axis=1)))
+    for x0, x1, y0, y1 in rects:
+        seen = ~np.isnan(x0)                       # perspective: not wholly behind
+        x0, x1, y0, y1 = x0[seen], x1[seen], y0[seen], y1[seen]
+        if not all(np.isfinite(a).all() for a in (x0, x1, y0, y1)):
             return None
         # lattice coordinates of the footprint: sample screen point = l + x·dx (spec §5)
-        with np.errstate(invalid="ignore"):
-            u0 = (np.nanmin(x, axis=1) - frame.left) / frame.dx
-            u1 = (np.nanmax(x, axis=1) - frame.left) / frame.dx
-            v0 = (np.nanmin(y, axis=1) - frame.bottom) / frame.dy
-            v1 = (np.nanmax(y, axis=1) - frame.bottom) / frame.dy
+        u0 = (x0 - frame.left) / frame.dx
+        u1 = (x1 - frame.left) / frame.dx
+        v0 = (y0 - frame.bottom) / frame.dy
+        v1 = (y1 - frame.bottom) / frame.dy
         # a pixel with lattice point X has samples in [X - ½, X + ½]; one more pixel of margin
         xa = np.clip(np.floor(u0 - 1.5), 1, W + 1).astype(np.int64)
         xb = np.clip(np.ceil(u1 + 1.5), 0, W).astype(np.int64)
