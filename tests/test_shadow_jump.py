@@ -6,7 +6,8 @@ changed 69–128 pixels here): a small sphere close in front of a big one, lit f
 proxy lies in the skipped segment, so only the inner-list test sees it), a stack of
 overlapping spheres under a light straight above, a sphere beside a wall with a light behind it (the wall
 crosses the skipped segment), a sphere clipped by a clip group, a cylinder into
-a sphere, a transparent neighbour (no jump)."""
+a sphere, a transparent neighbour (no jump); and a mirror ray that lands inside a
+neighbour's proxy (SCENE_OVERLAP)."""
 from __future__ import annotations
 
 import numpy as np
@@ -48,7 +49,28 @@ END_SCENE
 """
 
 
-def _render(jump: bool, monkeypatch):
+# From balls.dat: a mirror ray leaves the small sphere A and, after its jump to the edge of
+# A's reach, starts inside the proxy of B, whose surface comes next; farther on lies the big
+# sphere X (an exact Mitsuba sphere: the tiny spheres far away make it "big"), whose inner
+# list does not hold B. A jump that tested only A's inner list up to the edge stopped on X
+# (2 px off by 16/255 here, 36 in balls.dat); the proxy-overlap list finds B.
+SCENE_OVERLAP = """BEGIN_SCENE
+RESOLUTION 96 96
+CAMERA ZOOM 160 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 5
+  CENTER 2.1 1.3 1.7 VIEWDIR -2.534006 -1.127662 -0.924159 UPDIR -0.482085 -0.298433 0.82373
+END_CAMERA
+BACKGROUND 0.078 0.361 0.753
+LIGHT CENTER 4 3 2 RAD 0.002 COLOR 0.5 0.5 0.5
+LIGHT CENTER 1 -4 4 RAD 0.002 COLOR 0.5 0.5 0.5
+LIGHT CENTER -3 1 5 RAD 0.002 COLOR 0.5 0.5 0.5
+TEXDEF s AMBIENT 0 DIFFUSE 0.5 SPECULAR 0.5 OPACITY 1 PHONG PLASTIC 0.8 PHONG_SIZE 45.2776 COLOR 1 0.9 0.7 TEXFUNC 0
+SPHERE CENTER -0.434006 0.172338 0.775841 RAD 0.00617284 s
+SPHERE CENTER -0.414778 0.15994 0.766553 RAD 0.0185185 s
+SPHERE CENTER -0.3936209 0.220501 0.729516 RAD 0.0555556 s
+""" + "".join(f"SPHERE CENTER {5 + i} 5 5 RAD 0.004 s\n" for i in range(10)) + "END_SCENE\n"
+
+
+def _render(jump: bool, monkeypatch, scene=SCENE):
     from tachyon2mi.render import render
     import tachyon2mi.compile as C
     if not jump:
@@ -57,10 +79,26 @@ def _render(jump: bool, monkeypatch):
         def no_jump(tables, *a, **k):
             orig(tables, *a, **k)
             tables["has_in_jump"] = False
+            tables["has_jl_jump"] = False
         monkeypatch.setattr(C, "_neighbour_tables", no_jump)
-    r = render(parse_string(SCENE), RenderOptions(progress="off"))
+    r = render(parse_string(scene), RenderOptions(progress="off"))
     monkeypatch.undo()
     return r
+
+
+def test_a_jump_into_a_neighbours_proxy_still_finds_the_neighbour(monkeypatch):
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    from tachyon2mi.compile import compile_scene
+    comp = compile_scene(parse_string(SCENE_OVERLAP))
+    t = comp.integrator.t
+    assert t.get("has_jl_jump") and len(comp.scene.shapes()) == 2     # mesh + the big sphere
+    a = _render(True, monkeypatch, SCENE_OVERLAP).image
+    b = _render(False, monkeypatch, SCENE_OVERLAP).image
+    q = lambda x: np.trunc(np.clip(x, 0, 1) * 255)
+    e = np.abs(q(a) - q(b)).max(axis=2)
+    print(f"\njump vs plain loop: {int((e > 1).sum())} px differ by more than 1/255, max {e.max():.0f}")
+    assert (e > 1).sum() == 0
 
 
 def test_jumped_shadow_rays_match_the_plain_loop(monkeypatch):

@@ -211,6 +211,17 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     jump = stop & opaque_proxied & ~weak
     tables["has_in_jump"] = bool(np.any(jump))
     tables["in_jump"] = be.column(np.r_[jump.astype(np.uint32), 0, 0], np.uint32)
+    # a mirror ray that jumps to the edge of A's reach may start there inside the proxy of
+    # a B whose surface lies farther on; a search that then stops on another sphere X
+    # (in_stop) would miss B where B's surface comes before X's proxy. So the closest-hit
+    # jump tests A's whole proxy-overlap list (every B whose proxy reaches A's), nearest
+    # root anywhere on the ray, and is allowed where that list is at most INNER_MAX long
+    jl_start, jl_ids, jl_dirty = csr(np.ones(len(owner), bool))
+    jump_ch = jump & ~jl_dirty & (np.diff(jl_start) <= INNER_MAX)
+    tables["has_jl_jump"] = bool(np.any(jump_ch))
+    tables["jl_jump"] = be.column(np.r_[jump_ch.astype(np.uint32), 0, 0], np.uint32)
+    tables["jl_start"] = be.column(jl_start, np.uint32)
+    tables["jl_index"] = be.column(jl_ids if len(jl_ids) else np.zeros(2), np.uint32)
     tables["sphere_reach"] = be.column(np.r_[reach, 0, 0], np.float32)
     tables["has_in_stop"] = bool(np.any(stop))
     tables["has_inner"] = len(in_ids) > 0

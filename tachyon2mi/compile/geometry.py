@@ -156,11 +156,15 @@ _GEO_V, _GEO_F, GEO_CIRCUM = _geodesic(2)
 GEO_INFLATE = GEO_CIRCUM * (1 + 1e-4)
 
 
+BIG_SHAPES_MAX = 200     # more big spheres: geodesic proxies (Mitsuba shapes cost per shape)
+
+
 def big_spheres(radius):
     """Spheres far larger than the typical one (> 8× the median radius, at most 1000 of
-    them): they get a tight 320-face proxy. An octahedron's corners reach 1.73 r out, and
-    around a big sphere that shell holds the proxies of many small ones, each of which a
-    ray crossing it would have to skip with another traversal (balls.dat)."""
+    them): up to BIG_SHAPES_MAX become exact Mitsuba spheres (:func:`build`), more get a
+    tight 320-face proxy. An octahedron's corners reach 1.73 r out, and around a big sphere
+    that shell holds the proxies of many small ones, each of which a ray crossing it would
+    have to skip with another traversal (balls.dat)."""
     if len(radius) < 2:
         return np.zeros(len(radius), bool)
     big = radius > 8 * np.median(radius)
@@ -218,7 +222,8 @@ class Built:
     sphere_radius: np.ndarray
     sphere_reach: np.ndarray                     # (S,) proxy reach (exact radius for shapes)
     opaque_spheres: np.ndarray                   # indices into sphere arrays -> one ellipsoids shape
-    single_spheres: np.ndarray                   # indices -> individual sphere shapes (inside is seen)
+    single_spheres: np.ndarray                   # indices -> individual sphere shapes (transparent: inside
+                                                 # is seen; big opaque ones: no proxy shell)
     light_spheres: list                          # (center_local, rad, light index)
     mesh: Optional[MeshPart]
     tri_ng: np.ndarray                           # (T,3) unit winding normal (V1-V0)x(V2-V0)
@@ -422,6 +427,14 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats["spheres_dropped_as_duplicates"] = int(dup.sum())
     opaque_idx = np.nonzero(keep & ~transparent)[0]
     single_idx = np.nonzero(keep & transparent)[0]
+    if len(opaque_idx) > 1:
+        # the few big spheres become exact Mitsuba spheres: no proxy shell at all (a proxy
+        # face is one more traversal for every ray leaving the sphere) — 820spheres −18 %,
+        # balls −8 % of the kernels against 320-face geodesic proxies (A/B, same period)
+        bigm = big_spheres(sr[opaque_idx])
+        if 0 < bigm.sum() <= BIG_SHAPES_MAX:
+            single_idx = np.sort(np.r_[single_idx, opaque_idx[bigm]])
+            opaque_idx = opaque_idx[~bigm]
     reach = np.zeros(len(sr))
     reach[single_idx] = sr[single_idx]          # exact sphere shapes; proxies' below
 

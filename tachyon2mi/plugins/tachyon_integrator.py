@@ -59,6 +59,12 @@ class InfCylSpec:
     clip: int
 
 
+def _segment(o, d, maxt):
+    """The ray o + t·d, 0 < t < maxt. (``mi.Ray3f(o, d, x)`` would set the ray's *time* to x
+    and leave maxt infinite: its three-argument overload is (o, d, time).)"""
+    return mi.Ray3f(mi.Ray3f(o, d), maxt)
+
+
 def _take(x, idx):
     """x[idx] for flat and 3-vector Dr.Jit arrays (gather needs flat sources)."""
     if dr.depth_v(x) > 1:
@@ -472,7 +478,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return live
 
         def body(oc, tacc, live, best, prim, uv, kind, tex, clip, aux, it):
-            pi = scene.ray_intersect_preliminary(mi.Ray3f(oc, d, dr.maximum(best - tacc, 0.0)),
+            pi = scene.ray_intersect_preliminary(_segment(oc, d, dr.maximum(best - tacc, 0.0)),
                                                  coherent=False, active=live)
             valid = live & pi.is_valid() & (tacc + pi.t < best)
             k, tx, cl, ax, gid = self._prim(pi, valid)
@@ -529,15 +535,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         aux0 = dr.zeros(mi.UInt32, n)
         oc0, tacc0, live0 = mi.Point3f(o), dr.zeros(mi.Float, n), mi.Bool(active)
         jump = dr.zeros(mi.Bool, n)
-        if T.get("has_in_jump", False):
+        if T.get("has_jl_jump", False):
             # a ray leaving an opaque sphere outward starts at the edge of its reach (as
-            # shadow rays do, see _shadow_jump): what lies before is in the inner list
-            te, jump = self._reach_exit(o, d, self_sph, self_out, active)
+            # shadow rays do, see _shadow_jump): what lies before, and every sphere whose
+            # proxy it may start in, is in the proxy-overlap list (compiler: jl_jump); the
+            # nearest of those is the search's first bound
+            te, jump = self._reach_exit(o, d, self_sph, self_out, active, table="jl_jump")
             best0, kind0, tex0, clip0, aux0 = self._neighbours_first(
-                o, d, self_sph, jump, dr.select(jump, te, best0), kind0, tex0, clip0, aux0,
-                self_sph, self_out, table="in")
+                o, d, self_sph, jump, best0, kind0, tex0, clip0, aux0,
+                self_sph, self_out, table="jl")
             near = jump & (best0 < te)           # the nearest surface: nothing to search
-            best0 = dr.select(jump & NOT(near), dr.inf, best0)
             live0 &= NOT(near)
             oc0 = dr.select(jump & NOT(near), o + d * te, oc0)
             tacc0 = dr.select(jump & NOT(near), te, tacc0)
@@ -705,7 +712,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return live
 
         def body(o, tacc, atten, blocked, live, it):
-            pi = scene.ray_intersect_preliminary(mi.Ray3f(o, L, dr.maximum(dist - tacc, 0.0)),
+            pi = scene.ray_intersect_preliminary(_segment(o, L, dr.maximum(dist - tacc, 0.0)),
                                                  coherent=False, active=live)
             valid = live & pi.is_valid()
             t = dr.select(valid, pi.t, dr.inf)
@@ -769,13 +776,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
         _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
         return active & NOT(blocked), atten
 
-    def _reach_exit(self, o, d, self_sph, self_out, active):
+    def _reach_exit(self, o, d, self_sph, self_out, active, table="in_jump"):
         """(distance, eligible): where a ray leaving sphere A outward leaves the ball of A's
-        proxy reach, for A flagged ``in_jump`` by the compiler."""
+        proxy reach, for A flagged in ``table`` by the compiler (``in_jump``: shadow rays,
+        ``jl_jump``: closest-hit searches)."""
         T = self.t
         sph = active & ((self_sph >> 30) == 0) & self_out
         A = dr.select(sph, self_sph, 0)
-        sph &= gather(mi.UInt32, T["in_jump"], A, sph) != 0
+        sph &= gather(mi.UInt32, T[table], A, sph) != 0
         c = gather(mi.Point3f, T["sphere_center"], A, sph)
         R = gather(mi.Float, T["sphere_reach"], A, sph)
         f = o - c
