@@ -226,3 +226,23 @@ def test_sphere_proxies_enclose_their_spheres_tightly(n):
         lo = np.full((n, 3), np.inf)
         np.minimum.at(lo, np.repeat(owner, 3), pos[faces.ravel()])
         np.testing.assert_allclose(c - lo, np.repeat(r[:, None], 3, 1), rtol=2e-4, atol=1e-6)
+
+
+def test_search_segments_end_at_their_maxt():
+    """The integrator's rays carry their length to Embree: ``mi.Ray3f(o, d, x)`` would be the
+    (o, d, time) overload and leave maxt infinite (every shadow ray then ran to the end of
+    the scene)."""
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    import mitsuba as mi
+    from tachyon2mi.plugins.tachyon_integrator import _segment
+    m = mi.Mesh("m", 3, 1)
+    p = mi.traverse(m)
+    p["vertex_positions"] = mi.Float([-1, -1, 3, 1, -1, 3, 0, 1, 3])
+    p["faces"] = mi.UInt32([0, 1, 2])
+    p.update()
+    scene = mi.load_dict({"type": "scene", "m": m})
+    o, d = mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, 1)
+    assert not scene.ray_intersect_preliminary(_segment(o, d, mi.Float(2.0))).is_valid()[0]
+    assert scene.ray_intersect_preliminary(_segment(o, d, mi.Float(4.0))).is_valid()[0]
+    assert not scene.ray_test(_segment(o, d, mi.Float(2.9)))[0]

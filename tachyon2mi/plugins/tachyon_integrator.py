@@ -568,8 +568,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 o, d, owner, post, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
 
         # lights' RAD spheres: few, tested analytically (a Mitsuba sphere shape costs every
-        # traversal that passes near it, and on the LLVM backend reports hits beyond the
-        # ray's maxt, so each shadow ray would meet its own light once more)
+        # traversal that passes near it, and a shadow ray, which ends at the light's centre
+        # inside its sphere, would meet it once more)
         for j, (lc, lr) in enumerate(self.light_sphere_geo):
             f = o - lc
             b = -dr.dot(f, d)
