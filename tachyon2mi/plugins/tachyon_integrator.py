@@ -700,7 +700,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
         n = dr.width(p)
         filtering = bool(self.settings.shadow_filter)
         side = dr.sign(dr.dot(Ng, L))
-        o0 = p + Ng * (side * dr.select(exact_self, 0.0, self._eps(p)))
+        # a shadow ray leaving a sphere starts a spawn offset off it all the same: a sphere
+        # that is an exact Mitsuba shape (big or transparent ones) would meet it again at
+        # t ≈ 0 about half the time, one more traversal (820spheres: 1.44 → 1.12 traversals
+        # per shadow ray); proxied spheres mostly jump past their proxy anyway
+        on_sphere = ((self_sph >> 30) == 0) & (self_sph != NO_SPHERE)
+        o0 = p + Ng * (side * dr.select(exact_self & NOT(on_sphere), 0.0, self._eps(p)))
         opac = self.bsdf.opacity
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
