@@ -407,8 +407,6 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "ring_inner": F(built.ring_inner if len(built.ring_inner) else [0.0]),
         "ring_outer": F(built.ring_outer if len(built.ring_outer) else [0.0]),
         "light_sphere_color": P3(np.asarray(light_colors, np.float64).reshape(-1, 3)),
-        "light_sphere_center": P3(np.asarray([c for c, _, _ in built.light_spheres], np.float64).reshape(-1, 3)),
-        "light_sphere_rad": F([r for _, r, _ in built.light_spheres] or [0.0]),
         "has_outline": bool(np.any(table.outline > 0)),
         "has_r3d": bool(np.any(table.r3d > 0)),
     }

@@ -175,8 +175,8 @@ def big_spheres(radius):
 
 # up to this many (non-big) spheres the 44-face truncated cube; beyond, the 8-face octahedron:
 # building the BVH costs ~1 µs per triangle here, and the tighter proxy saves traversal per
-# ray, not per sphere (dna, 1904 spheres: kernels −31 %, compile +0.08 s; balls, 7381:
-# kernels −11 %, compile +0.35 s; measured)
+# ray, not per sphere (dna, 1904 spheres: kernels −40 %, compile +0.08 s; balls, 7381:
+# kernels −8 %, compile +0.35 s; measured)
 TCUBE_MAX = 4000
 
 
