@@ -173,3 +173,26 @@ def test_filled_pixels_in_passes(monkeypatch):
     b = _render(sc, monkeypatch, masked=False, max_memory=4_000_000)
     assert a.stats["passes"] > 1
     np.testing.assert_allclose(a.image, b.image, rtol=0, atol=2e-7)
+
+
+def test_a_masked_level_runs_its_search_once():
+    """The background-filled image is evaluated before the first level: a scatter into a lazy
+    image would evaluate it there, and with it the pending coverage count — the whole
+    closest-hit search — which the level's kernel would then run again (one kernel of the
+    traced rays' size per level, not two)."""
+    import drjit as dr
+    from tachyon2mi.render import render, select_variant
+    select_variant("llvm_ad_rgb")
+    sc = parse_string(_scene(_random_bodies("spheres"), res=(160, 120)))
+    r = render(sc, RenderOptions(progress="off"))          # compiles; the second run is timed
+    dr.kernel_history()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        r = render(sc, RenderOptions(progress="off"))
+        hist = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    traced = r.stats["traced_pixels"]
+    assert 0 < traced < 160 * 120
+    level0 = [h for h in hist if h.get("type") == dr.KernelType.JIT and h["size"] == traced]
+    assert len(level0) == 1, [(h["size"], h.get("operation_count")) for h in level0]
