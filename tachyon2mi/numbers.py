@@ -23,7 +23,9 @@ refused (Tachyon would go on with a non-finite value and render garbage).
 """
 from __future__ import annotations
 
+import math
 import re
+import struct
 from fractions import Fraction
 from typing import Optional, Sequence, Tuple
 
@@ -102,7 +104,7 @@ def parse_float(tok: str) -> Optional[float]:
                 return None
             f = round_fraction_to_f32(Fraction(tok))
         else:
-            f = float(np.float32(d))      # -0 and underflow keep their sign here
+            f = _to_f32(d)                # -0 and underflow keep their sign here
             if f != d and _is_midpoint(d, f):
                 f = round_fraction_to_f32(Fraction(tok))
         return None if abs(f) == float("inf") else f
@@ -117,12 +119,28 @@ def parse_float(tok: str) -> Optional[float]:
     return f
 
 
+_F32 = struct.Struct("<f")
+_U32 = struct.Struct("<I")
+_MIN_SUB = 2.0 ** -149          # the smallest float32 subnormal
+
+
+def _to_f32(d: float) -> float:
+    """float64 → nearest float32 (ties to even, as the C cast), for |d| below _OVERFLOW.
+    (struct, not numpy: a numpy scalar costs ~1 µs, which a file of 10⁵ numbers feels.)"""
+    return _F32.unpack(_F32.pack(d))[0]
+
+
 def _is_midpoint(d: float, f: float) -> bool:
     """Is float64 ``d`` exactly halfway between float32 ``f`` and its neighbour beyond d?"""
-    f32 = np.float32(f)
-    toward = np.float32(np.inf) if d > f else np.float32(-np.inf)
-    with np.errstate(over="ignore"):
-        nb = float(np.nextafter(f32, toward))
+    if f == 0.0:
+        nb = _MIN_SUB if d > f else -_MIN_SUB
+    else:
+        bits = _U32.unpack(_F32.pack(f))[0]
+        bits += 1 if (d > f) == (f > 0) else -1      # away from zero: one step up in magnitude
+        if bits & 0x7F800000 == 0x7F800000:
+            nb = math.copysign(math.inf, f)          # past the largest float32
+        else:
+            nb = _F32.unpack(_U32.pack(bits))[0]
     return (f + nb) * 0.5 == d
 
 
