@@ -163,6 +163,9 @@ def parse_int(tok: str) -> Optional[int]:
     return None
 
 
+SMALL_RUN = 16
+
+
 def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
     """Convert many float tokens at once.
 
@@ -173,6 +176,10 @@ def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
     n = len(tokens)
     if n == 0:
         return np.zeros(0), -1
+    if n <= SMALL_RUN:
+        # a TEXDEF body's dozen numbers: numpy's per-call overhead (~25 µs) is more than the
+        # token-by-token path (~1.2 µs a number), which is also the reference for the bulk one
+        return _slow_floats(tokens)
     joined = " ".join(tokens)
     arr = None
     try:
