@@ -12,7 +12,8 @@ the sphere's own box is enough, 8 corners where its proxy has 44 faces.)
 
 It gives up (returns None: trace every pixel) where the miss colour is not one constant
 or footprints are unbounded: planes and infinite cylinders, a gradient background, the
-fisheye and depth-of-field cameras, a face crossing the plane of a perspective camera.
+fisheye and depth-of-field cameras. A footprint reaching behind a perspective camera is
+clipped at the near plane, not dropped.
 """
 from __future__ import annotations
 
@@ -82,10 +83,13 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
             groups.append(m.positions[m.faces[other]])
     R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
     rects = []                               # screen bounds (x0, x1, y0, y1) found directly
+    # drawn spheres and lights' RAD spheres alike
     sph = np.r_[built.opaque_spheres, built.single_spheres].astype(np.int64)
-    if len(sph):
-        c = built.sphere_center[sph].astype(np.float64)
-        r = built.sphere_radius[sph].astype(np.float64)
+    c = np.concatenate([built.sphere_center[sph].astype(np.float64),
+                        np.array([lc for lc, _, _ in built.light_spheres], np.float64).reshape(-1, 3)])
+    r = np.r_[built.sphere_radius[sph].astype(np.float64),
+              np.array([rad for _, rad, _ in built.light_spheres], np.float64)]
+    if len(r):
         r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1))
         # in camera coordinates a sphere lies in the box centre ± r; wholly in front, that
         # box's screen bounds are at its corners (x/z is monotonic in x and in z there)
@@ -111,10 +115,6 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         groups.append(box_corners(np.minimum(b0, b1) - w, np.maximum(b0, b1) + w))
     if sum(g.shape[0] * g.shape[1] for g in groups) > MAX_POINTS:
         return None
-    if built.light_spheres:
-        c = np.array([lc for lc, _, _ in built.light_spheres], np.float64)
-        r = np.array([rad for _, rad, _ in built.light_spheres], np.float64)[:, None] * (1 + 1e-5)
-        groups.append(box_corners(c - r, c + r))
     for v in scene.geometry.volumes:
         lo = np.minimum(v.min, v.max) - origin
         hi = np.maximum(v.min, v.max) - origin
