@@ -197,24 +197,29 @@ def test_proxy_neighbours_equals_brute_force(spread):
     assert got == want
 
 
-@pytest.mark.parametrize("n", [10, 4001])
-def test_sphere_proxies_enclose_their_spheres_tightly(n):
+@pytest.mark.parametrize("n,n_big", [(10, 0), (8001, 0), (2000, 300)])
+def test_sphere_proxies_enclose_their_spheres_tightly(n, n_big):
     """Every proxy face lies on a plane tangent to its sphere (plus the float margin) or
     outside it, the proxies are closed, each sphere's reach is its farthest vertex, and
-    the truncated cube (up to TCUBE_MAX spheres) fills exactly the sphere's bounding box."""
-    from tachyon2mi.compile.geometry import TCUBE_MAX, sphere_proxies
+    the icosahedron (up to ICO_MAX spheres) spans 1.0705 r along each axis. ``n_big``
+    spheres 20× larger get 320-face geodesic proxies (too many for exact sphere shapes)."""
+    from tachyon2mi.compile.geometry import ICO_MAX, sphere_proxies
     rng = np.random.default_rng(3)
-    c = rng.uniform(-5, 5, (n, 3))
-    r = rng.uniform(0.2, 0.4, n)
+    c = rng.uniform(-5, 5, (n + n_big, 3))
+    r = np.r_[rng.uniform(0.2, 0.4, n), rng.uniform(0.2, 0.4, n_big) * 20]
     pos, faces, owner, reach = sphere_proxies(c, r)
-    per = 44 if n <= TCUBE_MAX else 8
-    assert len(faces) == per * n
+    per = 20 if n <= ICO_MAX else 8
+    assert len(faces) == per * n + 320 * n_big
+    n_small, n = n, n + n_big
     tri = pos[faces]
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     plane = np.abs(np.einsum("ij,ij->i", nrm, tri[:, 0] - c[owner]))
     rel = plane / r[owner]
-    assert rel.min() >= 1.0 and rel.max() < 1.0 + 2e-4
+    assert rel.min() >= 1.0
+    # a geodesic sphere's faces are not all tangent (its smallest in-radius is scaled to r)
+    geo = (np.arange(n) >= n_small)[owner]
+    assert rel[~geo].max() < 1.0 + 2e-4 and (rel[geo].max() < 1.004 if geo.any() else True)
     # closed: every edge is shared by exactly two faces
     e = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], 1).reshape(-1, 2), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
@@ -222,10 +227,54 @@ def test_sphere_proxies_enclose_their_spheres_tightly(n):
     far = np.zeros(n)
     np.maximum.at(far, np.repeat(owner, 3), np.linalg.norm(pos[faces.ravel()] - c[np.repeat(owner, 3)], axis=1))
     assert np.all(reach >= far) and np.all(reach < far * (1 + 1e-6) + 1e-6)
-    if per == 44:
+    if per == 20 and n_big == 0:
         lo = np.full((n, 3), np.inf)
         np.minimum.at(lo, np.repeat(owner, 3), pos[faces.ravel()])
-        np.testing.assert_allclose(c - lo, np.repeat(r[:, None], 3, 1), rtol=2e-4, atol=1e-6)
+        phi = (1 + 5 ** 0.5) / 2
+        # standard orientation: the vertices (0, ±1, ±φ)·s and their cyclic permutations,
+        # s chosen so that the faces are tangent to the unit sphere
+        box = phi / np.sqrt(1 + phi * phi) * 1.2584085723648189
+        np.testing.assert_allclose(c - lo, np.repeat(r[:, None], 3, 1) * box, rtol=2e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [50, 8001])
+def test_rays_in_axis_planes_through_centres_never_slip_through_a_proxy(n):
+    """Rays that lie exactly in an axis-aligned plane through a sphere's centre (a camera
+    row level with a row of spheres, a light on a lattice axis) cross proxy edges that lie
+    in that plane. Embree's triangle test is not watertight: with the 44-face truncated
+    cube 1020 of 1.2 M such rays slipped between the triangles on both sides and missed
+    every proxy (so the sphere). Every one of these rays meets its sphere."""
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    import mitsuba as mi
+    from tachyon2mi.compile.geometry import sphere_proxies
+    rng = np.random.default_rng(7)
+    c = rng.uniform(-5, 5, (n, 3))
+    r = rng.uniform(0.05, 0.3, n) if n < 1000 else rng.uniform(0.01, 0.03, n)
+    pos, faces, owner, reach = sphere_proxies(c, r)
+    m = mi.Mesh("proxies", len(pos), len(faces))
+    p = mi.traverse(m)
+    p["vertex_positions"] = mi.Float(pos.astype(np.float32).ravel())
+    p["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+    p.update()
+    scene = mi.load_dict({"type": "scene", "m": m})
+    k = 100_000
+    for ax in range(3):
+        a1, a2 = (ax + 1) % 3, (ax + 2) % 3
+        i = rng.integers(0, n, k)
+        ang = rng.uniform(0, 2 * np.pi, k)
+        d = np.zeros((k, 3))
+        d[:, a1], d[:, a2] = np.cos(ang), np.sin(ang)
+        perp = np.zeros((k, 3))
+        perp[:, a1], perp[:, a2] = -np.sin(ang), np.cos(ang)
+        o = c[i] + perp * (rng.uniform(-0.99, 0.99, k) * r[i])[:, None] - d * rng.uniform(1, 20, k)[:, None]
+        o[:, ax] = c[i, ax]                       # exactly in the plane (as the proxies' vertices)
+        o, d = o.astype(np.float32), d.astype(np.float32)
+        d[:, ax] = 0
+        ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, j]) for j in range(3))),
+                       mi.Vector3f(*(mi.Float(d[:, j]) for j in range(3))))
+        hit = np.array(scene.ray_intersect_preliminary(ray).is_valid())
+        assert hit.all(), f"{np.count_nonzero(~hit)} of {k} rays in planes x{ax} = c slipped through"
 
 
 def test_search_segments_end_at_their_maxt():

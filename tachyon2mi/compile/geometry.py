@@ -82,47 +82,11 @@ _OCTA_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
 OCTA_INFLATE = np.sqrt(3.0) * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
 
 
-def _truncated_cube():
-    """The axis-aligned cube around the unit sphere with its corners cut off by the
-    octahedron's planes |x| + |y| + |z| = √3: every face is tangent to the sphere, the
-    bounding box is the sphere's own, and the corners reach 1.24 (a cube's reach 1.73).
-    Vertices (unit length), faces (6 diamonds and 8 hexagons as 44 triangles), circumradius.
-
-    Why this shape: Embree's BVH separates neighbouring proxies only as well as their
-    bounding boxes do. A skewed octahedron's box is 1.7× wider than the sphere's and camera
-    rays into 820spheres took 48 ms to traverse; cubes 28 ms but 43 % of their hits miss the
-    sphere (each costs another traversal); this shape 37 ms with 19 % (measured)."""
-    a = np.sqrt(3.0) - 1.0
-    V = []
-    for ax in range(3):
-        for sgn in (-1.0, 1.0):
-            for u, w in ((a, 0.0), (-a, 0.0), (0.0, a), (0.0, -a)):
-                v = [0.0, 0.0, 0.0]
-                v[ax], v[(ax + 1) % 3], v[(ax + 2) % 3] = sgn, u, w
-                V.append(v)
-    V = np.array(V)
-    planes = [np.eye(3)[k] * sg for k in range(3) for sg in (-1, 1)]
-    planes += [np.array([x, y, z]) / np.sqrt(3.0) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
-    F = []
-    for nrm in planes:
-        on = np.nonzero(np.abs(V @ nrm - 1.0) < 1e-9)[0]
-        c = V[on].mean(axis=0)
-        e1 = V[on[0]] - c
-        e2 = np.cross(nrm, e1)
-        ang = np.arctan2((V[on] - c) @ e2, (V[on] - c) @ e1)
-        ring = on[np.argsort(ang)]
-        F += [[ring[0], ring[i], ring[i + 1]] for i in range(1, len(ring) - 1)]
-    circ = float(np.linalg.norm(V[0]))
-    return V / circ, np.array(F), circ
-
-
-_TCUBE_V, _TCUBE_F, TCUBE_CIRCUM = _truncated_cube()
-TCUBE_INFLATE = TCUBE_CIRCUM * (1 + 1e-4)   # vertex distance for faces tangent to r (+margin)
-
-
-def _geodesic(levels: int = 2):
+def _geodesic(levels: int = 2, skew: bool = True):
     """A subdivided icosahedron scaled so that every face plane is at least 1 from the
-    centre (it encloses the unit sphere): vertices, faces, circumradius."""
+    centre (it encloses the unit sphere): vertices, faces, circumradius. ``skew``: turned
+    by :func:`_skew_rotation` (else in the standard orientation, vertices (0, ±1, ±φ) and
+    their cyclic permutations)."""
     t = (1 + 5 ** 0.5) / 2
     v = [np.array(p, np.float64) for p in
          [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
@@ -149,11 +113,26 @@ def _geodesic(levels: int = 2):
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     inr = np.abs(np.einsum("ij,ij->i", nrm, tri[:, 0])).min()
     V = V / inr
-    return V @ _skew_rotation().T, F, float(np.linalg.norm(V, axis=1).max())
+    return (V @ _skew_rotation().T if skew else V), F, float(np.linalg.norm(V, axis=1).max())
 
 
+# unit vertices, scaled by *_INFLATE (the circumradius that makes the faces tangent, plus
+# a margin): reach = radius · *_INFLATE is then where the farthest vertex lies
 _GEO_V, _GEO_F, GEO_CIRCUM = _geodesic(2)
+_GEO_V = _GEO_V / GEO_CIRCUM
 GEO_INFLATE = GEO_CIRCUM * (1 + 1e-4)
+# The small spheres' proxy up to ICO_MAX of them: the icosahedron in its standard,
+# axis-aligned orientation. Its box is 1.07 r (a skewed octahedron's up to 1.7 r: Embree's
+# BVH separates neighbouring proxies only as well as their boxes do), its corners 1.26 r out,
+# and 14 % of the camera rays that cross it miss the sphere (octahedra 35 %, cubes 43 %).
+# Measured with camera rays alone (dna, 820spheres, balls, lattice) against the 44-face
+# truncated cube it replaced (box r, 19 % false): as fast or faster to traverse, half the
+# triangles to build, and watertight where the truncated cube was not — 0.085 % of the rays
+# lying in an axis-aligned plane through a centre slipped through it between the two
+# triangles of a face (1020 of 1.2 M; the icosahedron 0, test_stability).
+_ICO_V, _ICO_F, ICO_CIRCUM = _geodesic(0, skew=False)
+_ICO_V = _ICO_V / ICO_CIRCUM
+ICO_INFLATE = ICO_CIRCUM * (1 + 1e-4)
 
 
 BIG_SHAPES_MAX = 200     # more big spheres: geodesic proxies (Mitsuba shapes cost per shape)
@@ -173,15 +152,16 @@ def big_spheres(radius):
     return big
 
 
-# up to this many (non-big) spheres the 44-face truncated cube; beyond, the 8-face octahedron:
+# up to this many (non-big) spheres the 20-face icosahedron; beyond, the 8-face octahedron:
 # building the BVH costs ~1 µs per triangle here, and the tighter proxy saves traversal per
-# ray, not per sphere (dna, 1904 spheres: kernels −40 %, compile +0.08 s; balls, 7381:
-# kernels −8 %, compile +0.35 s; measured)
-TCUBE_MAX = 4000
+# ray, not per sphere (A/B against octahedra, same period — balls, 7381 spheres: kernels
+# 201 → 172–193 ms for +40–75 ms of compile); the 10⁴…10⁶-sphere scaling scenes stay on
+# octahedra
+ICO_MAX = 8000
 
 
 def sphere_proxies(center, radius):
-    """Polyhedra enclosing the spheres: truncated cubes (octahedra beyond TCUBE_MAX spheres),
+    """Polyhedra enclosing the spheres: icosahedra (octahedra beyond ICO_MAX spheres),
     and 320-face geodesic spheres for the few big ones (:func:`big_spheres`). Returns
     positions, faces, each face's sphere (index into the arguments) and each sphere's reach
     (distance from its centre to its proxy's farthest vertex: the neighbour lists and the
@@ -192,8 +172,8 @@ def sphere_proxies(center, radius):
     are found through these proxies and intersected exactly by the integrator."""
     big = big_spheres(radius)
     small = np.nonzero(~big)[0]
-    if len(small) <= TCUBE_MAX:
-        SV, SF, SK = _TCUBE_V, _TCUBE_F, TCUBE_INFLATE
+    if len(small) <= ICO_MAX:
+        SV, SF, SK = _ICO_V, _ICO_F, ICO_INFLATE
     else:
         SV, SF, SK = _OCTA_V, _OCTA_F, OCTA_INFLATE
     # (the float margin of the vertices included)
