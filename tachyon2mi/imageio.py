@@ -65,9 +65,15 @@ def quantize(v: np.ndarray, bits: int = 8) -> np.ndarray:
     Returns uint8 for 8 bits and uint16 for 16 bits.
     """
     top = {8: 255, 16: 65535}[bits]
-    v = np.nan_to_num(np.asarray(v, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0)
-    q = np.trunc(np.clip(v, 0.0, 1.0) * top)
-    return q.astype(np.uint8 if bits == 8 else np.uint16)
+    # one float64 buffer, worked in place (a fresh process pays a page fault per new page:
+    # six temporaries of a 1024² image cost tens of ms); clip(v, 0, 1)·top and
+    # clip(v·top, 0, top) are the same numbers (the product of a float32 and 255 is exact)
+    w = np.array(v, dtype=np.float64)
+    np.nan_to_num(w, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+    np.multiply(w, top, out=w)
+    np.clip(w, 0.0, top, out=w)
+    np.trunc(w, out=w)
+    return w.astype(np.uint8 if bits == 8 else np.uint16)
 
 
 # --------------------------------------------------------------------------- encoders
