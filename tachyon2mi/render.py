@@ -177,7 +177,8 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         image = np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0)
         stats["nonfinite_pixels"] = bad
     stats.update(spp=spp, variant=variant, shapes=comp.shapes, primitives=comp.primitives,
-                 passes=len(plan), levels=getattr(integ, "last_levels", None))
+                 passes=len(plan), levels=getattr(integ, "last_levels", None),
+                 bvh=comp.info.get("bvh"))
     if getattr(integ, "pixel_mask", None) is not None:
         stats["traced_pixels"] = int(np.count_nonzero(integ.pixel_mask))
     stats["total_render_call_s"] = time.perf_counter() - t0

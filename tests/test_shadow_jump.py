@@ -113,3 +113,31 @@ def test_jumped_shadow_rays_match_the_plain_loop(monkeypatch):
     e = np.abs(q(a) - q(b)).max(axis=2)
     print(f"\njump vs plain loop: {int((e > 1).sum())} px differ by more than 1/255, max {e.max():.0f}")
     assert (e > 1).sum() == 0
+
+
+def test_the_fast_bvh_gives_the_same_image():
+    """Many triangles per camera sample: the compiler builds the BVH in Embree's robust mode
+    (no spatial splits; 10⁶ spheres 15 → 2.7 s) — chosen here for 8000 spheres at
+    32², and the image is the very image of the high-quality BVH."""
+    from tachyon2mi.render import render, select_variant
+    from tachyon2mi.options import RenderOptions
+    select_variant("llvm_ad_rgb")
+    import drjit as dr
+    from tachyon2mi.compile import compile_scene
+    rng = np.random.default_rng(5)
+    c = rng.uniform(-1, 1, (8000, 3))
+    body = "".join(f"SPHERE CENTER {x:.6f} {y:.6f} {z:.6f} RAD 0.03 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 "
+                   f"SPECULAR 0.2 OPACITY 1 COLOR 0.9 0.5 0.2 TEXFUNC 0\n" for x, y, z in c)
+    text = ("BEGIN_SCENE RESOLUTION 32 32\nCAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 3 "
+            "CENTER 0 0 -4 VIEWDIR 0 0 1 UPDIR 0 1 0 END_CAMERA\n"
+            "LIGHT CENTER 3 4 -5 RAD 0.1 COLOR 1 1 1\n" + body + "END_SCENE\n")
+    scene = parse_string(text)
+    assert render(scene, RenderOptions(progress="off")).stats["bvh"] == "fast"
+    imgs = []
+    for fast in (True, False):
+        comp = compile_scene(scene, fast_bvh=fast)
+        img = comp.integrator.render_image(comp.scene)
+        dr.eval(img)
+        imgs.append(np.array(img))
+    assert np.count_nonzero(imgs[0]) > 100
+    np.testing.assert_array_equal(imgs[0], imgs[1])

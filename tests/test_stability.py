@@ -226,7 +226,7 @@ def test_sphere_proxies_enclose_their_spheres_tightly(n, n_big):
     assert (counts == 2).all()
     far = np.zeros(n)
     np.maximum.at(far, np.repeat(owner, 3), np.linalg.norm(pos[faces.ravel()] - c[np.repeat(owner, 3)], axis=1))
-    assert np.all(reach >= far) and np.all(reach < far * (1 + 1e-6) + 1e-6)
+    assert np.all(reach >= far) and np.all(reach < far * (1 + 1e-6) + 3e-6)
     if per == 20 and n_big == 0:
         lo = np.full((n, 3), np.inf)
         np.minimum.at(lo, np.repeat(owner, 3), pos[faces.ravel()])

@@ -136,9 +136,8 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     # every other bounded surface, by its bounding sphere
     m = built.mesh
     if m is not None:
-        other = ~np.isin(m.kind, (KS, KC))
-        if np.any(other):
-            v = m.positions[m.faces[other]]                  # (F, 3, 3)
+        if len(m.other_tris):
+            v = m.other_tris.astype(np.float64)              # (F, 3, 3)
             c = v.mean(axis=1)
             # float32 positions: a margin, so that a face touching a proxy counts
             r = np.linalg.norm(v - c[:, None, :], axis=2).max(axis=1)
@@ -274,8 +273,16 @@ def _scapes(scene: model.Scene):
     return out
 
 
+# More mesh triangles than this per camera sample (W·H·spp): build the BVH fast (Embree's
+# robust mode, no spatial splits) rather than well. HIGH quality costs ~1.5–2 µs per
+# triangle here, robust ~0.3 µs; robust traversal costs 35–60 % more on the examples
+# (camera rays into dna's and 820spheres' proxies, measured), about nothing more on 10⁶
+# random spheres. The examples have at most ~0.6 triangles per sample.
+FAST_BVH_TRIANGLES_PER_SAMPLE = 4
+
+
 def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
-                  weight_cutoff: float = 0.05 / 255) -> Compiled:
+                  weight_cutoff: float = 0.05 / 255, fast_bvh: Optional[bool] = None) -> Compiled:
     import drjit as dr
     import mitsuba as mi
     from ..plugins.tachyon_bsdf import TachyonBSDF
@@ -304,6 +311,16 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
 
     # ---------------------------------------------------------------- shapes
     shapes = {"type": "scene"}
+    nspp = int(spp) if spp else int(cam.antialiasing) + 1
+    n_tris = len(built.mesh.faces) if built.mesh is not None else 0
+    if fast_bvh is None:
+        fast_bvh = n_tris > FAST_BVH_TRIANGLES_PER_SAMPLE * W * H * nspp
+    built.stats["bvh"] = "fast" if fast_bvh else "high"
+    if fast_bvh:
+        # Embree's robust mode builds without spatial splits: 10⁶ spheres (8 M triangles)
+        # 15 → 2.7 s of build, the same image, tracing within noise there; on the examples'
+        # dense small scenes tracing is 35–60 % slower, so only where the build dominates
+        shapes["embree_use_robust_intersections"] = True
     parts = []          # (shape id, kind array, tex, clip, aux)
     sph_tex = scene.geometry.spheres.texture
     sph_clip = scene.geometry.spheres.clip
@@ -326,6 +343,9 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
             mp["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.positions, np.float32).ravel())
             mp["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
         mp.update()
+        del mp
+        # Mitsuba holds them now; what else needs the mesh keeps other_tris
+        mesh.positions = mesh.faces = None
         m.set_bsdf(bsdf)
         shapes["mesh"] = m
         parts.append(("mesh", mesh.kind, mesh.tex, mesh.clip, mesh.aux))
@@ -411,12 +431,13 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "has_r3d": bool(np.any(table.r3d > 0)),
     }
     # shadow transmission of dropped transparent copies, per primitive (geometry._dedupe)
-    extra = np.ones(len(kind_col))
+    extra = None
     for kinds, col in (((K_SPHERE,), built.sphere_shadow), ((K_TRI, K_STRI, K_VCSTRI), built.tri_shadow)):
         if len(col) and np.any(col < 1):
             m = np.isin(kind_col, kinds)
+            extra = np.ones(len(kind_col)) if extra is None else extra
             extra[m] = col[aux_col[m]]
-    if np.any(extra < 1):
+    if extra is not None and np.any(extra < 1):
         tables["has_dup_filter"] = True
         tables["dup_filter"] = F(extra)
     g = scene.geometry
@@ -428,7 +449,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     tables["cyl_clip"] = I32((g.cylinders.clip.astype(np.int32) if C else np.array([-1], np.int32)))
     tables["sphere_tex"] = U(g.spheres.texture if len(g.spheres) else [0])
     tables["sphere_clip"] = I32((g.spheres.clip.astype(np.int32) if len(g.spheres) else np.array([-1], np.int32)))
-    bsdf.prim_tex = be.column(tex_col, np.uint32)
+    bsdf.prim_tex = tables["tex"]              # (the same column: no second copy)
     bsdf.shape_base = be.column(shape_base, np.uint32)
     tables["shape_base_by_name"] = bases
     bsdf.shape_base_by_name = bases
@@ -440,7 +461,6 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         loc = [(float(a), float(b), float(c), float(d - (a * origin[0] + b * origin[1] + c * origin[2])))
                for a, b, c, d in pl]
         clip_planes.append(loc)
-    nspp = int(spp) if spp else int(cam.antialiasing) + 1
     volumes = _volumes(scene, origin, warn)
     integrator.setup(bsdf=bsdf, cam=frame, raydepth=cam.raydepth, spp=nspp, settings=scene.settings,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,

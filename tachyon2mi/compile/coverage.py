@@ -66,6 +66,36 @@ def _project_front(x, y, z):
     return bounds
 
 
+CHUNK = 1 << 17
+
+
+def _add_footprints(mask, frame, x0, x1, y0, y1) -> bool:
+    """Add screen rectangles (camera-plane bounds) to the difference array ``mask``;
+    False where a bound is not finite (the caller then traces every pixel)."""
+    W, H = frame.width, frame.height
+    seen = ~np.isnan(x0)                       # perspective: not wholly behind
+    x0, x1, y0, y1 = x0[seen], x1[seen], y0[seen], y1[seen]
+    if not all(np.isfinite(a).all() for a in (x0, x1, y0, y1)):
+        return False
+    # lattice coordinates of the footprint: sample screen point = l + x·dx (spec §5)
+    u0 = (x0 - frame.left) / frame.dx
+    u1 = (x1 - frame.left) / frame.dx
+    v0 = (y0 - frame.bottom) / frame.dy
+    v1 = (y1 - frame.bottom) / frame.dy
+    # a pixel with lattice point X has samples in [X - ½, X + ½]; one more pixel of margin
+    xa = np.clip(np.floor(u0 - 1.5), 1, W + 1).astype(np.int64)
+    xb = np.clip(np.ceil(u1 + 1.5), 0, W).astype(np.int64)
+    ya = np.clip(np.floor(v0 - 1.5), 1, H + 1).astype(np.int64)
+    yb = np.clip(np.ceil(v1 + 1.5), 0, H).astype(np.int64)
+    ok = (xa <= xb) & (ya <= yb)
+    xa, xb, ya, yb = xa[ok] - 1, xb[ok], ya[ok] - 1, yb[ok]      # 0-based, end exclusive
+    S = W + 1
+    idx = np.concatenate([ya * S + xa, ya * S + xb, yb * S + xa, yb * S + xb])
+    sign = np.repeat([1.0, -1.0, -1.0, 1.0], len(xa))
+    mask += np.bincount(idx, weights=sign, minlength=len(mask))
+    return True
+
+
 def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.ndarray]:
     """(H, W) bool: True where a pixel may see geometry; None to trace everything."""
     s = scene.settings
@@ -76,20 +106,22 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         return None
     groups = []                              # (N, K, 3) point sets, local frame
     m = built.mesh
-    if m is not None and len(m.faces):
+    if m is not None and len(m.other_tris):
         # sphere and cylinder proxies are replaced by their primitives' boxes (below)
-        other = ~np.isin(m.kind, (K_SPHERE, K_CYL))
-        if np.any(other):
-            groups.append(m.positions[m.faces[other]])
+        groups.append(m.other_tris.astype(np.float64))
     R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
-    rects = []                               # screen bounds (x0, x1, y0, y1) found directly
-    # drawn spheres and lights' RAD spheres alike
+    W, H = frame.width, frame.height
+    mask = np.zeros((H + 1) * (W + 1))           # a difference array over lattice (x, y)
+    # drawn spheres and lights' RAD spheres alike, a chunk at a time (10⁶ spheres' float64
+    # temporaries at once were ~0.25 GB, the peak of the whole compile)
     sph = np.r_[built.opaque_spheres, built.single_spheres].astype(np.int64)
-    c = np.concatenate([built.sphere_center[sph].astype(np.float64),
-                        np.array([lc for lc, _, _ in built.light_spheres], np.float64).reshape(-1, 3)])
-    r = np.r_[built.sphere_radius[sph].astype(np.float64),
-              np.array([rad for _, rad, _ in built.light_spheres], np.float64)]
-    if len(r):
+    c_all = np.concatenate([built.sphere_center[sph].astype(np.float64),
+                            np.array([lc for lc, _, _ in built.light_spheres], np.float64).reshape(-1, 3)])
+    r_all = np.r_[built.sphere_radius[sph].astype(np.float64),
+                  np.array([rad for _, rad, _ in built.light_spheres], np.float64)]
+    for k in range(0, len(r_all), CHUNK):
+        c = c_all[k:k + CHUNK]
+        r = r_all[k:k + CHUNK]
         r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1))
         # in camera coordinates a sphere lies in the box centre ± r; wholly in front, that
         # box's screen bounds are at its corners (x/z is monotonic in x and in z there)
@@ -98,13 +130,14 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
             front = zc - r >= NEAR
             zn, zf = (zc - r)[front], (zc + r)[front]
             xl, xh, yl, yh = xc[front] - r[front], xc[front] + r[front], yc[front] - r[front], yc[front] + r[front]
-            rects.append((np.minimum(xl / zn, xl / zf), np.maximum(xh / zn, xh / zf),
-                          np.minimum(yl / zn, yl / zf), np.maximum(yh / zn, yh / zf)))
+            if not _add_footprints(mask, frame, np.minimum(xl / zn, xl / zf), np.maximum(xh / zn, xh / zf),
+                                   np.minimum(yl / zn, yl / zf), np.maximum(yh / zn, yh / zf)):
+                return None
             rest = ~front                    # reaching behind the camera: clipped as sets
             if np.any(rest):
                 groups.append(box_corners(c[rest] - r[rest, None], c[rest] + r[rest, None]))
-        else:
-            rects.append((xc - r, xc + r, yc - r, yc + r))
+        elif not _add_footprints(mask, frame, xc - r, xc + r, yc - r, yc + r):
+            return None
     if len(built.cyl_base):
         # a capless cylinder's box: its axis segment widened by r·sqrt(1 − a_k²) per axis
         b0 = built.cyl_base.astype(np.float64)
@@ -119,35 +152,14 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         lo = np.minimum(v.min, v.max) - origin
         hi = np.maximum(v.min, v.max) - origin
         groups.append(box_corners(np.asarray(lo, np.float64)[None], np.asarray(hi, np.float64)[None]))
-    W, H = frame.width, frame.height
-    mask = np.zeros((H + 1) * (W + 1))           # a difference array over lattice (x, y)
     for pts in groups:
         x, y, z = pts @ R, pts @ U, pts @ V
         if proj == "perspective":
-            rects.append(_project_front(x, y, z))
+            bounds = _project_front(x, y, z)
         else:
-            rects.append((x.min(axis=1), x.max(axis=1), y.min(axis=1), y.max(axis=1)))
-    for x0, x1, y0, y1 in rects:
-        seen = ~np.isnan(x0)                       # perspective: not wholly behind
-        x0, x1, y0, y1 = x0[seen], x1[seen], y0[seen], y1[seen]
-        if not all(np.isfinite(a).all() for a in (x0, x1, y0, y1)):
+            bounds = (x.min(axis=1), x.max(axis=1), y.min(axis=1), y.max(axis=1))
+        if not _add_footprints(mask, frame, *bounds):
             return None
-        # lattice coordinates of the footprint: sample screen point = l + x·dx (spec §5)
-        u0 = (x0 - frame.left) / frame.dx
-        u1 = (x1 - frame.left) / frame.dx
-        v0 = (y0 - frame.bottom) / frame.dy
-        v1 = (y1 - frame.bottom) / frame.dy
-        # a pixel with lattice point X has samples in [X - ½, X + ½]; one more pixel of margin
-        xa = np.clip(np.floor(u0 - 1.5), 1, W + 1).astype(np.int64)
-        xb = np.clip(np.ceil(u1 + 1.5), 0, W).astype(np.int64)
-        ya = np.clip(np.floor(v0 - 1.5), 1, H + 1).astype(np.int64)
-        yb = np.clip(np.ceil(v1 + 1.5), 0, H).astype(np.int64)
-        ok = (xa <= xb) & (ya <= yb)
-        xa, xb, ya, yb = xa[ok] - 1, xb[ok], ya[ok] - 1, yb[ok]      # 0-based, end exclusive
-        S = W + 1
-        idx = np.concatenate([ya * S + xa, ya * S + xb, yb * S + xa, yb * S + xb])
-        sign = np.repeat([1.0, -1.0, -1.0, 1.0], len(xa))
-        mask += np.bincount(idx, weights=sign, minlength=len(mask))
     mask = np.rint(mask).astype(np.int64).reshape(H + 1, W + 1)
     cover = np.cumsum(np.cumsum(mask, axis=0), axis=1)[:H, :W] > 0   # [y-1, x-1]
     # lattice y counts from the bottom (row = H - y)

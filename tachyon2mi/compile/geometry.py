@@ -46,7 +46,12 @@ class PrimTable:
         return base
 
     def columns(self):
-        cat = lambda xs, dt: (np.concatenate(xs).astype(dt) if xs else np.zeros(1, dt))
+        def cat(xs, dt):
+            if not xs:
+                return np.zeros(1, dt)
+            if len(xs) == 1 and xs[0].strides[0] != 0:      # (a broadcast scalar is copied)
+                return xs[0].astype(dt, copy=False)
+            return np.concatenate(xs).astype(dt, copy=False)
         return (cat(self.kind, np.uint32), cat(self.tex, np.uint32),
                 cat(self.clip, np.int32), cat(self.aux, np.uint32))
 
@@ -54,12 +59,16 @@ class PrimTable:
 @dataclass
 class MeshPart:
     """The one scene mesh: indexed triangles with per-face columns."""
-    positions: np.ndarray    # (V, 3) float64, re-centred
-    faces: np.ndarray        # (F, 3) int
+    positions: Optional[np.ndarray]   # (V, 3) float32, re-centred; None once in Mitsuba
+    faces: Optional[np.ndarray]       # (F, 3) uint32; None once in Mitsuba
     kind: np.ndarray         # (F,)
     tex: np.ndarray
     clip: np.ndarray
     aux: np.ndarray
+    # (F', 3, 3) float32 corners of the faces that are no sphere or cylinder proxy (the
+    # neighbour lists and the coverage mask need those only); kept when positions and
+    # faces are released after the upload (10⁶ spheres: 170 MB)
+    other_tris: Optional[np.ndarray] = None
 
 
 # Octahedron around a unit sphere: its faces are tangent to the sphere, so every ray
@@ -177,21 +186,31 @@ def sphere_proxies(center, radius):
     else:
         SV, SF, SK = _OCTA_V, _OCTA_F, OCTA_INFLATE
     # (the float margin of the vertices included)
-    reach = radius * np.where(big, GEO_INFLATE, SK) + 1e-7 * (1 + np.abs(center).max(axis=1, initial=0.0))
+    cmax = np.abs(center).max(axis=1, initial=0.0)
+    ext = radius * np.where(big, GEO_INFLATE, SK)
+    # and the rounding of the float32 vertices (half an ulp per coordinate)
+    reach = ext + 1e-7 * (1 + cmax) + 2e-7 * (cmax + ext)
     pos, faces, owner = [], [], []
     base = 0
     for sel, V, F, k in ((small, SV, SF, SK), (np.nonzero(big)[0], _GEO_V, _GEO_F, GEO_INFLATE)):
         if len(sel) == 0:
             continue
-        c = center[sel]
-        p = c[:, None, :] + (radius[sel, None, None] * k + 1e-7 * (1 + np.abs(c[:, None, :]))) * V[None]
+        # float32 vertices (what Embree gets), made in float64 chunk by chunk: a million
+        # spheres' (N, 6, 3) float64 temporaries were 144 MB each (10⁶ spheres: −0.3 GB peak)
+        p = np.empty((len(sel), len(V), 3), np.float32)
+        for a in range(0, len(sel), 1 << 16):
+            c = center[sel[a:a + (1 << 16)]]
+            s_ = radius[sel[a:a + (1 << 16)], None, None] * k + 1e-7 * (1 + np.abs(c[:, None, :]))
+            p[a:a + len(c)] = c[:, None, :] + s_ * V[None]
         pos.append(p.reshape(-1, 3))
-        faces.append((F[None] + base + len(V) * np.arange(len(sel))[:, None, None]).reshape(-1, 3))
-        owner.append(np.repeat(sel, len(F)))
+        faces.append((F[None].astype(np.uint32) + np.uint32(base)
+                      + np.uint32(len(V)) * np.arange(len(sel), dtype=np.uint32)[:, None, None]).reshape(-1, 3))
+        owner.append(np.repeat(sel.astype(np.uint32), len(F)))
         base += len(sel) * len(V)
     if not pos:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64), reach
-    return np.concatenate(pos), np.concatenate(faces), np.concatenate(owner), reach
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32), np.zeros(0, np.uint32), reach
+    one = lambda xs: xs[0] if len(xs) == 1 else np.concatenate(xs)
+    return one(pos), one(faces), one(owner), reach
 
 
 @dataclass
@@ -430,8 +449,8 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         pp, ff, own, reach[opaque_idx] = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
         own = opaque_idx[own]
         parts_p.append(pp); parts_f.append(ff)
-        parts_kind.append(np.full(len(ff), K_SPHERE)); parts_tex.append(stex[own])
-        parts_clip.append(g.spheres.clip[own]); parts_aux.append(own)
+        parts_kind.append(np.full(len(ff), K_SPHERE, np.uint32)); parts_tex.append(stex[own].astype(np.uint32))
+        parts_clip.append(g.spheres.clip[own].astype(np.int32)); parts_aux.append(own.astype(np.uint32))
     t = g.triangles
     tri_v = t.vertices - origin if len(t) else np.zeros((0, 3, 3))
     tri_n = t.normals.reshape(-1, 9) if len(t) else np.zeros((0, 9))
@@ -520,17 +539,24 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         parts_tex.append(rg.texture[owner]); parts_clip.append(rg.clip[owner]); parts_aux.append(owner)
 
     for fv in parts_v:                       # unshared triangles -> indexed
-        parts_p.append(fv.reshape(-1, 3))
-        parts_f.append(np.arange(3 * len(fv)).reshape(-1, 3))
+        parts_p.append(_f32(fv.reshape(-1, 3)))
+        parts_f.append(np.arange(3 * len(fv), dtype=np.uint32).reshape(-1, 3))
     mesh = None
     if parts_p:
+        # the compact types the Mitsuba mesh and the integrator's columns take (float32,
+        # uint32, int32): no second float64/int64 copy of a million-sphere mesh
+        one = lambda xs, dt: (xs[0].astype(dt, copy=False) if len(xs) == 1
+                              else np.concatenate([x.astype(dt, copy=False) for x in xs]))
         offs = np.cumsum([0] + [len(p) for p in parts_p[:-1]])
-        faces = np.concatenate([f + o for f, o in zip(parts_f, offs)])
-        mesh = MeshPart(np.concatenate(parts_p), faces, np.concatenate(parts_kind),
-                        np.concatenate(parts_tex), np.concatenate(parts_clip),
-                        np.concatenate(parts_aux))
+        faces = one([f + np.uint32(o) if o else f for f, o in zip(parts_f, offs)], np.uint32)
+        mesh = MeshPart(one(parts_p, np.float32), faces, one(parts_kind, np.uint32),
+                        one(parts_tex, np.uint32), one(parts_clip, np.int32),
+                        one(parts_aux, np.uint32))
         if len(mesh.kind) == 0:
             mesh = None
+        else:
+            other = (mesh.kind != K_SPHERE) & (mesh.kind != K_CYL)
+            mesh.other_tris = mesh.positions[mesh.faces[other]]
 
     return Built(
         origin=origin,
