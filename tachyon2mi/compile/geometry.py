@@ -147,6 +147,25 @@ ICO_INFLATE = ICO_CIRCUM * (1 + 1e-4)
 BIG_SHAPES_MAX = 200     # more big spheres: geodesic proxies (Mitsuba shapes cost per shape)
 
 
+def _median(a) -> float:
+    """np.median's value without its NaN check, which imports numpy.ma (~10 ms of every
+    process start here)."""
+    a = np.asarray(a, np.float64).ravel()
+    n = len(a)
+    if n == 0:
+        return float("nan")
+    k = n // 2
+    p = np.partition(a, [k - 1, k] if n % 2 == 0 else [k])
+    return float(p[k]) if n % 2 else 0.5 * (float(p[k - 1]) + float(p[k]))
+
+
+def _unique(a) -> np.ndarray:
+    """Sorted distinct values (np.unique's, without its masked-array check: that imports
+    numpy.ma on first use, ~8 ms of a process start)."""
+    s = np.sort(np.asarray(a).ravel())
+    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
+
+
 def big_spheres(radius):
     """Spheres far larger than the typical one (> 8× the median radius, at most 1000 of
     them): up to BIG_SHAPES_MAX become exact Mitsuba spheres (:func:`build`), more get a
@@ -155,7 +174,7 @@ def big_spheres(radius):
     have to skip with another traversal (balls.dat)."""
     if len(radius) < 2:
         return np.zeros(len(radius), bool)
-    big = radius > 8 * np.median(radius)
+    big = radius > 8 * _median(radius)
     if big.sum() > 1000:
         return np.zeros(len(radius), bool)
     return big
@@ -283,7 +302,7 @@ def tube_triangles(base, axis_vec, radius, nseg):
     length_axis = axis_vec
     unit_axis = _unit(axis_vec)
     u, v = _perp_frame(unit_axis)
-    for n in np.unique(nseg):
+    for n in _unique(nseg):
         sel = np.nonzero(nseg == n)[0]
         # the closing vertex is the first one again (bit-identical), or rays slip
         # through the crack along the seam
@@ -594,7 +613,7 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
     live = (radius + ext) > 0
     if np.count_nonzero(live) < 2:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
-    typical = float(np.median((radius + ext)[live]))
+    typical = float(_median((radius + ext)[live]))
     big = np.nonzero(live & (radius + ext > 4 * typical))[0]
     small = np.nonzero(live & (radius + ext <= 4 * typical))[0]
     pairs_a, pairs_b = [], []
@@ -643,7 +662,7 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
     d = np.linalg.norm(center[A] - center[B], axis=1)
     keep = d < radius[A] + ext[B]
     A, B = A[keep], B[keep]
-    pair = np.unique(A * n + B)
+    pair = _unique(A * n + B)
     A, B = pair // n, pair % n
     start = np.zeros(n + 1, np.int64)
     np.add.at(start, A + 1, 1)
