@@ -648,12 +648,17 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
                     ok = (A != B) & (np.linalg.norm(center[A] - center[B], axis=1) < radius[A] + ext[B])
                     pairs_a.append(A[ok]); pairs_b.append(B[ok])
     # pairs with a big sphere on either side: brute force against everything
+    # (B = L needs only the sources' distances: space.dat's 6565 large triangles against its
+    # one sphere took 5 s as distances to all 27,869 entries)
+    srcs = np.nonzero(src & live)[0]
     for L in big:
-        d = np.linalg.norm(center - center[L], axis=1)
-        bs = np.nonzero((d < radius + ext[L]) & src & live)[0]   # A = any source, B = L
+        ds = np.linalg.norm(center[srcs] - center[L], axis=1)
+        bs = srcs[ds < radius[srcs] + ext[L]]                      # A = any source, B = L
         pairs_a.append(bs); pairs_b.append(np.full(len(bs), L))
-        as_ = np.nonzero((d < radius[L] + ext) & live)[0] if src[L] else np.zeros(0, np.int64)  # A = L
-        pairs_a.append(np.full(len(as_), L)); pairs_b.append(as_)
+        if src[L]:                                                 # A = L
+            d = np.linalg.norm(center - center[L], axis=1)
+            as_ = np.nonzero((d < radius[L] + ext) & live)[0]
+            pairs_a.append(np.full(len(as_), L)); pairs_b.append(as_)
     if not pairs_a:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
     A = np.concatenate(pairs_a); B = np.concatenate(pairs_b)
