@@ -701,8 +701,9 @@ def _run(args: Args) -> int:
 def console_main() -> int:
     """The ``tachyon2mi`` command and ``python -m tachyon2mi``: :func:`main` in a process of
     its own, which may skip what only library users need (``render.LEAN_START``)."""
-    from . import render
+    from . import memory, render
     render.LEAN_START = True
+    memory.return_freed_memory_promptly()
     rc = main()
     # every output is written, closed and renamed by now, and Dr.Jit writes its kernel cache
     # as it compiles: skip the interpreter's teardown of Mitsuba and Dr.Jit (~0.08 s here)

@@ -50,6 +50,22 @@ _UNITS = {"": 1, "b": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
 _cap: contextvars.ContextVar = contextvars.ContextVar("tachyon2mi_memory_cap", default=None)
 
 
+def return_freed_memory_promptly() -> bool:
+    """Make glibc hand large freed blocks back to the system at once (``mallopt``: every
+    block over 1 MiB is its own mapping, the heap is trimmed past 8 MiB free). By default
+    glibc raises its mapping threshold after the first large free, and the parser's and
+    the compiler's temporaries (tens of MB each for a million spheres) then stay resident:
+    10⁶ spheres peaked at 1.50 GB instead of 1.39 GB. Called by the command line only (a
+    library user's process keeps its allocator settings). False where there is no glibc."""
+    import ctypes
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3          # glibc's <malloc.h> values
+        return bool(libc.mallopt(m_mmap_threshold, 1 << 20)) and bool(libc.mallopt(m_trim_threshold, 8 << 20))
+    except (OSError, AttributeError):
+        return False
+
+
 def parse_size(text: str) -> int:
     """``"4G"``, ``"512M"``, ``"1.5g"``, ``"4GiB"``, ``"1000000"`` -> bytes (binary units)."""
     m = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kKmMgGtT]?)(?:i?[bB])?\s*", str(text))

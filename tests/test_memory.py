@@ -1,6 +1,8 @@
 """Memory estimates, refusals with locations, and sample passes."""
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -120,3 +122,30 @@ def test_passes_without_budget_and_refusal():
         memory.passes(100000, 100000, 4, 1 << 30)
     with pytest.raises(ValueError):
         memory.passes(10, 10, 0, 1 << 30)
+
+
+_FREE_PROBE = """
+import sys
+import numpy as np
+from tachyon2mi import memory
+if sys.argv[1] == "1":
+    assert memory.return_freed_memory_promptly()
+a = np.ones(4_000_000)                       # 32 MB, mapped; freeing it raises glibc's threshold
+del a
+blocks = [np.ones(1_000_000) for _ in range(20)]     # 8 MB each
+keep = blocks[-1]                            # a live block above the freed ones: no trim
+del blocks
+print(int(open("/proc/self/statm").read().split()[1]) * 4096)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_the_command_line_returns_freed_blocks_to_the_system():
+    """After one large free glibc keeps later 8 MB blocks in its heap, and a heap with a live
+    block on top cannot shrink: 150 MB stay resident. With the command line's allocator
+    setting each such block is its own mapping, gone when freed."""
+    import subprocess
+    rss = [int(subprocess.run([sys.executable, "-c", _FREE_PROBE, flag], capture_output=True,
+                              text=True, check=True).stdout) for flag in ("0", "1")]
+    print(f"\nresident after freeing 152 MB: default {rss[0] / 1e6:.0f} MB, promptly {rss[1] / 1e6:.0f} MB")
+    assert rss[0] - rss[1] > 100e6
