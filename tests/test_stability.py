@@ -295,3 +295,51 @@ def test_search_segments_end_at_their_maxt():
     assert not scene.ray_intersect_preliminary(_segment(o, d, mi.Float(2.0))).is_valid()[0]
     assert scene.ray_intersect_preliminary(_segment(o, d, mi.Float(4.0))).is_valid()[0]
     assert not scene.ray_test(_segment(o, d, mi.Float(2.9)))[0]
+
+
+@pytest.mark.xfail(strict=True, reason="known limit (README): the open prism misses steep rays "
+                   "that meet the wall just above an end")
+def test_steep_rays_into_a_cylinder_near_its_end_meet_its_proxy():
+    """A ray that meets a capless cylinder's wall just above an end, nearly along the axis,
+    comes in through the thin gap between prism and wall at the open end and leaves through
+    the other end: it crosses no facet of the open prism (2141 of these 4000 rays miss; 1 of
+    200,000 random steep rays through cylinder axes did). Closing the prism with squares at
+    the ends caught them all, but a square lies in the plane of a RING that caps the
+    cylinder (VMD's caps, room.dat's tabletop), and a search that steps past the square's
+    proxy hit steps past the ring too (room, umr, msti lost 4–6 % of their pixels)."""
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    import mitsuba as mi
+    from tachyon2mi.compile.geometry import _unit, tube_triangles
+    rng = np.random.default_rng(11)
+    n = 40
+    base = 10.0 * np.stack(np.unravel_index(np.arange(n), (4, 5, 2)), 1) + rng.uniform(-1, 1, (n, 3))
+    axis = _unit(rng.normal(size=(n, 3)))      # (10 apart: no ray meets another proxy first)
+    axis[:10] = np.eye(3)[rng.integers(0, 3, 10)]          # some axis-aligned ones
+    length = rng.uniform(0.5, 2.0, n)
+    r = rng.uniform(0.02, 0.2, n)
+    nseg = rng.choice([8, 17, 34, 64], n)
+    faces, owner = tube_triangles(base, axis * length[:, None], r, nseg)
+    m = mi.Mesh("tubes", 3 * len(faces), len(faces))
+    p = mi.traverse(m)
+    p["vertex_positions"] = mi.Float(faces.reshape(-1).astype(np.float32))
+    p["faces"] = mi.UInt32(np.arange(3 * len(faces), dtype=np.uint32))
+    p.update()
+    scene = mi.load_dict({"type": "scene", "m": m})
+    k = 4000
+    i = rng.integers(0, n, k)
+    a = axis[i]
+    e1 = _unit(np.cross(a, rng.normal(size=(k, 3))))
+    e2 = np.cross(a, e1)
+    th = rng.uniform(0, 2 * np.pi, k)
+    radial = np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2
+    gap = r[i] * (1 / np.cos(np.pi / nseg[i]) - 1)
+    z_hit = rng.uniform(0.05, 0.4, k) * gap / (0.5 * r[i] / length[i])   # enters through the gap
+    hit = base[i] + r[i, None] * radial + z_hit[:, None] * a
+    d = _unit(a - 0.5 * (r[i] / length[i])[:, None] * radial)             # inward, nearly axial
+    o = hit - d * (z_hit + 0.5)[:, None]
+    ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, j].astype(np.float32)) for j in range(3))),
+                   mi.Vector3f(*(mi.Float(d[:, j].astype(np.float32)) for j in range(3))))
+    pi = scene.ray_intersect_preliminary(ray)
+    got = np.array(pi.is_valid()) & (owner[np.array(pi.prim_index).astype(np.int64) % len(owner)] == i)
+    assert got.all(), f"{np.count_nonzero(~got)} of {k} steep rays missed their cylinder's proxy"
