@@ -65,15 +65,25 @@ def quantize(v: np.ndarray, bits: int = 8) -> np.ndarray:
     Returns uint8 for 8 bits and uint16 for 16 bits.
     """
     top = {8: 255, 16: 65535}[bits]
-    # one float64 buffer, worked in place (a fresh process pays a page fault per new page:
-    # six temporaries of a 1024² image cost tens of ms); clip(v, 0, 1)·top and
-    # clip(v·top, 0, top) are the same numbers (the product of a float32 and 255 is exact)
-    w = np.array(v, dtype=np.float64)
-    np.nan_to_num(w, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
-    np.multiply(w, top, out=w)
-    np.clip(w, 0.0, top, out=w)
-    np.trunc(w, out=w)
-    return w.astype(np.uint8 if bits == 8 else np.uint16)
+    v = np.asarray(v)
+    out = np.empty(v.shape, np.uint8 if bits == 8 else np.uint16)
+    flat_in, flat_out = v.reshape(-1), out.reshape(-1)
+    # float64 a chunk at a time, worked in place: a whole 1024² image's float64 copies were
+    # 25 MB each, and a fresh process pays a page fault for every new page (write_s
+    # 50–120 ms on 820spheres); clip(v, 0, 1)·top equals clip(v·top, 0, top) (a float32
+    # times 255 is exact in float64)
+    step = 1 << 16
+    w = np.empty(min(step, flat_in.size), np.float64)
+    for a in range(0, flat_in.size, step):
+        n = min(step, flat_in.size - a)
+        c = w[:n]
+        c[:] = flat_in[a:a + n]
+        np.nan_to_num(c, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+        np.multiply(c, top, out=c)
+        np.clip(c, 0.0, top, out=c)
+        np.trunc(c, out=c)
+        flat_out[a:a + n] = c
+    return out
 
 
 # --------------------------------------------------------------------------- encoders
@@ -214,7 +224,8 @@ def encode_image(image, fmt: str, *, bits: int = 8, srgb: bool = False, alpha=No
     depth = f.bits[0] if bits not in f.bits else bits
     if img.dtype in (np.uint8, np.uint16):
         return f.encode(_prequantized(img, alpha, depth, srgb, post, gamma))
-    v = postprocess(img, post, gamma)
+    # plain clamping needs no float64 copy of the image (quantize converts chunk by chunk)
+    v = img if (post == "clamp" and gamma is None and not srgb) else postprocess(img, post, gamma)
     if srgb:
         v = _srgb_curve(v)
     if alpha is not None:
