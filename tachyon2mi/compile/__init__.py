@@ -151,7 +151,8 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     refl = np.r_[table.specular[g.spheres.texture] > 0.001959 if S else np.zeros(0, bool),
                  table.specular[g.cylinders.texture] > 0.001959 if C else np.zeros(0, bool)]
     # one grid pass for the wider relation (proxy overlaps proxy), both lists filtered from it
-    # inner lists cost a grid pass over every primitive (~3 s per 10⁵ spheres here): beyond
+    # inner lists cost a grid pass over every primitive (scenes/gen_spheres.py: 0.31 s at
+    # 10⁵ spheres, 25.8 s at 10⁶ for a render 0.56 → 0.50 s faster; measured): beyond
     # INNER_MAX_PRIMS the search keeps traversing instead
     inner = P <= INNER_MAX_PRIMS
     try:
