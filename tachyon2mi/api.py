@@ -311,7 +311,7 @@ class TachyonScene:
     """
 
     def __init__(self, model, *, spp: Optional[int] = None, variant: str = "auto", warn=None,
-                 volume: str = "tachyon", threads: Optional[int] = None):
+                 volume: str = "tachyon", threads: Optional[int] = None, bvh: str = "auto"):
         global _PARAMS_CLS
         if volume != "tachyon":
             # the differentiable scene renders SCALARVOLs with Tachyon's march only; the
@@ -330,9 +330,9 @@ class TachyonScene:
         import mitsuba as mi
         if threads:
             dr.set_thread_count(int(threads))
-        from .compile import compile_scene
+        from .compile import compile_scene, fast_bvh_of
         self.model = model
-        self.compiled = compile_scene(model, spp=spp, warn=warn)
+        self.compiled = compile_scene(model, spp=spp, warn=warn, fast_bvh=fast_bvh_of(bvh))
         self.scene = self.compiled.scene
         self.spp = self.compiled.spp
         integ = self.compiled.integrator
@@ -463,25 +463,28 @@ def _prepare(scene, resolution, overrides):
 
 
 def load(path, *, spp: Optional[int] = None, resolution=None, overrides=None, variant: str = "auto",
-         warn=None, volume: str = "tachyon", threads: Optional[int] = None) -> TachyonScene:
+         warn=None, volume: str = "tachyon", threads: Optional[int] = None,
+         bvh: str = "auto") -> TachyonScene:
     """Parse and compile a Tachyon ``.dat`` file for (differentiable) rendering.
 
     ``spp``: default samples per pixel (ANTIALIASING + 1 otherwise). ``resolution``:
     ``(W, H)`` as Tachyon's ``-res`` (changes the horizontal field of view as Tachyon
     does). ``overrides``: a :class:`tachyon2mi.overrides.Overrides` (the other command-
     line scene flags). ``variant``: ``auto``, ``llvm_ad_rgb`` or ``cuda_ad_rgb``.
+    ``bvh``: ``auto``, ``high`` or ``fast`` (``--bvh``; an optimisation loop that renders
+    a low-resolution preview many times wants ``high``).
     """
     from .parser import parse
     scene = parse(path, warn=warn)
     return TachyonScene(_prepare(scene, resolution, overrides), spp=spp, variant=variant, warn=warn,
-                        volume=volume, threads=threads)
+                        volume=volume, threads=threads, bvh=bvh)
 
 
 def load_string(text, base_dir: str = ".", *, spp: Optional[int] = None, resolution=None, overrides=None,
                 variant: str = "auto", warn=None, volume: str = "tachyon",
-                threads: Optional[int] = None) -> TachyonScene:
+                threads: Optional[int] = None, bvh: str = "auto") -> TachyonScene:
     """Like :func:`load` for scene text; data files resolve against ``base_dir``."""
     from .parser import parse_string
     scene = parse_string(text, base_dir=base_dir, warn=warn)
     return TachyonScene(_prepare(scene, resolution, overrides), spp=spp, variant=variant, warn=warn,
-                        volume=volume, threads=threads)
+                        volume=volume, threads=threads, bvh=bvh)

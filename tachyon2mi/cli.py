@@ -180,6 +180,9 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--no-progress",), "progress", G_RENDER, "never show progress", const="off"),
     Opt(("--volume",), "volume", G_RENDER, "SCALARVOL model: tachyon (exact) or physical", 1,
         _choice("tachyon", "physical"), metavar="MODEL"),
+    Opt(("--bvh",), "bvh", G_RENDER, "BVH build: auto (fast where the mesh has more than 4 "
+        "triangles per camera sample), high (slower to build, faster to trace) or fast", 1,
+        _choice("auto", "high", "fast"), metavar="MODE"),
     Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
         "(parse_s, compile_s, render_s, kernel_s, write_s, spp, variant, shapes, primitives, kernel_cache, ...)"),
     # information
@@ -295,7 +298,7 @@ def overrides_from(args: Args) -> Overrides:
 
 
 def render_options_from(args: Args) -> RenderOptions:
-    keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume")
+    keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume", "bvh")
     return RenderOptions(**{k: args.values[k] for k in keys if k in args.values})
 
 

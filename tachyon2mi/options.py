@@ -25,3 +25,6 @@ class RenderOptions:
     # 0.05/255, 0.05/255 → 0.35/255 against 0.005/255, 0.005/255 → 0.11/255 against
     # 0.0005/255; so this default stays within about 0.5/255 of the full tree there.
     weight_cutoff: float = 0.05 / 255
+    # the BVH: auto (built fast, without spatial splits, where the mesh has more than 4
+    # triangles per camera sample), high (Mitsuba's default, best to trace) or fast
+    bvh: str = "auto"

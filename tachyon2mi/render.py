@@ -127,7 +127,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     if options.threads:
         dr.set_thread_count(int(options.threads))
     from . import memory
-    from .compile import compile_scene
+    from .compile import compile_scene, fast_bvh_of
     W, H = scene.resolution
     spp = options.spp or (scene.camera.antialiasing + 1)
     memory.check_scene(scene, options)
@@ -135,7 +135,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         return _render_physical(scene, options, spp, warn, stats, t0)
     t1 = time.perf_counter()
     comp = compile_scene(scene, spp=spp, warn=warn,
-                         weight_cutoff=options.weight_cutoff)
+                         weight_cutoff=options.weight_cutoff, fast_bvh=fast_bvh_of(options.bvh))
     stats["compile_s"] = time.perf_counter() - t1
     budget = memory.budget(options.max_memory)
     plan = memory.passes(W, H, spp, None if budget is None else budget // 2)

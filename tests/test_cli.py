@@ -69,6 +69,7 @@ def test_every_tachyon_flag_is_known():
     (["x.dat", "-gamma", "0"], "-gamma: must be > 0"),
     (["x.dat", "--spp", "0"], "--spp: must be >= 1"),
     (["x.dat", "--variant", "cuda"], "--variant: must be one of"),
+    (["x.dat", "--bvh", "best"], "--bvh: must be one of auto, high, fast"),
     (["x.dat", "--max-memory", "lots"], "not a size"),
     (["x.dat", "-o", "-res"], "-o needs PATH"),
     (["x.dat", "--check=yes"], "does not take '=value'"),
@@ -115,15 +116,15 @@ def test_flags_reach_overrides_and_render_options():
         "s.dat -res 320 200 -raydepth 3 -mediumshade -rescale_lights 0.5 -auto_skylight 0.6 "
         "-skylight_samples 32 -shade_phong -trans_vmd -trans_raster3d -trans_max_surfaces 4 "
         "-shadow_filter_off -fog_vmd -normalfixup flip -numthreads 3 --spp=16 --seed 7 "
-        "--variant llvm_ad_rgb --max-memory 2G --no-progress --volume physical".split())
+        "--variant llvm_ad_rgb --max-memory 2G --no-progress --volume physical --bvh high".split())
     ov = cli.overrides_from(args)
     assert ov.res == (320, 200) and ov.raydepth == 3 and ov.shader_mode == "medium"
     assert ov.rescale_lights == 0.5 and ov.auto_skylight == 0.6 and ov.skylight_samples == 32
     assert ov.highlight == "phong" and ov.trans == ("vmd", "raster3d") and ov.trans_max_surfaces == 4
     assert ov.shadow_filter is False and ov.fog_vmd is True and ov.normal_fixup == "flip"
     o = cli.render_options_from(args)
-    assert (o.spp, o.seed, o.variant, o.threads, o.max_memory, o.progress, o.volume) == \
-        (16, 7, "llvm_ad_rgb", 3, 2 << 30, "off", "physical")
+    assert (o.spp, o.seed, o.variant, o.threads, o.max_memory, o.progress, o.volume, o.bvh) == \
+        (16, 7, "llvm_ad_rgb", 3, 2 << 30, "off", "physical", "high")
 
 
 @pytest.mark.parametrize("argv, post, gamma, fmt, bits", [

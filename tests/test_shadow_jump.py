@@ -133,6 +133,11 @@ def test_the_fast_bvh_gives_the_same_image():
             "LIGHT CENTER 3 4 -5 RAD 0.1 COLOR 1 1 1\n" + body + "END_SCENE\n")
     scene = parse_string(text)
     assert render(scene, RenderOptions(progress="off")).stats["bvh"] == "fast"
+    # the choice can be forced either way (--bvh, RenderOptions.bvh, load(bvh=...))
+    assert render(scene, RenderOptions(progress="off", bvh="high")).stats["bvh"] == "high"
+    import tachyon2mi
+    assert tachyon2mi.load_string(text, bvh="high").compiled.info["bvh"] == "high"
+    assert tachyon2mi.load_string(text).compiled.info["bvh"] == "fast"
     imgs = []
     for fast in (True, False):
         comp = compile_scene(scene, fast_bvh=fast)

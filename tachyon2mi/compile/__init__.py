@@ -282,6 +282,16 @@ def _scapes(scene: model.Scene):
 FAST_BVH_TRIANGLES_PER_SAMPLE = 4
 
 
+BVH_MODES = {"auto": None, "high": False, "fast": True}
+
+
+def fast_bvh_of(mode: str) -> Optional[bool]:
+    """``compile_scene``'s ``fast_bvh`` for a mode name (auto, high, fast)."""
+    if mode not in BVH_MODES:
+        raise SceneError(f"unknown BVH mode {mode!r} (expected auto, high or fast)")
+    return BVH_MODES[mode]
+
+
 def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                   weight_cutoff: float = 0.05 / 255, fast_bvh: Optional[bool] = None) -> Compiled:
     import drjit as dr
