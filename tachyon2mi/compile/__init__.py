@@ -189,6 +189,10 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     # rays leaving A (mirror surfaces only): B's proxy may contain a point of A's surface
     nb_start, nb_ids, _ = csr(refl[owner] & (dist < surf[owner] + ext[index]))
     tables["has_neighbours"] = len(nb_ids) > 0
+    # which kinds the lists hold at all: a list loop tests only those (dna's lists hold no
+    # cylinder: the cylinder test in each iteration had cost 12 % of its kernel time)
+    kinds_of = lambda ids: (bool(np.any((ids & CYL_SELF) == 0)), bool(np.any((ids & CYL_SELF) != 0)))
+    tables["list_spheres"], tables["list_cyls"] = kinds_of(nb_ids)
     tables["nb_start"] = be.column(nb_start, np.uint32)
     tables["nb_index"] = be.column(nb_ids if len(nb_ids) else np.zeros(2), np.uint32)
     tables["nb_cyl_base"] = S
@@ -228,6 +232,10 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     tables["in_start"] = be.column(in_start, np.uint32)
     tables["in_index"] = be.column(in_ids if len(in_ids) else np.zeros(2), np.uint32)
     tables["in_stop"] = be.column(np.r_[stop.astype(np.uint32), 0, 0], np.uint32)
+    for ids in (in_ids, jl_ids):
+        sph, cyl = kinds_of(ids)
+        tables["list_spheres"] |= sph
+        tables["list_cyls"] |= cyl
 
 
 def _analytic(scene: model.Scene, origin):

@@ -407,8 +407,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         j0 = gather(mi.UInt32, T[table + "_start"], u, has)
         j1 = gather(mi.UInt32, T[table + "_start"], u + 1, has)
         has_clip = len(self.clip_planes) > 0
-        has_cyl = T.get("has_cyls", False)
-        has_sph = T.get("has_spheres", False)
+        # only the kinds some list holds (compiler)
+        has_cyl = T.get("list_cyls", True) and T.get("has_cyls", False)
+        has_sph = T.get("list_spheres", True) and T.get("has_spheres", False)
         none = mi.UInt32(NO_SPHERE) if ray_self is None else ray_self
         out_ = mi.Bool(False) if ray_out is None else ray_out
 
