@@ -113,7 +113,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     primitive (triangle, box, ring) reaches into A's proxy and the list is
     at most INNER_MAX long (a large sphere among many small ones keeps traversing).
     """
-    from .geometry import CYL_SELF, K_CYL as KC, K_SPHERE as KS, OPAQUE, proxy_neighbours
+    from .geometry import CYL_SELF, OPAQUE, proxy_neighbours
     from ..plugins import backend as be
     S, C = len(g.spheres), len(built.cyl_base)
     P = S + C

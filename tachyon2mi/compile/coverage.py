@@ -8,7 +8,7 @@ background: its colour is the miss colour, whatever the samples. This module pro
 conservative footprint of every bounded surface — the bounding boxes of spheres, cylinders,
 light spheres and volumes, the scene mesh's other faces — and rasterises their bounding
 rectangles, one pixel wider on each side. (A ray that meets only a sphere's proxy misses:
-the sphere's own box is enough, 8 corners where its proxy has 44 faces.)
+the sphere's own box is enough, 8 corners where its proxy has 20 faces.)
 
 It gives up (returns None: trace every pixel) where the miss colour is not one constant
 or footprints are unbounded: planes and infinite cylinders, a gradient background, the
@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from .geometry import K_CYL, K_SPHERE, box_corners
+from .geometry import box_corners
 
 MAX_POINTS = 12_000_000    # more: the projection would cost more than it saves
 
