@@ -194,5 +194,8 @@ def test_a_masked_level_runs_its_search_once():
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     traced = r.stats["traced_pixels"]
     assert 0 < traced < 160 * 120
-    level0 = [h for h in hist if h.get("type") == dr.KernelType.JIT and h["size"] == traced]
+    # (the traced pixels' tile order, a kernel of a few dozen operations, is made once per
+    # mask: not a search)
+    level0 = [h for h in hist if h.get("type") == dr.KernelType.JIT and h["size"] == traced
+              and h.get("operation_count", 0) > 200]
     assert len(level0) == 1, [(h["size"], h.get("operation_count")) for h in level0]

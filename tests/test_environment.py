@@ -439,3 +439,41 @@ def test_dof_without_blur():
     blurred = render(tachyon2mi.parse_string(dof_text.replace("ANTIALIASING 0", "ANTIALIASING 4")),
                      RenderOptions()).image
     assert np.abs(blurred - b).max() > 0.05
+
+
+@pytest.mark.parametrize("w,h", [(24, 16), (7, 5), (3, 3), (13, 6), (1, 1), (4, 9), (9, 4), (2, 17)])
+def test_the_tile_order_visits_every_pixel_once_in_4x4_squares(w, h):
+    """The integrator traces pixels in 4×4 tiles (one 16-lane packet each) and the ragged
+    right and bottom edges after them: a permutation of the image, whatever its size."""
+    import drjit as dr
+    import mitsuba as mi
+    import tachyon2mi.render
+    tachyon2mi.render.select_variant("llvm_ad_rgb")
+    from tachyon2mi.plugins.tachyon_camera import tiled_pixels
+    p = np.array(tiled_pixels(w, h, dr.arange(mi.UInt32, w * h)), np.int64)
+    assert sorted(p.tolist()) == list(range(w * h))
+    nt = (w // 4) * (h // 4) * 16
+    for blk in p[:nt].reshape(-1, 16):
+        r, c = np.divmod(blk, w)
+        assert r.max() - r.min() == 3 and c.max() - c.min() == 3
+    # the rest, row by row
+    assert np.all(np.diff(p[nt:]) > 0)
+
+
+def test_masked_rays_come_in_tile_order_with_their_full_image_jitter():
+    """A traced subset (coverage mask) keeps the tile order and each sample's own jitter
+    stream: its rays are those of the full image for the same pixels."""
+    import drjit as dr
+    import mitsuba as mi
+    from tachyon2mi.plugins.tachyon_camera import primary_rays, tiled_pixels
+    cam, frame, w, h = _frame(w=12, h=8, antialiasing=3)
+    full = tiled_pixels(w, h, dr.arange(mi.UInt32, w * h))
+    sub = np.array(full)[::3]
+    pix_a, o_a, d_a = primary_rays(frame, 4, 5, pixels=np.arange(w * h))
+    pix_b, o_b, d_b = primary_rays(frame, 4, 5, pixels=sub)
+    pa, pb = np.array(pix_a), np.array(pix_b)
+    assert np.array_equal(pb, np.repeat(sub, 4))
+    da, db = np.array(d_a).T, np.array(d_b).T
+    for j, q in enumerate(pb):
+        k = np.flatnonzero(pa == q)[j % 4]
+        assert np.array_equal(da[k], db[j])

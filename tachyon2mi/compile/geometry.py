@@ -651,14 +651,21 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
     # (B = L needs only the sources' distances: space.dat's 6565 large triangles against its
     # one sphere took 5 s as distances to all 27,869 entries)
     srcs = np.nonzero(src & live)[0]
-    for L in big:
-        ds = np.linalg.norm(center[srcs] - center[L], axis=1)
-        bs = srcs[ds < radius[srcs] + ext[L]]                      # A = any source, B = L
-        pairs_a.append(bs); pairs_b.append(np.full(len(bs), L))
-        if src[L]:                                                 # A = L
-            d = np.linalg.norm(center - center[L], axis=1)
-            as_ = np.nonzero((d < radius[L] + ext) & live)[0]
-            pairs_a.append(np.full(len(as_), L)); pairs_b.append(as_)
+    alive = np.nonzero(live)[0]
+    # a block of big entries at a time against all of them at once (balls.dat: 91 big
+    # spheres one by one took 50 ms of its 62 ms here), blocks of at most ~1 M distances
+    step = max(1, 1_000_000 // max(len(alive), 1))
+    c_src, r_src, c_alive, e_alive = center[srcs], radius[srcs], center[alive], ext[alive]
+    for k in range(0, len(big), step):
+        Ls = big[k:k + step]
+        ds = np.sqrt(((c_src[None, :, :] - center[Ls][:, None, :]) ** 2).sum(-1))
+        li, si = np.nonzero(ds < r_src[None, :] + ext[Ls][:, None])               # A = a source, B = L
+        pairs_a.append(srcs[si]); pairs_b.append(Ls[li])
+        Lsrc = Ls[src[Ls]]                                                       # A = L
+        if len(Lsrc):
+            d = np.sqrt(((c_alive[None, :, :] - center[Lsrc][:, None, :]) ** 2).sum(-1))
+            li, ai = np.nonzero(d < radius[Lsrc][:, None] + e_alive[None, :])
+            pairs_a.append(Lsrc[li]); pairs_b.append(alive[ai])
     if not pairs_a:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
     A = np.concatenate(pairs_a); B = np.concatenate(pairs_b)

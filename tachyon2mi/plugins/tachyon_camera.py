@@ -75,6 +75,25 @@ def _unit64(v):
     return v / dr.sqrt(dr.squared_norm(v))
 
 
+def tiled_pixels(W: int, H: int, k):
+    """The row-major index of the k-th pixel (Dr.Jit UInt32) in tile order: 4×4 tiles row by
+    row over the largest part of the image that they fill, then the rest (a right-hand
+    strip narrower than 4, then the bottom rows narrower than 4) row by row. A 16-lane
+    packet of the LLVM backend then holds a square of neighbouring rays."""
+    Wm, Hm = W // 4 * 4, H // 4 * 4
+    nt = Wm * Hm
+    t, w = k // 16, k % 16
+    tw = max(Wm // 4, 1)
+    in_tiles = (t // tw * 4 + w // 4) * W + (t % tw) * 4 + w % 4
+    rest = dr.select(k >= nt, k - nt, 0)
+    sw = max(W - Wm, 1)
+    n_strip = Hm * (W - Wm)
+    strip = (rest // sw) * W + Wm + rest % sw
+    b = dr.select(rest >= n_strip, rest - n_strip, 0)
+    bottom = (Hm + b // W) * W + b % W
+    return dr.select(k < nt, in_tiles, dr.select(rest < n_strip, strip, bottom))
+
+
 def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, double: bool = False,
                  pixels=None):
     """Rays for every pixel and sample, pixel-major. Returns (pixel index, o, d), and with
@@ -85,8 +104,8 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
     double, as Tachyon does: a float32 direction is off by ~1e-7 rad, which on a sky sphere of
     radius 2·10⁶ moves a texture lookup by a tenth of a world unit.
 
-    ``pixels`` (numpy indices, row-major): rays for these pixels only; each sample keeps the
-    jitter stream it has in the full image.
+    ``pixels`` (row-major pixel indices, numpy or ``mi.UInt32``, in any order): rays for these
+    pixels only, in that order; each sample keeps the jitter stream it has in the full image.
     """
     W, H = cam.width, cam.height
     n = W * H * spp
@@ -96,10 +115,12 @@ def primary_rays(cam: CameraFrame, spp: int, seed: int, sample_offset: int = 0, 
         idx = dr.arange(mi.UInt32, n)
         pix = idx // spp
     else:
-        k = dr.arange(mi.UInt32, len(pixels) * spp)
-        pix = dr.gather(mi.UInt32, mi.UInt32(np.asarray(pixels, np.uint32)), k // spp)
+        if not isinstance(pixels, mi.UInt32):
+            pixels = mi.UInt32(np.asarray(pixels, np.uint32))
+        k = dr.arange(mi.UInt32, dr.width(pixels) * spp)
+        pix = pixels if spp == 1 else dr.gather(mi.UInt32, pixels, k // spp)
         idx = pix * spp + (k - (k // spp) * spp)      # the sample's index in the full image
-        n = len(pixels) * spp
+        n = dr.width(pixels) * spp
     s = idx - pix * spp + sample_offset
     col = pix % W
     row = pix // W

@@ -21,7 +21,7 @@ from ..compile.geometry import (CYL_SELF, K_BOX, K_CYL, K_LIGHT, K_RING, K_SPHER
 from . import backend
 from .backend import NOT, div, gather
 from .tachyon_bsdf import MINCONTRIB
-from .tachyon_camera import CameraFrame, primary_rays
+from .tachyon_camera import CameraFrame, primary_rays, tiled_pixels
 
 FHUGE = 1e18                   # Tachyon's "infinite" distance for missed rays (fog)
 PI_TACHYON = 3.1415926         # the constant Tachyon's spotlights convert degrees with (spec §6.2)
@@ -1135,6 +1135,27 @@ class TachyonIntegrator(mi.CppADIntegrator):
             dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active)
 
     # ------------------------------------------------------------ whole image
+    def _trace_order(self, W, H):
+        """The pixels to trace (all, or those of ``pixel_mask``) in 4×4 tiles
+        (:func:`~.tachyon_camera.tiled_pixels`), as row-major indices (``mi.UInt32``): each
+        16-lane packet then holds a square of neighbouring rays, whose camera, mirror and
+        shadow rays (toward one light) stay close together through Embree's packet
+        traversal, not a strip of one row (kernels: lattice −7 %, dna −5 %, balls −3 %).
+        Samples keep their jitter streams (``primary_rays``). Made once per mask."""
+        mask = getattr(self, "pixel_mask", None)
+        hit = getattr(self, "_order_cache", None)
+        if hit is not None and hit[0] is mask and hit[1] == (W, H):
+            return hit[2]
+        k = dr.arange(mi.UInt32, W * H)
+        if mask is None:
+            out = tiled_pixels(W, H, k)
+        else:
+            m = mi.Bool(np.ascontiguousarray(np.asarray(mask, bool).ravel()))
+            out = tiled_pixels(W, H, dr.compress(dr.gather(mi.Bool, m, tiled_pixels(W, H, k))))
+        dr.eval(out)
+        self._order_cache = (mask, (W, H), out)
+        return out
+
     def render_image(self, scene, seed=0, spp=None, sample_offset=0):
         """Sum of the samples' colours per pixel (not yet divided), as a flat Float (H·W·3)."""
         if backend.scalar():
@@ -1145,12 +1166,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self._coverage = dr.zeros(mi.Float, W * H)
         self.kernel_s = 0.0                     # time spent waiting for the levels' kernels
         mask = getattr(self, "pixel_mask", None)
-        pixels = None
         if mask is None:
             image = dr.zeros(mi.Float, W * H * 3)
         else:
             # pixels that no geometry's footprint touches are background (compile.coverage)
-            pixels = np.flatnonzero(mask)
             tot = self._background_fill(spp)
             skip = mi.Bool(np.repeat(~mask.ravel(), 3))
             chan = mi.UInt32(np.tile(np.arange(3, dtype=np.uint32), W * H))
@@ -1159,10 +1178,11 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # with it every pending side effect — the coverage count, i.e. the whole closest-hit
             # search, which the level's kernel would then run a second time (dna: 170 → 125 ms)
             dr.eval(image)
-            self.last_traced = len(pixels)
-            if len(pixels) == 0:
+            self.last_traced = int(np.count_nonzero(mask))
+            if self.last_traced == 0:
                 self.last_levels = 0
                 return image
+        pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
         state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
