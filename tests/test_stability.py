@@ -177,23 +177,26 @@ def test_earlier_duplicates_keeps_the_last_copy_of_each_group():
     np.testing.assert_allclose(factor, [1, 1, 0.75, 1, 1])
 
 
-@pytest.mark.parametrize("spread", [1.0, 1e6])
-def test_proxy_neighbours_equals_brute_force(spread):
+@pytest.mark.parametrize("spread,n,n_big", [(1.0, 400, 5), (1e6, 400, 5), (1.0, 3000, 120)])
+def test_proxy_neighbours_equals_brute_force(spread, n, n_big):
     """The grid (a spatial hash) and the big-sphere path find exactly the pairs a brute
-    force finds, also for a scene a million cells wide and with entries that reach nowhere."""
+    force finds, also for a scene a million cells wide, with entries that reach nowhere,
+    and with enough big ones to take several blocks of distances."""
     from tachyon2mi.compile.geometry import proxy_neighbours
     rng = np.random.default_rng(7)
-    n = 400
     c = rng.uniform(-1, 1, (n, 3)) * np.array([spread, 1, 1])
     r = rng.uniform(0.01, 0.08, n)
     r[:5] = [0.9, 0.0, 0.0, 0.5, 2.0]          # big ones, and two that are not drawn
+    r[5:n_big] = rng.uniform(0.4, 0.9, max(n_big - 5, 0))
     ext = r * 1.8
     src = rng.uniform(size=n) < 0.7
     start, index = proxy_neighbours(c, r, ext, src)
     got = {(a, int(b)) for a in range(n) for b in index[start[a]:start[a + 1]]}
     d = np.linalg.norm(c[:, None] - c[None], axis=2)
-    want = {(a, b) for a in range(n) for b in range(n)
-            if a != b and src[a] and d[a, b] < r[a] + ext[b] and r[a] + ext[a] > 0 and r[b] + ext[b] > 0}
+    live = r + ext > 0
+    ok = (d < r[:, None] + ext[None, :]) & src[:, None] & live[:, None] & live[None, :]
+    np.fill_diagonal(ok, False)
+    want = set(zip(*(x.tolist() for x in np.nonzero(ok))))
     assert got == want
 
 

@@ -343,10 +343,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     parts = []          # (shape id, kind array, tex, clip, aux)
     sph_tex = scene.geometry.spheres.texture
     sph_clip = scene.geometry.spheres.clip
-    for j, i in enumerate(built.single_spheres):
+    singles = np.asarray(built.single_spheres, np.int64)
+    for j, (i, c, r) in enumerate(zip(singles.tolist(), built.sphere_center[singles].tolist(),
+                                      built.sphere_radius[singles].tolist())):
         key = f"sphere_{j}"
-        shapes[key] = {"type": "sphere", "center": [float(x) for x in built.sphere_center[i]],
-                       "radius": float(built.sphere_radius[i]), "bsdf": bsdf}
+        shapes[key] = {"type": "sphere", "center": c, "radius": r, "bsdf": bsdf}
         parts.append((key, K_SPHERE, [sph_tex[i]], [sph_clip[i]], [i]))
     # lights' RAD spheres are not Mitsuba shapes: the integrator tests them analytically
     light_colors = [scene.lights[li].color for (_, _, li) in built.light_spheres]

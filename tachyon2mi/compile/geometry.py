@@ -592,6 +592,13 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats=stats)
 
 
+def _near(dx, dy, dz, reach):
+    """|d| < reach, a superset of it: squared, with a margin for the rounding of either
+    form (the exact test with ``np.linalg.norm`` runs once on the pairs kept). Per
+    component: numpy sums a last axis of length 3 slowly (balls.dat: 21 → ~5 ms)."""
+    return dx * dx + dy * dy + dz * dz < reach * reach * (1 + 1e-9) + 1e-300
+
+
 def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sources=None,
                      max_pairs: int = 20_000_000):
     """For each proxied primitive A (bounding sphere: centre, radius ``surf`` of its surface),
@@ -617,6 +624,7 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
     big = np.nonzero(live & (radius + ext > 4 * typical))[0]
     small = np.nonzero(live & (radius + ext <= 4 * typical))[0]
     pairs_a, pairs_b = [], []
+    cx, cy, cz = (np.ascontiguousarray(center[:, j]) for j in range(3))
     if len(small) > 1:
         h = max(float(radius[small].max() + ext[small].max()), 1e-30)
         cs = center[small]
@@ -645,27 +653,29 @@ def proxy_neighbours(center: np.ndarray, surf: np.ndarray, ext: np.ndarray, sour
                     a = np.repeat(asel, cnt)
                     b = order[np.repeat(lo - np.cumsum(np.r_[0, cnt[:-1]]), cnt) + np.arange(tot)]
                     A, B = small[a], small[b]
-                    ok = (A != B) & (np.linalg.norm(center[A] - center[B], axis=1) < radius[A] + ext[B])
+                    ok = (A != B) & _near(cx[A] - cx[B], cy[A] - cy[B], cz[A] - cz[B],
+                                          radius[A] + ext[B])
                     pairs_a.append(A[ok]); pairs_b.append(B[ok])
     # pairs with a big sphere on either side: brute force against everything
     # (B = L needs only the sources' distances: space.dat's 6565 large triangles against its
     # one sphere took 5 s as distances to all 27,869 entries)
+    def against(Ls, cols, reach):
+        """(row, column) of the pairs |c_L − c_col| < reach(L, col), block by block of at most
+        ~64 k distances, cache-sized (balls.dat: its 91 big spheres one by one took 50 ms, in
+        blocks of 1 M 35 ms, of 64 k ~8 ms)."""
+        cxs, cys, czs = cx[cols][None, :], cy[cols][None, :], cz[cols][None, :]
+        step = max(1, 65536 // max(len(cols), 1))
+        for k in range(0, len(Ls), step):
+            L = Ls[k:k + step]
+            ok = _near(cxs - cx[L][:, None], cys - cy[L][:, None], czs - cz[L][:, None], reach(L, cols))
+            li, ci = np.nonzero(ok)
+            yield L[li], cols[ci]
+
     srcs = np.nonzero(src & live)[0]
-    alive = np.nonzero(live)[0]
-    # a block of big entries at a time against all of them at once (balls.dat: 91 big
-    # spheres one by one took 50 ms of its 62 ms here), blocks of at most ~1 M distances
-    step = max(1, 1_000_000 // max(len(alive), 1))
-    c_src, r_src, c_alive, e_alive = center[srcs], radius[srcs], center[alive], ext[alive]
-    for k in range(0, len(big), step):
-        Ls = big[k:k + step]
-        ds = np.sqrt(((c_src[None, :, :] - center[Ls][:, None, :]) ** 2).sum(-1))
-        li, si = np.nonzero(ds < r_src[None, :] + ext[Ls][:, None])               # A = a source, B = L
-        pairs_a.append(srcs[si]); pairs_b.append(Ls[li])
-        Lsrc = Ls[src[Ls]]                                                       # A = L
-        if len(Lsrc):
-            d = np.sqrt(((c_alive[None, :, :] - center[Lsrc][:, None, :]) ** 2).sum(-1))
-            li, ai = np.nonzero(d < radius[Lsrc][:, None] + e_alive[None, :])
-            pairs_a.append(Lsrc[li]); pairs_b.append(alive[ai])
+    for L, A in against(big, srcs, lambda L, c: radius[c][None, :] + ext[L][:, None]):
+        pairs_a.append(A); pairs_b.append(L)                                # A = any source, B = L
+    for A, B in against(big[src[big]], np.nonzero(live)[0], lambda L, c: radius[L][:, None] + ext[c][None, :]):
+        pairs_a.append(A); pairs_b.append(B)                                # A = L
     if not pairs_a:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
     A = np.concatenate(pairs_a); B = np.concatenate(pairs_b)
