@@ -146,3 +146,42 @@ def test_the_fast_bvh_gives_the_same_image():
         imgs.append(np.array(img))
     assert np.count_nonzero(imgs[0]) > 100
     np.testing.assert_array_equal(imgs[0], imgs[1])
+
+
+LIGHTS = """BEGIN_SCENE
+RESOLUTION 64 48
+CAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 3
+  CENTER 0 1.2 -6 VIEWDIR 0 -0.2 1 UPDIR 0 1 0
+END_CAMERA
+BACKGROUND 0.2 0.3 0.4
+LIGHT CENTER 3 6 -4 RAD 0.05 COLOR 0.6 0.6 0.6
+DIRECTIONAL_LIGHT DIRECTION 0.3 -1 0.4 COLOR 0.3 0.3 0.3
+SPOTLIGHT CENTER -2 4 -3 RAD 0.05 DIRECTION 0.4 -1 0.6 FALLOFF_START 10 FALLOFF_END 25 COLOR 0.8 0.7 0.5
+LIGHT CENTER -4 3 -2 RAD 0.05 ATTENUATION CONSTANT 0.5 LINEAR 0.2 QUADRATIC 0.05 COLOR 0.9 0.9 0.9
+SPOTLIGHT CENTER 2 3 -4 RAD 0.05 DIRECTION -0.3 -0.6 1 FALLOFF_START 15 FALLOFF_END 15 COLOR 0.4 0.5 0.9
+DIRECTIONAL_LIGHT DIRECTION -0.5 -0.7 0.2 COLOR 0.2 0.25 0.2
+TEXDEF m AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0.2 OPACITY 1.0 PHONG PLASTIC 0.4 PHONG_SIZE 30 COLOR 0.9 0.6 0.3 TEXFUNC 0
+TEXDEF g AMBIENT 0.1 DIFFUSE 0.5 SPECULAR 0.0 OPACITY 0.5 PHONG METAL 0.5 PHONG_SIZE 12 COLOR 0.3 0.9 0.6 TEXFUNC 0
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 m
+SPHERE CENTER 0 0 0 RAD 1.0 m
+SPHERE CENTER 1.2 -0.2 -0.3 RAD 0.45 g
+FCYLINDER BASE -1.5 -1 0 APEX -1 1 0.5 RAD 0.2 m
+END_SCENE
+"""
+
+
+def test_the_lights_loop_gives_the_unrolled_image():
+    """With more than one light, every light runs through one symbolic loop (traced once);
+    with symbolic loops off (as for gradients) each light has its own code. Point,
+    directional, spot (with a zero-width falloff too) and attenuated lights, mixed: the
+    two images are identical bit for bit."""
+    import drjit as dr
+    from tachyon2mi.render import render, select_variant
+    select_variant("llvm_ad_rgb")
+    sc = parse_string(LIGHTS)
+    assert len(sc.lights) == 6
+    loop = render(sc, RenderOptions(progress="off")).image
+    with dr.scoped_set_flag(dr.JitFlag.SymbolicLoops, False):
+        unrolled = render(sc, RenderOptions(progress="off")).image
+    assert np.array_equal(loop, unrolled)
+    assert loop.std() > 0.05
