@@ -66,3 +66,35 @@ def test_optimisation_recovers_parameters():
     for k in truth:
         err = np.max(np.abs(fitted[k] - truth[k]) / np.abs(truth[k]))
         assert err < 0.02, (k, truth[k], fitted[k])
+
+
+def test_a_texture_made_transparent_or_reflective_later_spawns_its_children():
+    """A level spawns only the children some texture can take (no straight-through branch
+    while every texture is opaque, no mirror one while none reflects); the table is read
+    again at every render, so making a texture transparent or reflective through the API
+    gives the image of a scene written that way."""
+    import tachyon2mi
+    base = """BEGIN_SCENE
+RESOLUTION 40 30
+CAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 4
+  CENTER 0 0 -5 VIEWDIR 0 0 1 UPDIR 0 1 0
+END_CAMERA
+BACKGROUND 0.3 0.2 0.1
+LIGHT CENTER 2 3 -4 RAD 0.05 COLOR 1 1 1
+TEXDEF front AMBIENT 0.1 DIFFUSE 0.7 SPECULAR {spec} OPACITY {opac} COLOR 0.9 0.2 0.2 TEXFUNC 0
+TEXDEF back AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0 OPACITY 1 COLOR 0.2 0.9 0.2 TEXFUNC 0
+SPHERE CENTER 0 0 0 RAD 1 front
+SPHERE CENTER 0.5 0.4 3 RAD 1.5 back
+SPHERE CENTER -1.5 0 -1.5 RAD 0.5 back
+END_SCENE
+"""
+    ts = tachyon2mi.load_string(base.format(spec=0, opac=1))
+    plain = ts.numpy(ts.render())
+    ts.params["texture.front.opacity"] = 0.4
+    ts.params["texture.front.specular"] = 0.5
+    ts.params.update()
+    got = ts.numpy(ts.render())
+    want_ts = tachyon2mi.load_string(base.format(spec=0.5, opac=0.4))
+    want = want_ts.numpy(want_ts.render())
+    assert np.abs(got - plain).max() > 0.1
+    assert np.abs(got - want).max() < 1e-6

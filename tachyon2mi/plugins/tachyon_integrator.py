@@ -120,6 +120,19 @@ def _slab_roots(o, d, lo, hi):
     return t_near, t_far, ok & (t_near <= t_far + 1e-12 * dr.abs(t_far))
 
 
+def _stored(state):
+    """A level's child state without its float32 origin and direction (fields 1, 2)."""
+    return tuple(None if i in (1, 2) else x for i, x in enumerate(state))
+
+
+def _restored(state):
+    """The child state with its float32 origin and direction rounded from the double ones
+    (fields 8, 9), lazily: the next level's kernel computes them."""
+    st = list(state)
+    st[1], st[2] = mi.Point3f(st[8]), mi.Vector3f(st[9])
+    return tuple(st)
+
+
 def _concat(a, b):
     if dr.depth_v(a) > 1:
         return type(a)(*[dr.concat([a[k], b[k]]) for k in range(len(a))])
@@ -202,6 +215,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.clip_d = [[op(d) for (_, _, _, d) in group] for group in clip_planes]
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
+        self._branches = (True, True)           # children a level may spawn (render_image)
         self._level = 0
         self._seed = 0
 
@@ -1176,22 +1190,28 @@ class TachyonIntegrator(mi.CppADIntegrator):
                   for m, oo, dd, ww, tcc in branches]
         if backend.scalar():
             return [f for m, f in fields if m]
+        # only the branches some texture can take (no mirror branch without a reflective
+        # texture, no straight-through one without a transparent texture or a volume); the
+        # float32 origin and direction are not stored but rounded again from the double ones
+        # where the next level reads them: a level's kernel wrote 54 words a lane, an opaque
+        # scene's now 21 (less memory to fault in and to move)
+        fields = [mf for mf, need in zip(fields, self._branches) if need]
         # one kernel for the whole level: evaluating the masks alone would make every
         # later gather re-run the intersection and shading from scratch
         tk = time.perf_counter()
-        dr.eval(image, [m for m, _ in fields], [f for _, f in fields])
+        dr.eval(image, [m for m, _ in fields], [_stored(f) for _, f in fields])
         dr.sync_thread()
         self.kernel_s += time.perf_counter() - tk
         for m, f in fields:
             idx = dr.compress(m)
             if dr.width(idx) == 0:
                 continue
-            kids.append(tuple(_take(x, idx) for x in f))
+            kids.append(tuple(None if x is None else _take(x, idx) for x in _stored(f)))
         if not kids:
             return None
         if len(kids) == 1:
-            return kids[0]
-        return tuple(_concat(a, b) for a, b in zip(*kids))
+            return _restored(kids[0])
+        return _restored(tuple(None if a is None else _concat(a, b) for a, b in zip(*kids)))
 
     def _add(self, image, pix, value, active):
         if backend.scalar():
@@ -1202,6 +1222,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
             dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active)
 
     # ------------------------------------------------------------ whole image
+    def _branches_used(self):
+        """(mirror, straight-through): whether any ray can spawn that child (read from the
+        texture table at every render: the API may change a texture's specular or opacity;
+        a texture at 0 spawns no child, so its gradient was 0 there already)."""
+        self.bsdf.sync()
+        rows = self.bsdf.rows                   # (the table may end in a pad row)
+        spec = np.array(dr.detach(self.bsdf.specular))[:rows]
+        opac = np.array(dr.detach(self.bsdf.opacity))[:rows]
+        # the same tests as the level's want_r and (want_t | skip)
+        return (bool(np.any(spec > MINCONTRIB)), bool(np.any(opac < 1.0)) or bool(self.volumes))
+
     def _trace_order(self, W, H):
         """The pixels to trace (all, or those of ``pixel_mask``) in 4×4 tiles
         (:func:`~.tachyon_camera.tiled_pixels`), as row-major indices (``mi.UInt32``): each
@@ -1249,6 +1280,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if self.last_traced == 0:
                 self.last_levels = 0
                 return image
+        self._branches = self._branches_used()
         pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
@@ -1267,7 +1299,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             levels += 1
             dr.eval(image, self._coverage)
             if state is not None:
-                dr.eval(state)
+                dr.eval(_stored(state))
         self.last_levels = levels
         return image
 
