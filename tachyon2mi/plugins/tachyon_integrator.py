@@ -1233,6 +1233,15 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # the same tests as the level's want_r and (want_t | skip)
         return (bool(np.any(spec > MINCONTRIB)), bool(np.any(opac < 1.0)) or bool(self.volumes))
 
+    def _mask_array(self, mask):
+        """``pixel_mask`` as an ``mi.Bool`` (made once per mask)."""
+        hit = getattr(self, "_mask_cache", None)
+        if hit is not None and hit[0] is mask:
+            return hit[1]
+        m = mi.Bool(np.ascontiguousarray(np.asarray(mask, bool).ravel()))
+        self._mask_cache = (mask, m)
+        return m
+
     def _trace_order(self, W, H):
         """The pixels to trace (all, or those of ``pixel_mask``) in 4×4 tiles
         (:func:`~.tachyon_camera.tiled_pixels`), as row-major indices (``mi.UInt32``): each
@@ -1248,7 +1257,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if mask is None:
             out = tiled_pixels(W, H, k)
         else:
-            m = mi.Bool(np.ascontiguousarray(np.asarray(mask, bool).ravel()))
+            m = self._mask_array(mask)
             out = tiled_pixels(W, H, dr.compress(dr.gather(mi.Bool, m, tiled_pixels(W, H, k))))
         dr.eval(out)
         self._order_cache = (mask, (W, H), out)
@@ -1269,8 +1278,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
         else:
             # pixels that no geometry's footprint touches are background (compile.coverage)
             tot = self._background_fill(spp)
-            skip = mi.Bool(np.repeat(~mask.ravel(), 3))
-            chan = mi.UInt32(np.tile(np.arange(3, dtype=np.uint32), W * H))
+            # per channel in the kernel: the pixel's mask entry and its channel from the index
+            # (3·W·H host-made bools and channel numbers were ~18 MB a render at 1024²)
+            k = dr.arange(mi.UInt32, W * H * 3)
+            px = k // 3
+            chan = k - px * 3
+            skip = NOT(dr.gather(mi.Bool, self._mask_array(mask), px))
             image = dr.select(skip, dr.select(chan == 0, tot.x, dr.select(chan == 1, tot.y, tot.z)), 0.0)
             # evaluated now: the first scatter into a lazy image would evaluate it then, and
             # with it every pending side effect — the coverage count, i.e. the whole closest-hit
