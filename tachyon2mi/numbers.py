@@ -130,8 +130,17 @@ def _to_f32(d: float) -> float:
     return _F32.unpack(_F32.pack(d))[0]
 
 
+_F64 = struct.Struct("<d")
+_U64 = struct.Struct("<Q")
+_LOW28 = (1 << 28) - 1
+
+
 def _is_midpoint(d: float, f: float) -> bool:
     """Is float64 ``d`` exactly halfway between float32 ``f`` and its neighbour beyond d?"""
+    # a midpoint has at most 25 significant bits, so the low 28 of a float64 significand
+    # are 0: almost every decimal token fails this at once (lattice.dat: 15,806 checks)
+    if _U64.unpack(_F64.pack(d))[0] & _LOW28:
+        return False
     if f == 0.0:
         nb = _MIN_SUB if d > f else -_MIN_SUB
     else:
