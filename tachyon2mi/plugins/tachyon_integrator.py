@@ -945,13 +945,11 @@ class TachyonIntegrator(mi.CppADIntegrator):
             att = dr.select(is_dir, 1.0, att)
         return lc, L, ln, att
 
-    def _one_light(self, scene, sh, D, Ph, lc, L, dist, att, active=None):
+    def _one_light(self, scene, sh, D, Ph, lc, L, dist, att):
         """Add one light's diffuse term and highlight (``sh``: the shading inputs)."""
         p, N, Ng, d, C, gate, want_ph, metal, e, phong, shadows, self_sph, out, exact_self = sh
         I = self.light_scale * dr.dot(N, L) * att
         lit = gate & (I > MINCONTRIB)
-        if active is not None:
-            lit &= active
         if shadows:
             vis, filt = self.shadow(scene, p, Ng, L, dist, self_sph, dr.dot(out, L) > 0, lit,
                                     exact_self)
