@@ -1171,8 +1171,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         # children
         cut = self.weight_cutoff
-        spawn_r = want_r & NOT(last) & (dr.max(w * w_r) >= cut)
-        spawn_t = do_t & NOT(last) & (dr.max(w * w_t) >= cut)
+        # (a ray's weight is one number: every factor of it is grey, spec §6.1)
+        spawn_r = want_r & NOT(last) & (w * w_r >= cut)
+        spawn_t = do_t & NOT(last) & (w * w_t >= cut)
         eps = mi.Float64(dr.select(exact_self, 0.0, self._eps(p)))
         Ng64 = mi.Vector3d(Ng)
         # children in double (the float32 rays for the BVH are rounded from them)
@@ -1191,8 +1192,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # only the branches some texture can take (no mirror branch without a reflective
         # texture, no straight-through one without a transparent texture or a volume); the
         # float32 origin and direction are not stored but rounded again from the double ones
-        # where the next level reads them: a level's kernel wrote 54 words a lane, an opaque
-        # scene's now 21 (less memory to fault in and to move)
+        # where the next level reads them, and the weight is one number, not a grey colour:
+        # a level's kernel wrote 54 words a lane, an opaque scene's now 19 (less memory to
+        # fault in and to move)
         fields = [mf for mf, need in zip(fields, self._branches) if need]
         # one kernel for the whole level: evaluating the masks alone would make every
         # later gather re-run the intersection and shading from scratch
@@ -1295,7 +1297,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
-        state = (dr.full(mi.Color3f, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
+        state = (dr.full(mi.Float, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
                  dr.full(mi.Int32, self._tc0(), n), dr.zeros(mi.Float, n),
                  dr.full(mi.UInt32, NO_SPHERE, n), dr.zeros(mi.Bool, n), o64, d64, pix)
         primary = True
@@ -1331,7 +1333,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         for lane, (pix, o, d, o64, d64) in enumerate(primary_rays(cam, spp, seed, sample_offset, double=True)):
             if hook is not None and lane % 256 == 0:
                 hook(lane / total)
-            stack = [(0, (mi.Color3f(1.0), o, d, self.raydepth, self._tc0(), 0.0, NO_SPHERE, False,
+            stack = [(0, (mi.Float(1.0), o, d, self.raydepth, self._tc0(), 0.0, NO_SPHERE, False,
                           o64, d64, pix))]
             while stack:
                 lvl, (w, o, d, depth, tc, optic, ssph, sout, o64, d64, pix) = stack.pop()
