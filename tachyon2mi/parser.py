@@ -818,10 +818,12 @@ class _Parser:
         end = i + S * r
         r = _run_length(toks[i:end:S], kw, r)
         for o, (fkw, _) in zip(lay.keyword_offsets, lay.fields):
-            if r == 0:
+            if r < 2:
                 return i
             r = _run_length(toks[i + o:i + S * r:S], fkw, r)
-        if r == 0:
+        if r < 2:
+            # a lone statement (lattice.dat puts a TEXDEF before every object): the exact
+            # path reads it for less than one bulk conversion costs (0.10 → 0.09 s there)
             return i
         if L is None:
             tex = list(map(self.texnames.get, toks[i + T:i + S * r:S]))
