@@ -90,11 +90,26 @@ def _exact_fraction(tok: str) -> Optional[Fraction]:
     return None
 
 
+_SEEN: dict = {}               # token -> value: scene files repeat their numbers
+_SEEN_MAX = 1 << 16
+
+
 def parse_float(tok: str) -> Optional[float]:
     """strtof(tok) if the whole token is a finite float32 number, else None.
 
     ``-0`` keeps its sign.  Overflow (e.g. ``1e40``), ``inf`` and ``nan`` give None.
+    Values are remembered per token (at most 65,536 of them): lattice.dat's 35,288 numbers
+    one at a time are a few hundred distinct tokens.
     """
+    f = _SEEN.get(tok)
+    if f is None:
+        f = _parse_float(tok)
+        if f is not None and len(_SEEN) < _SEEN_MAX:
+            _SEEN[tok] = f
+    return f
+
+
+def _parse_float(tok: str) -> Optional[float]:
     if len(tok) > 255:
         return None
     if _DEC.match(tok):
