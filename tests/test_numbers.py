@@ -166,3 +166,15 @@ def test_hex_against_glibc():
             assert got is None
         else:
             assert bits(got) == bits(ref), t
+
+
+def test_remembered_tokens_give_the_same_values():
+    """parse_float remembers converted tokens: a second reading is the first one's value
+    bit for bit (-0 keeps its sign), and refused tokens stay refused."""
+    import math
+    for tok in ["-0", "0.1", "1e-45", "3.4028235e38", "0x1.8p1", "0.0154687", "16777217"]:
+        a, b = parse_float(tok), parse_float(tok)
+        assert struct.pack("<d", a) == struct.pack("<d", b)
+        assert math.copysign(1.0, a) == math.copysign(1.0, float(tok) if "x" not in tok else 1.0)
+    for tok in ["1e40", "nan", "1.2.3", "inf"]:
+        assert parse_float(tok) is None and parse_float(tok) is None
