@@ -432,3 +432,29 @@ def describe(environ: Mapping[str, str] = os.environ) -> str:
 
 if __name__ == "__main__":     # python -m tachyon2mi.llvm: show the decision
     print(describe())
+
+
+# Dr.Jit's CPU backend cuts a kernel of more than 2·2·16384 lanes into blocks of 16384 and a
+# smaller one into one block per core. A level of mirror rays (balls.dat: 85,501 lanes,
+# six blocks) then leaves one of the two cores idle for a block, and a 45,061-lane level
+# splits into the top and the bottom half of the image, whatever the work in each. Blocks
+# of 2048 lanes balance both (in-process A/B ×10, same period: balls 173 → 167 ms, dna
+# 88.7 → 87.9, others within noise); each block still runs for about a millisecond.
+LLVM_BLOCK_SIZE = 2048
+
+
+def set_block_size(lanes: int = LLVM_BLOCK_SIZE) -> bool:
+    """Set Dr.Jit's LLVM work-unit size (lanes per parallel block) through its C API, which
+    drjit 1.5 exports but does not wrap in Python. Returns whether it took; a drjit without
+    the symbol is left as it is."""
+    try:
+        import drjit
+        lib = ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
+        setter = lib._Z23jit_llvm_set_block_sizej        # jit_llvm_set_block_size(uint32_t)
+        getter = lib._Z19jit_llvm_block_sizev            # jit_llvm_block_size()
+    except (OSError, AttributeError):
+        return False
+    setter.argtypes, setter.restype = [ctypes.c_uint32], None
+    getter.argtypes, getter.restype = [], ctypes.c_uint32
+    setter(int(lanes))
+    return getter() == int(lanes)

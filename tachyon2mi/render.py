@@ -53,6 +53,9 @@ def select_variant(name: str = "auto", stream=None) -> str:
                          "(use --variant llvm_ad_rgb for the CPU)")
     if mi.variant() != name:
         _set_variant(mi, name)
+        if name == "llvm_ad_rgb":
+            from . import llvm
+            llvm.set_block_size()
     # the plugins register themselves for the active variant
     _register_plugins()
     return name

@@ -143,3 +143,55 @@ def test_env_path_that_does_not_exist_is_replaced(tmp_path):
     assert c.rejected[0][0].path == missing
     # the name alone says 99: a file that is not there must still not be trusted
     assert c.chosen is None or c.chosen.path != missing
+
+
+BLOCKS_SCENE = """BEGIN_SCENE
+RESOLUTION 300 280
+CAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 6
+  CENTER 0 0.5 -5 VIEWDIR 0 -0.1 1 UPDIR 0 1 0
+END_CAMERA
+BACKGROUND 0.1 0.2 0.3
+LIGHT CENTER 3 5 -4 RAD 0.05 COLOR 0.7 0.7 0.7
+LIGHT CENTER -4 2 -3 RAD 0.05 COLOR 0.4 0.4 0.4
+TEXDEF mirror AMBIENT 0.1 DIFFUSE 0.5 SPECULAR 0.5 OPACITY 1.0 COLOR 0.9 0.7 0.4 TEXFUNC 0
+TEXDEF matte AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0.0 OPACITY 1.0 COLOR 0.3 0.5 0.9 TEXFUNC 0
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 matte
+SPHERE CENTER 0 0 0 RAD 1 mirror
+SPHERE CENTER 1.6 -0.4 0.3 RAD 0.6 mirror
+SPHERE CENTER -1.5 -0.3 0.2 RAD 0.7 mirror
+SPHERE CENTER 0.3 1.3 0.6 RAD 0.4 matte
+END_SCENE
+"""
+
+
+def test_the_block_size_is_set_and_leaves_the_image_alone():
+    """select_variant sets Dr.Jit's LLVM work units to LLVM_BLOCK_SIZE lanes (it balances
+    the two cores on small mirror levels); the image is the same at any block size."""
+    import numpy as np
+    from tachyon2mi.api import load_string
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    try:
+        images = []
+        for lanes in (16384, llvm.LLVM_BLOCK_SIZE, 64):
+            assert llvm.set_block_size(lanes)
+            ts = load_string(BLOCKS_SCENE)
+            images.append(ts.numpy(ts.render()))
+        assert images[0].shape == (280, 300, 3) and images[0].std() > 0.05
+        for im in images[1:]:
+            assert np.array_equal(im, images[0])
+    finally:
+        assert llvm.set_block_size()
+
+
+def test_select_variant_sets_the_block_size_in_a_fresh_process():
+    code = ("from tachyon2mi.render import select_variant\n"
+            "select_variant('llvm_ad_rgb')\n"
+            "import ctypes, os, drjit\n"
+            "lib = ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), 'libdrjit-core.so'))\n"
+            "get = lib._Z19jit_llvm_block_sizev\n"
+            "get.restype = ctypes.c_uint32\n"
+            "print('BLOCK', get())\n")
+    r = run_guarded({}, code)
+    assert r.returncode == 0, r.stderr
+    assert f"BLOCK {llvm.LLVM_BLOCK_SIZE}" in r.stdout
