@@ -293,6 +293,27 @@ FAST_BVH_TRIANGLES_PER_SAMPLE = 4
 BVH_MODES = {"auto": None, "high": False, "fast": True}
 
 
+def _attach_shadow_core(integrator, g, built, table, samples: int) -> None:
+    """Give the integrator the shadow core (:mod:`.shadow_core`) as its own Embree scene,
+    built fast (Embree's robust mode: lattice's 36,936 faces in 6 ms, 29 ms at high
+    quality for a render 4 % slower), where the scene has one."""
+    import mitsuba as mi
+    from .shadow_core import build_core
+    lights = [l.position for l in integrator.lights if l.kind == "point"]
+    core = build_core(g, built, np.asarray(table.opacity, np.float64), lights, samples)
+    if core is None:
+        return
+    m = mi.Mesh("tachyon_shadow_core", vertex_count=len(core.positions), face_count=len(core.faces),
+                has_vertex_normals=False, props=mi.Properties())
+    mp = mi.traverse(m)
+    mp["vertex_positions"] = mi.Float(core.positions.ravel())
+    mp["faces"] = mi.UInt32(core.faces.ravel())
+    mp.update()
+    del mp
+    integrator.set_core(core, mi.load_dict({"type": "scene", "embree_use_robust_intersections": True,
+                                            "core": m}))
+
+
 def fast_bvh_of(mode: str) -> Optional[bool]:
     """``compile_scene``'s ``fast_bvh`` for a mode name (auto, high, fast)."""
     if mode not in BVH_MODES:
@@ -486,6 +507,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
                      origin=origin, tables=tables, light_spheres=built.light_spheres,
                      volumes=volumes)
+    if not be.scalar():
+        _attach_shadow_core(integrator, g, built, table, W * H * nspp)
     # pixels no bounded surface can reach are background: not traced (JIT variants)
     from .coverage import pixel_mask
     integrator.pixel_mask = None if be.scalar() else pixel_mask(frame, built, scene, origin,

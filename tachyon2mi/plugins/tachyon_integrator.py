@@ -120,6 +120,18 @@ def _slab_roots(o, d, lo, hi):
     return t_near, t_far, ok & (t_near <= t_far + 1e-12 * dr.abs(t_far))
 
 
+# the share of probed shadow rays the core must block for it to be used (break-even was
+# measured at 30–40 %: balls.dat, 820spheres, dna within ±5 % there, lattice −20 % at 75 %)
+CORE_MIN_BLOCKED = 0.5
+_CORE_VERDICTS = {}        # (width, height, lights, core faces) -> the probe's verdict
+
+
+def _count(mask) -> int:
+    """The number of set lanes of a JIT mask, as a Python int."""
+    c = dr.count(mask)
+    return int(c[0]) if dr.is_array_v(c) else int(c)
+
+
 def _stored(state):
     """A level's child state without its float32 origin and direction (fields 1, 2)."""
     return tuple(None if i in (1, 2) else x for i, x in enumerate(state))
@@ -216,6 +228,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._branches = (True, True)           # children a level may spawn (render_image)
+        self.core = None                        # compile.shadow_core.ShadowCore, or None
+        self.core_scene = None                  # its Embree scene (mi.Scene)
+        self._core_pays = None                  # the probe's verdict (first render)
+        self._core_now = False                  # whether this render's shadow rays use it
         self._level = 0
         self._seed = 0
 
@@ -789,10 +805,19 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         tacc0 = dr.zeros(mi.Float, n)
         blocked0 = dr.zeros(mi.Bool, n)
+        if self._core_now:
+            # a ray that passes a point inside an opaque solid is blocked (compile/shadow_core):
+            # one any-hit query instead of the face-by-face search; only from origins within
+            # twice the extent the core's margins were made for (a plane's point near the
+            # horizon, 10⁵ away, rounds by more than they allow)
+            near = active & (dr.max(dr.abs(o0)) <= self.core_reach)
+            blocked0 = near & self.core_scene.ray_test(_segment(o0, L, dist * (1.0 - 1e-5)), near)
+        search = active & NOT(blocked0)
         if self.t.get("has_in_jump", False) and not self.volumes:
-            o0, tacc0, blocked0 = self._shadow_jump(p, L, dist, self_sph, self_out, active, o0)
+            o0, tacc0, jumped = self._shadow_jump(p, L, dist, self_sph, self_out, search, o0)
+            blocked0 |= jumped
         state = (mi.Point3f(o0), tacc0, dr.full(mi.Float, 1.0, n), blocked0,
-                 mi.Bool(active) & NOT(blocked0), dr.zeros(mi.UInt32, n))
+                 search & NOT(blocked0), dr.zeros(mi.UInt32, n))
         _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
         return active & NOT(blocked), atten
 
@@ -1233,6 +1258,85 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # the same tests as the level's want_r and (want_t | skip)
         return (bool(np.any(spec > MINCONTRIB)), bool(np.any(opac < 1.0)) or bool(self.volumes))
 
+    def set_core(self, core, core_scene):
+        """Attach the shadow core (:mod:`tachyon2mi.compile.shadow_core`)."""
+        self.core, self.core_scene = core, core_scene
+        self.core_reach = dr.opaque(mi.Float, 2.0 * float(core.extent))
+        self._core_pays = None
+        self._core_lights = self._light_positions()
+
+    def _light_positions(self):
+        """The point and spot lights' current local positions (the API may move them)."""
+        return [np.array([float(dr.slice(self.light_pos[i][k])) for k in range(3)], np.float64)
+                for i, l in enumerate(self.lights) if l.kind == "point"]
+
+    def _core_usable(self) -> bool:
+        """Whether this render's shadow rays may start with the core's any-hit query: only
+        while its solids are opaque and no light sits inside one (the API can change
+        either), and where the first render's probe found it pays."""
+        core = self.core
+        if core is None or self.core_scene is None or not self.lights:
+            return False
+        from ..compile.shadow_core import light_inside
+        self.bsdf.sync()
+        opac = np.array(dr.detach(self.bsdf.opacity))
+        if not np.all(opac[core.textures] >= OPAQUE):
+            return False
+        now = self._light_positions()
+        if any(not np.array_equal(a, b) for a, b in zip(now, self._core_lights)):
+            if any(light_inside(q, core) for q in now):
+                return False
+        if self._core_pays is None:
+            # frames of one structure (a VMD movie, a -camfile path) share the first one's
+            # verdict: a verdict that flipped between frames would compile the render's
+            # kernels again (the verdict decides speed only, never the image)
+            key = (self.cam.width, self.cam.height, len(self.lights), len(core.faces))
+            verdict = _CORE_VERDICTS.get(key)
+            if verdict is None:
+                verdict = self._probe_core()
+                if len(_CORE_VERDICTS) > 64:
+                    _CORE_VERDICTS.clear()
+                _CORE_VERDICTS[key] = verdict
+            self._core_pays = verdict
+        return self._core_pays
+
+    def _probe_core(self) -> bool:
+        """Does the core pay? A shadow ray it does not stop costs one more (empty) traversal,
+        so it pays where most shadow rays are blocked (lattice.dat: 75 %; balls.dat 30 %,
+        820spheres 35 %, dna 25 %, where it cost up to +5 %). Estimated on ~4096 camera
+        rays into the core itself, each first hit lit by every light, through the core:
+        the share of those shadow rays it blocks, against CORE_MIN_BLOCKED."""
+        cam = self.cam
+        W, H = cam.width, cam.height
+        step = max(1, int(math.sqrt(W * H / 4096.0)))
+        xs = np.arange(step // 2, W, step)
+        ys = np.arange(step // 2, H, step)
+        pix = (ys[:, None] * W + xs[None, :]).ravel().astype(np.uint32)
+        _, o, d = primary_rays(cam, 1, 0, 0, pixels=pix)
+        si = self.core_scene.ray_intersect(mi.Ray3f(o, d))
+        hit = si.is_valid()
+        n = dr.select(dr.dot(si.n, d) > 0, -si.n, si.n)
+        x = si.p + n * self._eps(si.p)
+        # every light's shadow ray in one kernel, counted per lane, summed once
+        tested = dr.zeros(mi.UInt32, dr.width(d))
+        blocked = dr.zeros(mi.UInt32, dr.width(d))
+        for i, l in enumerate(self.lights):
+            pos = self.light_pos[i]
+            if l.kind == "directional":
+                L, dist = -dr.normalize(pos), mi.Float(dr.inf)
+            else:
+                v = pos - x
+                dist = dr.norm(v)
+                L = v / dist
+            lit = hit & (dr.dot(n, L) > 0)
+            b = lit & self.core_scene.ray_test(_segment(x, L, dist * (1.0 - 1e-5)), lit)
+            tested += dr.select(lit, 1, 0)
+            blocked += dr.select(b, 1, 0)
+        dr.eval(tested, blocked)
+        tested, blocked = int(np.sum(np.array(tested))), int(np.sum(np.array(blocked)))
+        self.core_probe = (blocked, tested)
+        return tested > 0 and blocked >= CORE_MIN_BLOCKED * tested
+
     def _mask_array(self, mask):
         """``pixel_mask`` as an ``mi.Bool`` (made once per mask)."""
         hit = getattr(self, "_mask_cache", None)
@@ -1294,6 +1398,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 self.last_levels = 0
                 return image
         self._branches = self._branches_used()
+        self._core_now = self._core_usable()
         pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
