@@ -95,13 +95,15 @@ def build_core(g, built, opacity: np.ndarray, light_positions, samples: int) -> 
     C = len(built.cyl_rad)
     if S == 0:
         return None
-    sc = g.spheres.center.astype(np.float64) - built.origin
     sr = g.spheres.radius.astype(np.float64)
     stex = g.spheres.texture.astype(np.int64)
     drawn = np.zeros(S, bool)
     drawn[built.opaque_spheres] = True
     drawn[built.single_spheres] = True
     s_ok = drawn & (sr > 0) & (g.spheres.clip < 0) & (opacity[stex] >= OPAQUE)
+    if len(_ICO_F) * np.count_nonzero(s_ok) > MAX_FACES_PER_SAMPLE * samples:
+        return None                         # (before any per-sphere work: 10⁶ spheres)
+    sc = g.spheres.center.astype(np.float64) - built.origin
     lights = np.asarray(light_positions, np.float64).reshape(-1, 3)
     ext = max(float(np.abs(sc[s_ok]).max(initial=0.0) + sr[s_ok].max(initial=0.0)),
               float(np.abs(lights).max(initial=0.0)), 1e-30)
@@ -111,8 +113,6 @@ def build_core(g, built, opacity: np.ndarray, light_positions, samples: int) -> 
     for L in lights:
         d = np.linalg.norm(sc - L, axis=1)
         s_ok &= d > sr * (1 + 1e-3) + margin_abs
-    if len(_ICO_F) * np.count_nonzero(s_ok) > MAX_FACES_PER_SAMPLE * samples:
-        return None
     # tubes: opaque, unclipped, each end disk inside a core sphere
     t_ok = np.zeros(C, bool)
     if C:
