@@ -295,8 +295,9 @@ BVH_MODES = {"auto": None, "high": False, "fast": True}
 
 def _attach_shadow_core(integrator, g, built, table, samples: int) -> None:
     """Give the integrator the shadow core (:mod:`.shadow_core`) as its own Embree scene,
-    built fast (Embree's robust mode: lattice's 36,936 faces in 6 ms, 29 ms at high
-    quality for a render 4 % slower), where the scene has one."""
+    built fast (Embree's robust mode), where the scene has one. (With octahedra for the
+    spheres, lattice's 36,936 faces built in 6 ms this way and in 29 ms at high quality, whose
+    render was 4 % faster: less than the build costs a command-line render.)"""
     import mitsuba as mi
     from .shadow_core import build_core
     lights = [l.position for l in integrator.lights if l.kind == "point"]

@@ -45,10 +45,11 @@ from .geometry import _ICO_F, _ICO_V, OPAQUE
 
 PRISM_SIDES = 8             # (12: no faster on lattice.dat, A/B ×2)
 # more core faces than this per camera sample: no core. Its build costs ~0.3 µs a face here
-# (numpy and Embree's fast build), a render at least that per sample; lattice.dat has 0.14
-# (36,936 faces at 512²), 10⁵ random spheres at 512² would have 3 (0.25 s of build for shadow
+# (numpy and Embree's fast build), a render at least that per sample; lattice.dat has 0.17
+# (45,684 faces at 512²), 10⁵ random spheres at 512² would have 8 (0.6 s of build for shadow
 # rays that mostly come out clear there)
 MAX_FACES_PER_SAMPLE = 0.5
+
 
 @dataclass
 class ShadowCore:

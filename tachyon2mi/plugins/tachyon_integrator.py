@@ -120,16 +120,11 @@ def _slab_roots(o, d, lo, hi):
     return t_near, t_far, ok & (t_near <= t_far + 1e-12 * dr.abs(t_far))
 
 
-# the share of probed shadow rays the core must block for it to be used (break-even was
-# measured at 30–40 %: balls.dat, 820spheres, dna within ±5 % there, lattice −20 % at 75 %)
+# the share of probed shadow rays the core must block for it to be used (forced on, scenes
+# probed at 13–38 % rendered 2–14 % slower — dna, 820spheres, smallballs, trypsin, the VMD
+# exports — and lattice.dat, probed at 67 %, 16–20 % faster)
 CORE_MIN_BLOCKED = 0.5
 _CORE_VERDICTS = {}        # (width, height, lights, core faces) -> the probe's verdict
-
-
-def _count(mask) -> int:
-    """The number of set lanes of a JIT mask, as a Python int."""
-    c = dr.count(mask)
-    return int(c[0]) if dr.is_array_v(c) else int(c)
 
 
 def _stored(state):
@@ -1247,14 +1242,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
             dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active)
 
     # ------------------------------------------------------------ whole image
-    def _branches_used(self):
-        """(mirror, straight-through): whether any ray can spawn that child (read from the
-        texture table at every render: the API may change a texture's specular or opacity;
-        a texture at 0 spawns no child, so its gradient was 0 there already)."""
+    def _texture_columns(self):
+        """The texture table's specular and opacity columns as they are now (read at every
+        render: the API may change either)."""
         self.bsdf.sync()
         rows = self.bsdf.rows                   # (the table may end in a pad row)
-        spec = np.array(dr.detach(self.bsdf.specular))[:rows]
-        opac = np.array(dr.detach(self.bsdf.opacity))[:rows]
+        return (np.array(dr.detach(self.bsdf.specular))[:rows],
+                np.array(dr.detach(self.bsdf.opacity))[:rows])
+
+    def _branches_used(self, spec, opac):
+        """(mirror, straight-through): whether any ray can spawn that child (a texture at 0
+        spawns no child, so its gradient was 0 there already)."""
         # the same tests as the level's want_r and (want_t | skip)
         return (bool(np.any(spec > MINCONTRIB)), bool(np.any(opac < 1.0)) or bool(self.volumes))
 
@@ -1270,16 +1268,15 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return [np.array([float(dr.slice(self.light_pos[i][k])) for k in range(3)], np.float64)
                 for i, l in enumerate(self.lights) if l.kind == "point"]
 
-    def _core_usable(self) -> bool:
+    def _core_usable(self, opac) -> bool:
         """Whether this render's shadow rays may start with the core's any-hit query: only
-        while its solids are opaque and no light sits inside one (the API can change
-        either), and where the first render's probe found it pays."""
+        while its solids are opaque (``opac``: the opacity column now) and no light sits
+        inside one (the API can change either), and where the first render's probe found
+        it pays."""
         core = self.core
         if core is None or self.core_scene is None or not self.lights:
             return False
         from ..compile.shadow_core import light_inside
-        self.bsdf.sync()
-        opac = np.array(dr.detach(self.bsdf.opacity))
         if not np.all(opac[core.textures] >= OPAQUE):
             return False
         now = self._light_positions()
@@ -1302,10 +1299,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
     def _probe_core(self) -> bool:
         """Does the core pay? A shadow ray it does not stop costs one more (empty) traversal,
-        so it pays where most shadow rays are blocked (lattice.dat: 75 %; balls.dat 30 %,
-        820spheres 35 %, dna 25 %, where it cost up to +5 %). Estimated on ~4096 camera
-        rays into the core itself, each first hit lit by every light, through the core:
-        the share of those shadow rays it blocks, against CORE_MIN_BLOCKED."""
+        so it pays where most shadow rays are blocked (lattice.dat: 75 % of them). Estimated
+        on ~4096 camera rays into the core itself, each first hit lit by every light, through
+        the core: the share of those shadow rays it blocks, against CORE_MIN_BLOCKED."""
         cam = self.cam
         W, H = cam.width, cam.height
         step = max(1, int(math.sqrt(W * H / 4096.0)))
@@ -1397,8 +1393,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if self.last_traced == 0:
                 self.last_levels = 0
                 return image
-        self._branches = self._branches_used()
-        self._core_now = self._core_usable()
+        spec, opac = self._texture_columns()
+        self._branches = self._branches_used(spec, opac)
+        self._core_now = self._core_usable(opac)
         pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
