@@ -1269,20 +1269,13 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 for i, l in enumerate(self.lights) if l.kind == "point"]
 
     def _core_usable(self, opac) -> bool:
-        """Whether this render's shadow rays may start with the core's any-hit query: only
-        while its solids are opaque (``opac``: the opacity column now) and no light sits
-        inside one (the API can change either), and where the first render's probe found
-        it pays."""
+        """Whether this render's shadow rays may start with the core's any-hit query: where
+        the first render's probe found it pays, and only while its solids are opaque
+        (``opac``: the opacity column now) and no light sits inside one (the API can change
+        either)."""
         core = self.core
         if core is None or self.core_scene is None or not self.lights:
             return False
-        from ..compile.shadow_core import light_inside
-        if not np.all(opac[core.textures] >= OPAQUE):
-            return False
-        now = self._light_positions()
-        if any(not np.array_equal(a, b) for a, b in zip(now, self._core_lights)):
-            if any(light_inside(q, core) for q in now):
-                return False
         if self._core_pays is None:
             # frames of one structure (a VMD movie, a -camfile path) share the first one's
             # verdict: a verdict that flipped between frames would compile the render's
@@ -1295,7 +1288,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
                     _CORE_VERDICTS.clear()
                 _CORE_VERDICTS[key] = verdict
             self._core_pays = verdict
-        return self._core_pays
+        if not self._core_pays:
+            return False
+        if not np.all(opac[core.textures] >= OPAQUE):
+            return False
+        now = self._light_positions()
+        if any(not np.array_equal(a, b) for a, b in zip(now, self._core_lights)):
+            from ..compile.shadow_core import light_inside
+            if any(light_inside(q, core) for q in now):
+                return False
+        return True
 
     def _probe_core(self) -> bool:
         """Does the core pay? A shadow ray it does not stop costs one more (empty) traversal,
