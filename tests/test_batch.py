@@ -104,6 +104,47 @@ def test_a_camera_path_reuses_the_kernels(capsys, tmp_path):
         assert b["kernels"]["compiled"] == 0, b["kernels"]
 
 
+# 2balls.dat's layout: two touching big spheres, the left one a mirror, so its neighbour
+# list has exactly one entry (a one-entry Dr.Jit array entered the level kernel as a single
+# value aligned as its buffer happened to be, and the kernel recompiled at every other view)
+TWO_BALLS = """BEGIN_SCENE
+RESOLUTION 32 32
+CAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 4
+  CENTER 0 0 -6 VIEWDIR 0 0 1 UPDIR 0 1 0
+END_CAMERA
+LIGHT CENTER -5 0 -4 RAD 0.2 COLOR 0 0.3 0.7
+LIGHT CENTER 4 5 -4 RAD 0.2 COLOR 0.7 0.3 0
+SPHERE CENTER 2 0 5 RAD 2 TEXTURE AMBIENT 0 DIFFUSE 0.9 SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 0
+SPHERE CENTER -2 0 5 RAD 2 TEXTURE AMBIENT 0 DIFFUSE 0.2 SPECULAR 0.8 OPACITY 1 COLOR 1 1 1 TEXFUNC 0
+PLANE CENTER 0 -5 0 NORMAL 0 1 0 TEXTURE AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 0
+END_SCENE
+"""
+
+
+def test_one_entry_tables_are_padded():
+    from tachyon2mi.api import load_string
+    from tachyon2mi.plugins import backend
+    import drjit as dr
+    import numpy as np
+    col = backend.column(np.array([7], np.uint32), np.uint32)
+    assert dr.width(col) == 2 and int(col[0]) == 7 and int(col[1]) == 0
+    integ = load_string(TWO_BALLS).compiled.integrator
+    assert integ.t["has_neighbours"] and dr.width(integ.t["nb_index"]) >= 2
+
+
+def test_a_camera_path_past_a_one_entry_list_reuses_the_kernels(capsys, tmp_path):
+    scene = tmp_path / "two.dat"
+    scene.write_text(TWO_BALLS)
+    cam = tmp_path / "two.cam"
+    cam.write_text("".join(f"0 0 1  0 1 0  {-0.01 * k * k} 0 -6\n" for k in range(6)))
+    rc, _, err = run(capsys, scene, "-camfile", cam, "-o", f"{tmp_path}/out/", "--stats")
+    assert rc == 0, err
+    per_frame = [b for b in parse_stats(err) if b["target"] != "batch"]
+    assert len(per_frame) == 6
+    for b in per_frame[1:]:
+        assert b["kernels"]["compiled"] == 0, b["kernels"]
+
+
 def test_bad_frame_in_the_middle(capsys, tmp_path, frames):
     frames[1].write_text(frames[1].read_text().replace("SPHERE CENTER", "SPHERE CENTRE", 1))
     rc, _, err = run(capsys, *frames, "-o", f"{tmp_path}/out/", "-V")

@@ -18,12 +18,6 @@ from .geometry import K_SPHERE, K_STRI, K_TRI, K_VCSTRI, build as build_geometry
 from .materials import TextureTable, build_table
 
 
-def _pad(a: np.ndarray) -> np.ndarray:
-    """At least two entries: Dr.Jit treats a one-entry array differently (its alignment in
-    the kernel varied between renders and forced recompiles); the extra entry is unused."""
-    return a if a.size >= 2 else np.concatenate([a, np.zeros(2 - a.size, a.dtype)])
-
-
 class NotSupported(SceneError):
     """A feature the scene uses that this version cannot render yet."""
 
@@ -430,13 +424,14 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         shape_base[sid] = bases[key]
     kind_col, tex_col, clip_col, aux_col = prim.columns()
 
-    F = lambda a: be.column(_pad(np.ascontiguousarray(a, np.float32).ravel()), np.float32)
+    # (be.column pads one-entry columns: see there)
+    F = lambda a: be.column(a, np.float32)
     # 3-vectors are stored interleaved (x y z x y z ...): dr.gather(mi.Point3f, table, i)
     P3 = lambda a: F(a) if len(a) else F(np.zeros(3))
     V3 = P3
-    U = lambda a: be.column(_pad(np.asarray(a, np.uint32).ravel()), np.uint32)
-    I32 = lambda a: be.column(_pad(np.asarray(a, np.int32).ravel()), np.int32)
-    F64 = lambda a: be.column(_pad(np.asarray(a, np.float64).ravel()), np.float64)
+    U = lambda a: be.column(a, np.uint32)
+    I32 = lambda a: be.column(a, np.int32)
+    F64 = lambda a: be.column(a, np.float64)
     g0 = scene.geometry
     tables = {
         "shape_base": U(shape_base), "kind": U(kind_col), "tex": U(tex_col),

@@ -51,8 +51,14 @@ def gather(T, source, index, active=True):
 
 def column(values, dtype):
     """A table column: a Dr.Jit array of ``dtype`` (float32, float64, uint32, int32) under
-    JIT variants, a flat numpy array under scalar ones."""
+    JIT variants, a flat numpy array under scalar ones; at least two entries (an unused zero
+    is appended to a one-entry column). Dr.Jit loads a one-entry array into a kernel as a
+    single value, aligned as its buffer happens to be: the kernel's code then depended on
+    where the allocator put it, and a camera path recompiled the level kernel at every other
+    view (2balls.dat: a mirror sphere's one-entry neighbour list)."""
     a = np.ascontiguousarray(np.asarray(values).ravel(), dtype=dtype)
+    if a.size < 2:
+        a = np.concatenate([a, np.zeros(2 - a.size, a.dtype)])
     if scalar():
         return a
     return {np.dtype(np.float32): mi.Float, np.dtype(np.float64): mi.Float64,

@@ -96,11 +96,8 @@ class TachyonBSDF(mi.BSDF):
     def set_table(self, cols: dict) -> None:
         """Replace the texture table; ``cols`` maps field -> numpy column."""
         def F(a):
-            a = np.asarray(a, np.float32).ravel()
-            # at least two entries (an unused pad row): Dr.Jit treats one-entry arrays
-            # specially, and their kernels were seen to recompile between renders
-            return backend.column(a if a.size >= 2 else np.concatenate([a, np.zeros(2 - a.size, a.dtype)]),
-                                  np.float32)
+            # (backend.column pads a one-row table with an unused row)
+            return backend.column(a, np.float32)
         self.ambient = F(cols["ambient"])
         self.diffuse = F(cols["diffuse"])
         self.specular = F(cols["specular"])
