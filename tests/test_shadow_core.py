@@ -242,3 +242,36 @@ def test_frames_of_one_structure_share_the_verdict():
     b = load_string(_lattice().replace("CENTER 0.1875 0.17 0.1875", "CENTER 0.19 0.171 0.1875"))
     b.render()
     assert b.compiled.integrator._core_pays is True and not hasattr(b.compiled.integrator, "core_probe")
+
+
+INSIDE = """BEGIN_SCENE
+RESOLUTION 96 96
+CAMERA {proj} ZOOM 1 ASPECTRATIO 1 ANTIALIASING 0 RAYDEPTH 4
+  CENTER {cam} VIEWDIR 0 0 1 UPDIR 0 1 0
+END_CAMERA
+BACKGROUND 0.1 0.1 0.2
+TEXDEF m AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0.3 OPACITY 1 COLOR 0.9 0.6 0.3 TEXFUNC 0
+TEXDEF w AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0 OPACITY 1 COLOR 0.8 0.8 0.8 TEXFUNC 0
+{lights}
+SPHERE CENTER 0 0 2 RAD 0.6 m
+SPHERE CENTER 0.9 0.3 2.5 RAD 0.4 m
+SPHERE CENTER -0.8 -0.4 1.8 RAD 0.3 m
+SPHERE CENTER 0 0 0 RAD 6 w
+END_SCENE
+"""
+
+
+@pytest.mark.parametrize("proj, cam, lights, n_core", [
+    # shading points inside a core solid (the big sphere): its lights outside, so any ray
+    # from inside must cross its surface; lights inside: the big sphere stays out of the core
+    ("", "0 0 -2", "LIGHT CENTER 1 2 -9 RAD 0 COLOR 0.8 0.8 0.8\nDIRECTIONAL_LIGHT DIRECTION 0 -1 0.3 COLOR 0.3 0.3 0.3", 4),
+    ("", "0 0 -2", "LIGHT CENTER 1 2 -1 RAD 0 COLOR 0.8 0.8 0.8\nLIGHT CENTER -2 1 0 RAD 0 COLOR 0.4 0.4 0.4", 3),
+    # a light on a sphere's surface keeps that sphere out
+    ("", "0 0 -2", "LIGHT CENTER 0 0.6 2 RAD 0 COLOR 0.8 0.8 0.8\nLIGHT CENTER 2 2 -1 RAD 0 COLOR 0.4 0.4 0.4", 2),
+    # orthographic rays start on the view plane, inside the spheres it cuts
+    ("PROJECTION ORTHOGRAPHIC", "0 0 2.2", "LIGHT CENTER 1 2 -1 RAD 0 COLOR 0.8 0.8 0.8\nLIGHT CENTER -2 1 0 RAD 0 COLOR 0.4 0.4 0.4", 3),
+])
+def test_the_core_leaves_points_inside_solids_alone(proj, cam, lights, n_core):
+    ts, auto, img = _images(INSIDE.format(proj=proj, cam=cam, lights=lights))
+    assert len(ts.compiled.integrator.core.sphere_radius) == n_core
+    assert np.array_equal(img[True], img[False]) and np.array_equal(auto, img[False])
