@@ -85,23 +85,30 @@ def test_batch_of_three_frames(capsys, tmp_path, frames):
     assert "frame 1/3" not in err                     # no progress line on a pipe
 
 
-def test_a_camera_path_reuses_the_kernels(capsys, tmp_path):
-    # the local frame follows the camera: plane offsets, the frame origin (textures),
-    # clip planes and infinite cylinders must not be baked into the kernels as literals
+def _camera_path_compiles(capsys, tmp_path, text, views):
+    """Kernels per view of a -camfile path (views: camera centres) that were not frame 1's:
+    compiled, or loaded from the disk cache (a kernel of frame 1 comes from memory)."""
     scene = tmp_path / "path.dat"
-    scene.write_text(TINY.replace("END_SCENE", "PLANE CENTER 0 -1 0 NORMAL 0 1 0 t\n"
-                                  "CYLINDER CENTER 2 0 3 AXIS 0 1 0 RAD 0.2 t\n"
-                                  "SPHERE CENTER 0 0 1 RAD 0.3 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 "
-                                  "SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 1 CENTER 0 0 0 "
-                                  "ROTATE 0 0 0 SCALE 0.2 0.2 0.2\nEND_SCENE"))
+    scene.write_text(text)
     cam = tmp_path / "path.cam"
-    cam.write_text("".join(f"0 0 1  0 1 0  {0.05 * k} {0.02 * k} -5\n" for k in range(4)))
+    cam.write_text("".join(f"0 0 1  0 1 0  {x} {y} {z}\n" for x, y, z in views))
     rc, _, err = run(capsys, scene, "-camfile", cam, "-o", f"{tmp_path}/out/", "--stats")
     assert rc == 0, err
     per_frame = [b for b in parse_stats(err) if b["target"] != "batch"]
-    assert len(per_frame) == 4
-    for b in per_frame[1:]:
-        assert b["kernels"]["compiled"] == 0, b["kernels"]
+    assert len(per_frame) == len(views)
+    return [b["kernels"]["compiled"] + b["kernels"]["disk_cache"] for b in per_frame]
+
+
+def test_a_camera_path_reuses_the_kernels(capsys, tmp_path):
+    # the local frame follows the camera: plane offsets, the frame origin (textures),
+    # clip planes and infinite cylinders must not be baked into the kernels as literals
+    text = TINY.replace("END_SCENE", "PLANE CENTER 0 -1 0 NORMAL 0 1 0 t\n"
+                        "CYLINDER CENTER 2 0 3 AXIS 0 1 0 RAD 0.2 t\n"
+                        "SPHERE CENTER 0 0 1 RAD 0.3 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 "
+                        "SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 1 CENTER 0 0 0 "
+                        "ROTATE 0 0 0 SCALE 0.2 0.2 0.2\nEND_SCENE")
+    compiled = _camera_path_compiles(capsys, tmp_path, text, [(0.05 * k, 0.02 * k, -5) for k in range(4)])
+    assert compiled[1:] == [0, 0, 0], compiled
 
 
 # 2balls.dat's layout: two touching big spheres, the left one a mirror, so its neighbour
@@ -133,16 +140,8 @@ def test_one_entry_tables_are_padded():
 
 
 def test_a_camera_path_past_a_one_entry_list_reuses_the_kernels(capsys, tmp_path):
-    scene = tmp_path / "two.dat"
-    scene.write_text(TWO_BALLS)
-    cam = tmp_path / "two.cam"
-    cam.write_text("".join(f"0 0 1  0 1 0  {-0.01 * k * k} 0 -6\n" for k in range(6)))
-    rc, _, err = run(capsys, scene, "-camfile", cam, "-o", f"{tmp_path}/out/", "--stats")
-    assert rc == 0, err
-    per_frame = [b for b in parse_stats(err) if b["target"] != "batch"]
-    assert len(per_frame) == 6
-    for b in per_frame[1:]:
-        assert b["kernels"]["compiled"] == 0, b["kernels"]
+    compiled = _camera_path_compiles(capsys, tmp_path, TWO_BALLS, [(-0.01 * k * k, 0, -6) for k in range(6)])
+    assert compiled[1:] == [0] * 5, compiled
 
 
 def test_bad_frame_in_the_middle(capsys, tmp_path, frames):
