@@ -121,7 +121,7 @@ def _slab_roots(o, d, lo, hi):
 
 
 # the share of probed shadow rays the core must block for it to be used (forced on, scenes
-# probed at 13–38 % rendered 2–14 % slower — dna, 820spheres, smallballs, trypsin, the VMD
+# probed at 0–38 % rendered 2–14 % slower — dna, 820spheres, smallballs, trypsin, the VMD
 # exports — and lattice.dat, probed at 67 %, 16–20 % faster)
 CORE_MIN_BLOCKED = 0.5
 _CORE_VERDICTS = {}        # (width, height, lights, core faces) -> the probe's verdict
