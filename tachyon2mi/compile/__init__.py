@@ -305,8 +305,10 @@ def _attach_shadow_core(integrator, g, built, table, samples: int) -> None:
     mp["faces"] = mi.UInt32(core.faces.ravel())
     mp.update()
     del mp
-    integrator.set_core(core, mi.load_dict({"type": "scene", "embree_use_robust_intersections": True,
-                                            "core": m}))
+    scene = {"type": "scene", "core": m}
+    if mi.variant().startswith("llvm"):
+        scene["embree_use_robust_intersections"] = True      # (an Embree setting: CPU only)
+    integrator.set_core(core, mi.load_dict(scene))
 
 
 def fast_bvh_of(mode: str) -> Optional[bool]:
@@ -351,10 +353,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     if fast_bvh is None:
         fast_bvh = n_tris > FAST_BVH_TRIANGLES_PER_SAMPLE * W * H * nspp
     built.stats["bvh"] = "fast" if fast_bvh else "high"
-    if fast_bvh:
+    if fast_bvh and mi.variant().startswith("llvm"):
         # Embree's robust mode builds without spatial splits: 10⁶ spheres (8 M triangles)
         # 15 → 2.7 s of build, the same image, tracing within noise there; on the examples'
         # dense small scenes tracing is 35–60 % slower, so only where the build dominates
+        # (an Embree setting: OptiX builds its own way)
         shapes["embree_use_robust_intersections"] = True
     parts = []          # (shape id, kind array, tex, clip, aux)
     sph_tex = scene.geometry.spheres.texture
