@@ -287,6 +287,22 @@ FAST_BVH_TRIANGLES_PER_SAMPLE = 4
 BVH_MODES = {"auto": None, "high": False, "fast": True}
 
 
+def _mi_mesh(name: str, positions: np.ndarray, faces: np.ndarray):
+    """A Mitsuba triangle mesh (no normals, no BSDF yet) from (V, 3) positions and (F, 3)
+    faces, under JIT and scalar variants alike."""
+    import drjit as dr
+    import mitsuba as mi
+    from ..plugins import backend as be
+    m = mi.Mesh(name, vertex_count=len(positions), face_count=len(faces),
+                has_vertex_normals=False, props=mi.Properties())
+    Fv, Uv = (dr.scalar.ArrayXf, dr.scalar.ArrayXu) if be.scalar() else (mi.Float, mi.UInt32)
+    mp = mi.traverse(m)
+    mp["vertex_positions"] = Fv(np.ascontiguousarray(positions, np.float32).ravel())
+    mp["faces"] = Uv(np.ascontiguousarray(faces, np.uint32).ravel())
+    mp.update()
+    return m
+
+
 def _attach_shadow_core(integrator, g, built, table, samples: int) -> None:
     """Give the integrator the shadow core (:mod:`.shadow_core`) as its own Embree scene,
     built fast (Embree's robust mode), where the scene has one. (With octahedra for the
@@ -298,14 +314,7 @@ def _attach_shadow_core(integrator, g, built, table, samples: int) -> None:
     core = build_core(g, built, np.asarray(table.opacity, np.float64), lights, samples)
     if core is None:
         return
-    m = mi.Mesh("tachyon_shadow_core", vertex_count=len(core.positions), face_count=len(core.faces),
-                has_vertex_normals=False, props=mi.Properties())
-    mp = mi.traverse(m)
-    mp["vertex_positions"] = mi.Float(core.positions.ravel())
-    mp["faces"] = mi.UInt32(core.faces.ravel())
-    mp.update()
-    del mp
-    scene = {"type": "scene", "core": m}
+    scene = {"type": "scene", "core": _mi_mesh("tachyon_shadow_core", core.positions, core.faces)}
     if mi.variant().startswith("llvm"):
         scene["embree_use_robust_intersections"] = True      # (an Embree setting: CPU only)
     integrator.set_core(core, mi.load_dict(scene))
@@ -372,17 +381,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     light_colors = [scene.lights[li].color for (_, _, li) in built.light_spheres]
     mesh = built.mesh
     if mesh is not None:
-        m = mi.Mesh("tachyon_mesh", vertex_count=len(mesh.positions), face_count=len(mesh.faces),
-                    has_vertex_normals=False, props=mi.Properties())
-        mp = mi.traverse(m)
-        if be.scalar():
-            mp["vertex_positions"] = dr.scalar.ArrayXf(np.ascontiguousarray(mesh.positions, np.float32).ravel())
-            mp["faces"] = dr.scalar.ArrayXu(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
-        else:
-            mp["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.positions, np.float32).ravel())
-            mp["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
-        mp.update()
-        del mp
+        m = _mi_mesh("tachyon_mesh", mesh.positions, mesh.faces)
         # Mitsuba holds them now; what else needs the mesh keeps other_tris
         mesh.positions = mesh.faces = None
         m.set_bsdf(bsdf)

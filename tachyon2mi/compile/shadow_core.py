@@ -67,23 +67,27 @@ class ShadowCore:
     extent: float                  # that extent: the largest |coordinate| of the solids and lights
 
 
+def _spheres_holding(pos, center, radius, margin) -> np.ndarray:
+    """Which spheres hold the point ``pos`` inside or on them (within the core's margins)."""
+    return np.linalg.norm(center - pos, axis=1) <= radius * (1 + 1e-3) + margin
+
+
+def _tubes_holding(pos, base, axis, length, radius, margin) -> np.ndarray:
+    """Which finite tubes (as solid cylinders) hold ``pos`` inside or on them (margins)."""
+    v = pos - base
+    h = np.einsum("ij,ij->i", v, axis)
+    rho = np.linalg.norm(v - h[:, None] * axis, axis=1)
+    pad = 1e-3 * radius + margin
+    return (rho <= radius + pad) & (h >= -pad) & (h <= length + pad)
+
+
 def light_inside(pos, core: "ShadowCore") -> bool:
     """Whether the point ``pos`` (local frame) lies inside or on any of the core's solids,
     with the margins the core was built with."""
     pos = np.asarray(pos, np.float64)
-    m = core.margin
-    if len(core.sphere_radius):
-        d = np.linalg.norm(core.sphere_center - pos, axis=1)
-        if np.any(d <= core.sphere_radius * (1 + 1e-3) + m):
-            return True
-    if len(core.tube_radius):
-        v = pos - core.tube_base
-        h = np.einsum("ij,ij->i", v, core.tube_axis)
-        rho = np.linalg.norm(v - h[:, None] * core.tube_axis, axis=1)
-        pad = 1e-3 * core.tube_radius + m
-        if np.any((rho <= core.tube_radius + pad) & (h >= -pad) & (h <= core.tube_len + pad)):
-            return True
-    return False
+    return bool(np.any(_spheres_holding(pos, core.sphere_center, core.sphere_radius, core.margin))
+                or np.any(_tubes_holding(pos, core.tube_base, core.tube_axis, core.tube_len,
+                                         core.tube_radius, core.margin)))
 
 
 def build_core(g, built, opacity: np.ndarray, light_positions, samples: int) -> Optional[ShadowCore]:
@@ -112,8 +116,7 @@ def build_core(g, built, opacity: np.ndarray, light_positions, samples: int) -> 
     s_in = sr * (1 - 1e-4) - margin_abs
     s_ok &= s_in > 0.5 * sr
     for L in lights:
-        d = np.linalg.norm(sc - L, axis=1)
-        s_ok &= d > sr * (1 + 1e-3) + margin_abs
+        s_ok &= ~_spheres_holding(L, sc, sr, margin_abs)
     # tubes: opaque, unclipped, each end disk inside a core sphere
     t_ok = np.zeros(C, bool)
     if C:
@@ -127,11 +130,7 @@ def build_core(g, built, opacity: np.ndarray, light_positions, samples: int) -> 
         ta = built.cyl_axis.astype(np.float64)
         ta = ta / np.maximum(np.linalg.norm(ta, axis=1), 1e-300)[:, None]
         for L in lights:
-            v = L - tb
-            h = np.einsum("ij,ij->i", v, ta)
-            rho = np.linalg.norm(v - h[:, None] * ta, axis=1)
-            pad = 1e-3 * trad + margin_abs
-            t_ok &= ~((rho <= trad + pad) & (h >= -pad) & (h <= tl + pad))
+            t_ok &= ~_tubes_holding(L, tb, ta, tl, trad, margin_abs)
         if np.any(t_ok):
             t_ok &= _sealed(tb, ta, tl, trad, sc, sr, s_ok, t_ok)
     ns, nt = int(np.count_nonzero(s_ok)), int(np.count_nonzero(t_ok))
