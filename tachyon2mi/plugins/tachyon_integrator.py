@@ -1318,14 +1318,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
         # every light's shadow ray in one kernel, counted per lane, summed once
         tested = dr.zeros(mi.UInt32, dr.width(d))
         blocked = dr.zeros(mi.UInt32, dr.width(d))
-        for i, l in enumerate(self.lights):
-            pos = self.light_pos[i]
-            if l.kind == "directional":
-                L, dist = -dr.normalize(pos), mi.Float(dr.inf)
-            else:
-                v = pos - x
-                dist = dr.norm(v)
-                L = v / dist
+        for i in range(len(self.lights)):
+            _, L, dist, _ = self._light_at(i, x)
             lit = hit & (dr.dot(n, L) > 0)
             b = lit & self.core_scene.ray_test(_segment(x, L, dist * (1.0 - 1e-5)), lit)
             tested += dr.select(lit, 1, 0)
