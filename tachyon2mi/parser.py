@@ -115,6 +115,8 @@ class _Parser:
         self.unknown_names = set()
         self.body_memo: Dict[tuple, int] = {}
         self.body_lens: Dict[bool, List[int]] = {}
+        self.texdef_memo: Dict[tuple, model.Texture] = {}     # TEXDEF bodies (_texdef_body)
+        self.texdef_lens: List[int] = []
         self.body_lookahead = False
         self.images: List[model.ImageDef] = []
         self.image_names: Dict[str, int] = {}
@@ -573,7 +575,7 @@ class _Parser:
         self.i += 1
         j = self.i
         name = self.word("a texture name after TEXDEF")
-        tex = self.texture_body(name=name)
+        tex = self._texdef_body(name, keep=name not in self.texnames)
         if name in self.texnames:
             self.warn(f"TEXDEF '{name}' redefinition ignored (Tachyon keeps the first "
                       f"definition)", j)
@@ -584,6 +586,31 @@ class _Parser:
             return
         self.textures.append(tex)
         self.texnames[name] = len(self.textures) - 1
+
+    def _texdef_body(self, name: str, keep: bool = True) -> model.Texture:
+        """A TEXDEF's body. A body whose tokens were read before is that texture again under
+        this name and place: lattice.dat writes a TEXDEF before each of its 2,673 objects with
+        five distinct bodies (parse 0.055 → 0.035 s). Only bodies decided by their own tokens
+        are remembered: none that warned, peeked past their end (old TEXFUNC syntax) or name
+        an image (an IMAGEDEF later in the file changes what the name means). ``keep``:
+        False for a redefinition, which is read past and dropped (1,674 of lattice's)."""
+        start, toks, memo = self.i, self.toks, self.texdef_memo
+        head = (self.base_dir(),)
+        for L in self.texdef_lens:
+            known = memo.get(head + tuple(toks[start:start + L]))
+            if known is not None:
+                self.i = start + L
+                if not keep:
+                    return known
+                return model.Texture(**{**known.__dict__, "name": name, "loc": self.loc(start)})
+        warned = len(self.sink.items)
+        self.body_lookahead = False
+        tex = self.texture_body(name=name)
+        if not self.body_lookahead and tex.image is None and len(self.sink.items) == warned:
+            memo[head + tuple(toks[start:self.i])] = tex
+            if self.i - start not in self.texdef_lens:
+                self.texdef_lens.append(self.i - start)
+        return tex
 
     def st_texalias(self, i0: int) -> None:
         self.i += 1

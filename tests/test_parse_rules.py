@@ -60,6 +60,26 @@ def test_first_texdef_wins():
     assert "redefinition ignored" in w.message and w.loc.line == 3
 
 
+def test_repeated_texdef_bodies_keep_their_own_names_places_and_warnings():
+    # the parser reads a body it has seen once (lattice.dat's style) from a memo: each
+    # TEXDEF still gets its own texture, name and place, and a body that warns warns again
+    body = "AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0.5 OPACITY 1 PHONG PLASTIC 0.3 PHONG_SIZE 20 COLOR 0.2 0.4 0.6 TEXFUNC 0"
+    odd = "AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1 COLOR 1 0 0 TEXFUNC 42"
+    s = P(f"TEXDEF a {body}\nTEXDEF b {body}\nTEXDEF a {body}\nTEXDEF c {odd}\nTEXDEF d {odd}\n"
+          "SPHERE CENTER 0 0 0 RAD 1 a\nSPHERE CENTER 1 0 0 RAD 1 b\n")
+    named = {t.name: t for t in s.textures if t.name}
+    assert sorted(named) == ["a", "b", "c", "d"]
+    a, b = named["a"], named["b"]
+    assert (a.loc.line, b.loc.line) == (2, 3) and a is not b
+    assert a.color == b.color and np.allclose(a.color, (0.2, 0.4, 0.6))
+    assert a.phong == b.phong and np.isclose(a.phong, 0.3) and a.phong_size == b.phong_size == 20
+    assert s.textures[s.geometry.spheres.texture[1]] is b
+    msgs = [(w.loc.line, w.message.split(":")[0]) for w in _no_eol(s)]
+    assert msgs == [(4, "TEXDEF 'a' redefinition ignored (Tachyon keeps the first definition)"),
+                    (5, "TEXFUNC 42 is not a texture function"),
+                    (6, "TEXFUNC 42 is not a texture function")]
+
+
 def test_unknown_texture_warns_once_and_uses_default():
     sink = WarningSink()
     s = P("SPHERE CENTER 0 0 0 RAD 1 nope\n" * 3, warn=sink)

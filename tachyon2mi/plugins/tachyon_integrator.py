@@ -223,6 +223,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._branches = (True, True)           # children a level may spawn (render_image)
+        self._add_mode = dr.ReduceMode.Auto     # how a level adds to the image (render_image)
         self.core = None                        # compile.shadow_core.ShadowCore, or None
         self.core_scene = None                  # its Embree scene (mi.Scene)
         self._core_pays = None                  # the probe's verdict (first render)
@@ -1070,7 +1071,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             if backend.scalar():
                 self._coverage[pix] += 1.0 if (found and primary) else 0.0
             else:
-                dr.scatter_reduce(dr.ReduceOp.Add, self._coverage, dr.select(found, 1.0, 0.0), pix, primary)
+                dr.scatter_reduce(dr.ReduceOp.Add, self._coverage, dr.select(found, 1.0, 0.0), pix, primary,
+                                  mode=self._add_mode)
         L = dr.zeros(mi.Color3f, n)
 
         mode = S.shader_mode
@@ -1239,7 +1241,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 image[3 * pix:3 * pix + 3] += [value[0], value[1], value[2]]
             return
         for c in range(3):
-            dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active)
+            dr.scatter_reduce(dr.ReduceOp.Add, image, value[c], pix * 3 + c, active,
+                              mode=self._add_mode)
 
     # ------------------------------------------------------------ whole image
     def _texture_columns(self):
@@ -1255,6 +1258,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         spawns no child, so its gradient was 0 there already)."""
         # the same tests as the level's want_r and (want_t | skip)
         return (bool(np.any(spec > MINCONTRIB)), bool(np.any(opac < 1.0)) or bool(self.volumes))
+
+    def _add_mode_for(self, spp):
+        """How a level's colours are added to the image. With one camera ray a pixel and at
+        most one child a ray, no two lanes of a level add to one pixel: the adds need neither
+        atomics nor the per-thread image copies that Dr.Jit's default mode makes, clears and
+        sums at every level (balls.dat: 3 ms of 165). Otherwise two lanes may meet (a
+        pixel's samples are neighbours; a mirror and a straight-through child of one ray)."""
+        if spp == 1 and sum(self._branches) <= 1:
+            return dr.ReduceMode.NoConflicts
+        return dr.ReduceMode.Auto
 
     def set_core(self, core, core_scene):
         """Attach the shadow core (:mod:`tachyon2mi.compile.shadow_core`)."""
@@ -1391,6 +1404,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 return image
         spec, opac = self._texture_columns()
         self._branches = self._branches_used(spec, opac)
+        self._add_mode = self._add_mode_for(spp)
         self._core_now = self._core_usable(opac)
         pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
