@@ -311,7 +311,8 @@ class TachyonScene:
     """
 
     def __init__(self, model, *, spp: Optional[int] = None, variant: str = "auto", warn=None,
-                 volume: str = "tachyon", threads: Optional[int] = None, bvh: str = "auto"):
+                 volume: str = "tachyon", threads: Optional[int] = None, bvh: str = "auto",
+                 spheres: str = "auto"):
         global _PARAMS_CLS
         if volume != "tachyon":
             # the differentiable scene renders SCALARVOLs with Tachyon's march only; the
@@ -330,9 +331,10 @@ class TachyonScene:
         import mitsuba as mi
         if threads:
             dr.set_thread_count(int(threads))
-        from .compile import compile_scene, fast_bvh_of
+        from .compile import compile_scene, fast_bvh_of, sphere_grid_of
         self.model = model
-        self.compiled = compile_scene(model, spp=spp, warn=warn, fast_bvh=fast_bvh_of(bvh))
+        self.compiled = compile_scene(model, spp=spp, warn=warn, fast_bvh=fast_bvh_of(bvh),
+                                      sphere_grid=sphere_grid_of(spheres))
         self.scene = self.compiled.scene
         self.spp = self.compiled.spp
         integ = self.compiled.integrator
@@ -464,7 +466,7 @@ def _prepare(scene, resolution, overrides):
 
 def load(path, *, spp: Optional[int] = None, resolution=None, overrides=None, variant: str = "auto",
          warn=None, volume: str = "tachyon", threads: Optional[int] = None,
-         bvh: str = "auto") -> TachyonScene:
+         bvh: str = "auto", spheres: str = "auto") -> TachyonScene:
     """Parse and compile a Tachyon ``.dat`` file for (differentiable) rendering.
 
     ``spp``: default samples per pixel (ANTIALIASING + 1 otherwise). ``resolution``:
@@ -472,19 +474,20 @@ def load(path, *, spp: Optional[int] = None, resolution=None, overrides=None, va
     does). ``overrides``: a :class:`tachyon2mi.overrides.Overrides` (the other command-
     line scene flags). ``variant``: ``auto``, ``llvm_ad_rgb`` or ``cuda_ad_rgb``.
     ``bvh``: ``auto``, ``high`` or ``fast`` (``--bvh``; an optimisation loop that renders
-    a low-resolution preview many times wants ``high``).
+    a low-resolution preview many times wants ``high``). ``spheres``: ``auto``, ``grid`` or
+    ``proxies`` (``--spheres``).
     """
     from .parser import parse
     scene = parse(path, warn=warn)
     return TachyonScene(_prepare(scene, resolution, overrides), spp=spp, variant=variant, warn=warn,
-                        volume=volume, threads=threads, bvh=bvh)
+                        volume=volume, threads=threads, bvh=bvh, spheres=spheres)
 
 
 def load_string(text, base_dir: str = ".", *, spp: Optional[int] = None, resolution=None, overrides=None,
                 variant: str = "auto", warn=None, volume: str = "tachyon",
-                threads: Optional[int] = None, bvh: str = "auto") -> TachyonScene:
+                threads: Optional[int] = None, bvh: str = "auto", spheres: str = "auto") -> TachyonScene:
     """Like :func:`load` for scene text; data files resolve against ``base_dir``."""
     from .parser import parse_string
     scene = parse_string(text, base_dir=base_dir, warn=warn)
     return TachyonScene(_prepare(scene, resolution, overrides), spp=spp, variant=variant, warn=warn,
-                        volume=volume, threads=threads, bvh=bvh)
+                        volume=volume, threads=threads, bvh=bvh, spheres=spheres)

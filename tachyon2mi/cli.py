@@ -183,6 +183,9 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--bvh",), "bvh", G_RENDER, "BVH build: auto (fast where the mesh has more than 4 "
         "triangles per camera sample), high (slower to build, faster to trace) or fast", 1,
         _choice("auto", "high", "fast"), metavar="MODE"),
+    Opt(("--spheres",), "spheres", G_RENDER, "how rays find spheres: auto or grid (a uniform grid "
+        "where the scene has nothing else bounded; CPU) or proxies (polyhedra in Embree's BVH)", 1,
+        _choice("auto", "grid", "proxies"), metavar="MODE"),
     Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
         "(parse_s, compile_s, render_s, kernel_s, write_s, spp, variant, shapes, primitives, kernel_cache, ...)"),
     # information
@@ -298,7 +301,7 @@ def overrides_from(args: Args) -> Overrides:
 
 
 def render_options_from(args: Args) -> RenderOptions:
-    keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume", "bvh")
+    keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume", "bvh", "spheres")
     return RenderOptions(**{k: args.values[k] for k in keys if k in args.values})
 
 

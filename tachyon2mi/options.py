@@ -28,3 +28,6 @@ class RenderOptions:
     # the BVH: auto (built fast, without spatial splits, where the mesh has more than 4
     # triangles per camera sample), high (Mitsuba's default, best to trace) or fast
     bvh: str = "auto"
+    # spheres: auto (a grid where the scene's bounded geometry is spheres alone, CPU
+    # variants; compile/sphere_grid.py), grid (the same) or proxies (always Embree's)
+    spheres: str = "auto"

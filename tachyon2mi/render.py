@@ -130,7 +130,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
     if options.threads:
         dr.set_thread_count(int(options.threads))
     from . import memory
-    from .compile import compile_scene, fast_bvh_of
+    from .compile import compile_scene, fast_bvh_of, sphere_grid_of
     W, H = scene.resolution
     spp = options.spp or (scene.camera.antialiasing + 1)
     memory.check_scene(scene, options)
@@ -138,7 +138,8 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         return _render_physical(scene, options, spp, warn, stats, t0)
     t1 = time.perf_counter()
     comp = compile_scene(scene, spp=spp, warn=warn,
-                         weight_cutoff=options.weight_cutoff, fast_bvh=fast_bvh_of(options.bvh))
+                         weight_cutoff=options.weight_cutoff, fast_bvh=fast_bvh_of(options.bvh),
+                         sphere_grid=sphere_grid_of(options.spheres))
     stats["compile_s"] = time.perf_counter() - t1
     budget = memory.budget(options.max_memory)
     plan = memory.passes(W, H, spp, None if budget is None else budget // 2)
@@ -181,7 +182,7 @@ def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream
         stats["nonfinite_pixels"] = bad
     stats.update(spp=spp, variant=variant, shapes=comp.shapes, primitives=comp.primitives,
                  passes=len(plan), levels=getattr(integ, "last_levels", None),
-                 bvh=comp.info.get("bvh"))
+                 bvh=comp.info.get("bvh"), spheres=comp.info.get("spheres"))
     if getattr(integ, "pixel_mask", None) is not None:
         stats["traced_pixels"] = int(np.count_nonzero(integ.pixel_mask))
     stats["total_render_call_s"] = time.perf_counter() - t0

@@ -135,7 +135,7 @@ def test_one_entry_tables_are_padded():
     import numpy as np
     col = backend.column(np.array([7], np.uint32), np.uint32)
     assert dr.width(col) == 2 and int(col[0]) == 7 and int(col[1]) == 0
-    integ = load_string(TWO_BALLS).compiled.integrator
+    integ = load_string(TWO_BALLS, spheres="proxies").compiled.integrator
     assert integ.t["has_neighbours"] and dr.width(integ.t["nb_index"]) >= 2
 
 

@@ -58,8 +58,10 @@ TEXDEF stick AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0 OPACITY 1 COLOR 0.9 0.2 0.2 TEXF
 
 
 def _images(text, force=True):
-    """The image with the core as the probe decides, and with it forced on and off."""
-    ts = load_string(text)
+    """The image with the core as the probe decides, and with it forced on and off (the
+    spheres through proxies: a scene of spheres alone would find them through the grid,
+    which has no core)."""
+    ts = load_string(text, spheres="proxies")
     integ = ts.compiled.integrator
     auto = ts.numpy(ts.render())
     verdict = integ._core_pays

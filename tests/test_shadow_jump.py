@@ -81,7 +81,7 @@ def _render(jump: bool, monkeypatch, scene=SCENE):
             tables["has_in_jump"] = False
             tables["has_jl_jump"] = False
         monkeypatch.setattr(C, "_neighbour_tables", no_jump)
-    r = render(parse_string(scene), RenderOptions(progress="off"))
+    r = render(parse_string(scene), RenderOptions(progress="off", spheres="proxies"))
     monkeypatch.undo()
     return r
 
@@ -90,7 +90,7 @@ def test_a_jump_into_a_neighbours_proxy_still_finds_the_neighbour(monkeypatch):
     from tachyon2mi.render import select_variant
     select_variant("llvm_ad_rgb")
     from tachyon2mi.compile import compile_scene
-    comp = compile_scene(parse_string(SCENE_OVERLAP))
+    comp = compile_scene(parse_string(SCENE_OVERLAP), sphere_grid=False)
     t = comp.integrator.t
     assert t.get("has_jl_jump") and len(comp.scene.shapes()) == 2     # mesh + the big sphere
     a = _render(True, monkeypatch, SCENE_OVERLAP).image
@@ -105,7 +105,7 @@ def test_jumped_shadow_rays_match_the_plain_loop(monkeypatch):
     from tachyon2mi.render import select_variant
     select_variant("llvm_ad_rgb")
     from tachyon2mi.compile import compile_scene
-    t = compile_scene(parse_string(SCENE)).integrator.t
+    t = compile_scene(parse_string(SCENE), sphere_grid=False).integrator.t
     assert t.get("has_in_jump")                      # the case is exercised
     a = _render(True, monkeypatch).image
     b = _render(False, monkeypatch).image
@@ -132,15 +132,17 @@ def test_the_fast_bvh_gives_the_same_image():
             "CENTER 0 0 -4 VIEWDIR 0 0 1 UPDIR 0 1 0 END_CAMERA\n"
             "LIGHT CENTER 3 4 -5 RAD 0.1 COLOR 1 1 1\n" + body + "END_SCENE\n")
     scene = parse_string(text)
-    assert render(scene, RenderOptions(progress="off")).stats["bvh"] == "fast"
+    # (spheres alone go through the grid unless proxies are asked for: then the mesh)
+    P = "proxies"
+    assert render(scene, RenderOptions(progress="off", spheres=P)).stats["bvh"] == "fast"
     # the choice can be forced either way (--bvh, RenderOptions.bvh, load(bvh=...))
-    assert render(scene, RenderOptions(progress="off", bvh="high")).stats["bvh"] == "high"
+    assert render(scene, RenderOptions(progress="off", bvh="high", spheres=P)).stats["bvh"] == "high"
     import tachyon2mi
-    assert tachyon2mi.load_string(text, bvh="high").compiled.info["bvh"] == "high"
-    assert tachyon2mi.load_string(text).compiled.info["bvh"] == "fast"
+    assert tachyon2mi.load_string(text, bvh="high", spheres=P).compiled.info["bvh"] == "high"
+    assert tachyon2mi.load_string(text, spheres=P).compiled.info["bvh"] == "fast"
     imgs = []
     for fast in (True, False):
-        comp = compile_scene(scene, fast_bvh=fast)
+        comp = compile_scene(scene, fast_bvh=fast, sphere_grid=False)
         img = comp.integrator.render_image(comp.scene)
         dr.eval(img)
         imgs.append(np.array(img))

@@ -99,6 +99,8 @@ def switches(sc):
     if S.fog.mode != "off": on.append(f"fog({S.fog.mode})")
     if S.gradient is not None: on.append("gradient")
     on.append(f"shader={S.shader_mode}")
+    # a feature can move the spheres off the grid (a ring: no longer spheres alone)
+    on.append(f"spheres={comp.info.get('spheres')}")
     return on
 
 out = {"features": sorted(base.features), "errors": errors, "variants": {}}

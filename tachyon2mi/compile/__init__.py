@@ -320,6 +320,16 @@ def _attach_shadow_core(integrator, g, built, table, samples: int) -> None:
     integrator.set_core(core, mi.load_dict(scene))
 
 
+SPHERE_MODES = {"auto": None, "grid": True, "proxies": False}
+
+
+def sphere_grid_of(mode: str) -> Optional[bool]:
+    """``compile_scene``'s ``sphere_grid`` for a mode name (auto, grid, proxies)."""
+    if mode not in SPHERE_MODES:
+        raise SceneError(f"unknown sphere mode {mode!r} (expected auto, grid or proxies)")
+    return SPHERE_MODES[mode]
+
+
 def fast_bvh_of(mode: str) -> Optional[bool]:
     """``compile_scene``'s ``fast_bvh`` for a mode name (auto, high, fast)."""
     if mode not in BVH_MODES:
@@ -328,7 +338,8 @@ def fast_bvh_of(mode: str) -> Optional[bool]:
 
 
 def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
-                  weight_cutoff: float = 0.05 / 255, fast_bvh: Optional[bool] = None) -> Compiled:
+                  weight_cutoff: float = 0.05 / 255, fast_bvh: Optional[bool] = None,
+                  sphere_grid: Optional[bool] = None) -> Compiled:
     import drjit as dr
     import mitsuba as mi
     from ..plugins.tachyon_bsdf import TachyonBSDF
@@ -352,7 +363,24 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
 
     ortho = cam.projection == "orthographic"
     px_world = frame.py / H
-    built = build_geometry(scene, table.opacity, px_world, ortho, extra_triangles=_scapes(scene))
+    # a scene of spheres alone finds them through a grid instead of Embree's BVH of proxies
+    # (compile/sphere_grid.py); on the CPU only (OptiX traverses the proxies in hardware)
+    # (``sphere_grid``: None where eligible, True the same — the grid is only ever taken
+    # where it holds everything — False never)
+    from . import sphere_grid as SG
+    use_grid = (sphere_grid is not False and mi.variant().startswith("llvm")
+                and SG.eligible(scene) is None)
+    built = build_geometry(scene, table.opacity, px_world, ortho, extra_triangles=_scapes(scene),
+                           sphere_grid=use_grid)
+    grid = None
+    if use_grid:
+        grid = SG.build(built.sphere_center, built.sphere_radius,
+                        np.r_[built.opaque_spheres, built.single_spheres].astype(np.int64))
+        if grid is None:             # too fine for float32 where it lies: proxies after all
+            use_grid = False
+            built = build_geometry(scene, table.opacity, px_world, ortho,
+                                   extra_triangles=_scapes(scene))
+    built.stats["spheres"] = "grid" if use_grid else "proxies"
     origin = built.origin
 
     # ---------------------------------------------------------------- shapes
@@ -371,7 +399,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     parts = []          # (shape id, kind array, tex, clip, aux)
     sph_tex = scene.geometry.spheres.texture
     sph_clip = scene.geometry.spheres.clip
-    singles = np.asarray(built.single_spheres, np.int64)
+    singles = np.asarray(built.single_spheres if not use_grid else [], np.int64)
     for j, (i, c, r) in enumerate(zip(singles.tolist(), built.sphere_center[singles].tolist(),
                                       built.sphere_radius[singles].tolist())):
         key = f"sphere_{j}"
@@ -482,7 +510,18 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     g = scene.geometry
     # neighbour lists over the proxied primitives: spheres, then cylinders
     C = len(built.cyl_base)
-    if len(built.opaque_spheres) + C > 0:
+    if grid is not None:
+        tables["grid_start"] = U(grid.start)
+        tables["grid_index"] = U(grid.index if len(grid.index) else [0])
+        tables["grid_outliers"] = U(grid.outliers if len(grid.outliers) else [0])
+        tables["grid_geometry"] = dict(lo=grid.lo, hi=grid.lo + grid.cell * grid.dims, cell=grid.cell,
+                                       dims=grid.dims, outliers=len(grid.outliers))
+        if np.any(built.sphere_shadow < 1):
+            tables["has_sphere_filter"] = True
+            tables["sphere_filter"] = F(built.sphere_shadow)
+        built.stats["grid_cells"] = int(np.prod(grid.dims))
+        built.stats["grid_entries"] = int(len(grid.index))
+    elif len(built.opaque_spheres) + C > 0:
         _neighbour_tables(tables, g, built, table, warn)
     tables["cyl_tex"] = U(g.cylinders.texture if C else [0])
     tables["cyl_clip"] = I32((g.cylinders.clip.astype(np.int32) if C else np.array([-1], np.int32)))
@@ -505,7 +544,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
                      origin=origin, tables=tables, light_spheres=built.light_spheres,
                      volumes=volumes)
-    if not be.scalar():
+    if not be.scalar() and grid is None:
         _attach_shadow_core(integrator, g, built, table, W * H * nspp)
     # pixels no bounded surface can reach are background: not traced (JIT variants)
     from .coverage import pixel_mask

@@ -417,14 +417,16 @@ def _dedupe(rows, eligible, casts, opacity):
 
 
 def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
-          ortho: bool, extra_triangles=()) -> Built:
+          ortho: bool, extra_triangles=(), sphere_grid: bool = False) -> Built:
     """Lay out the bounded geometry of ``scene``.
 
     ``textures_opacity`` (T,) decides which spheres need their inside (transparent ones
     become individual sphere shapes, spec §6.5); ``px_world`` is the size of one pixel
     at distance 1 (perspective) or in world units (orthographic) for tessellation.
     ``extra_triangles``: iterable of (vertices (F,3,3), normals (F,3,3), tex, clip) meshes
-    generated elsewhere (SCAPE), shaded as STRI.
+    generated elsewhere (SCAPE), shaded as STRI. ``sphere_grid``: the spheres are found
+    through :mod:`.sphere_grid`, not the mesh: no proxies, no sphere shapes (``opaque_spheres``
+    and ``single_spheres`` still list the drawn ones, opaque and transparent).
     """
     g = scene.geometry
     origin = np.array(scene.camera.center, np.float64)
@@ -445,7 +447,7 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
         stats["spheres_dropped_as_duplicates"] = int(dup.sum())
     opaque_idx = np.nonzero(keep & ~transparent)[0]
     single_idx = np.nonzero(keep & transparent)[0]
-    if len(opaque_idx) > 1:
+    if len(opaque_idx) > 1 and not sphere_grid:
         # the few big spheres become exact Mitsuba spheres: no proxy shell at all (a proxy
         # face is one more traversal for every ray leaving the sphere) — 820spheres −18 %,
         # balls −8 % of the kernels against 320-face geodesic proxies (A/B, same period)
@@ -464,7 +466,9 @@ def build(scene: model.Scene, textures_opacity: np.ndarray, px_world: float,
     # ---- everything with a mesh representation goes into one indexed mesh
     parts_v, parts_kind, parts_tex, parts_clip, parts_aux = [], [], [], [], []
     parts_p, parts_f = [], []
-    if len(opaque_idx):
+    if sphere_grid:
+        reach[opaque_idx] = sr[opaque_idx]      # exact spheres, as the grid tests them
+    elif len(opaque_idx):
         pp, ff, own, reach[opaque_idx] = sphere_proxies(sc[opaque_idx], sr[opaque_idx])
         own = opaque_idx[own]
         parts_p.append(pp); parts_f.append(ff)

@@ -220,6 +220,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.plane_dist64 = [op64(pl.dist) for pl in planes]
         self.icyl_center = [op3(mi.Vector3f, cy.center) for cy in icyls]
         self.clip_d = [[op(d) for (_, _, _, d) in group] for group in clip_planes]
+        self.grid = None
+        if "grid_start" in tables:
+            # the sphere grid (compile/sphere_grid.py); its frame enters as opaque values, so
+            # frames whose grids differ (a VMD movie) share the kernels
+            g = tables["grid_geometry"]
+            opi = lambda x: dr.opaque(mi.Int32, int(x))
+            self.grid = dict(lo=op3(mi.Point3f, g["lo"]), hi=op3(mi.Point3f, g["hi"]),
+                             h=op3(mi.Vector3f, g["cell"]), inv_h=op3(mi.Vector3f, 1.0 / g["cell"]),
+                             dims=[opi(v) for v in g["dims"]], nout=dr.opaque(mi.UInt32, int(g["outliers"])),
+                             has_outliers=int(g["outliers"]) > 0)
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._branches = (True, True)           # children a level may spawn (render_image)
@@ -492,6 +502,202 @@ class TachyonIntegrator(mi.CppADIntegrator):
         search goes on behind proxies (a nearer sphere may hide behind the next face)
         and behind rejected hits (clip planes, ring holes; spec §3.8, §7.2)."""
         n = dr.width(d)
+        if self.grid is not None:
+            t_hit, kind, tex, clip, aux = self._grid_closest(o, d, self_sph, self_out, active)
+            prim, uv = dr.zeros(mi.UInt32, n), dr.zeros(mi.Point2f, n)
+            found = t_hit < dr.inf
+        else:
+            t_hit, prim, uv, kind, tex, clip, aux, found = self._mesh_closest(
+                scene, o, d, self_sph, self_out, active, ray64)
+        return self._closest_rest(o, d, active, self_sph, self_out, t_hit, prim, uv, kind, tex, aux, found)
+
+    # ------------------------------------------------------------ the sphere grid
+    def _grid_enter(self, o, d, tmax, active):
+        """Where (o, d) enters the sphere grid (compile/sphere_grid.py): the walk's state
+        (cell per axis, the distance at which the ray leaves it along each axis, live)
+        and the constants of the walk (step per axis, distance per cell per axis)."""
+        G = self.grid
+        lo, hi, h, inv_h, dims = G["lo"], G["hi"], G["h"], G["inv_h"], G["dims"]
+        t_near, t_far, ok = _slab_roots(o, d, lo, hi)
+        tn = dr.maximum(t_near, 0.0)
+        live = active & ok & (tn <= dr.minimum(t_far, tmax))
+        q = o + d * tn
+        cell, tnext, step, tdel = [], [], [], []
+        for a in range(3):
+            c = dr.clip(mi.Int32(dr.floor((q[a] - lo[a]) * inv_h[a])), 0, dims[a] - 1)
+            pos, zero = d[a] > 0, d[a] == 0
+            edge = lo[a] + h[a] * mi.Float(c + dr.select(pos, 1, 0))
+            den = dr.select(zero, 1.0, d[a])
+            cell.append(c)
+            tnext.append(dr.select(zero, dr.inf, (edge - o[a]) / den))
+            step.append(dr.select(pos, mi.Int32(1), mi.Int32(-1)))
+            tdel.append(dr.select(zero, dr.inf, h[a] / dr.abs(den)))
+        return cell, tnext, live, step, tdel
+
+    def _grid_next(self, cell, tnext, step, tdel):
+        """The cell after this one: (cell, tnext, this cell's exit distance, inside)."""
+        dims = self.grid["dims"]
+        tx, ty, tz = tnext
+        exit_t = dr.minimum(tx, dr.minimum(ty, tz))
+        ax = (tx <= ty) & (tx <= tz)
+        ay = NOT(ax) & (ty <= tz)
+        az = NOT(ax) & NOT(ay)
+        cell = [c + dr.select(m, s, 0) for c, m, s in zip(cell, (ax, ay, az), step)]
+        tnext = [dr.select(m, t + dt, t) for t, m, dt in zip(tnext, (ax, ay, az), tdel)]
+        inside = mi.Bool(True)
+        for c, n in zip(cell, dims):
+            inside &= (c >= 0) & (c < n)
+        return cell, tnext, exit_t, inside
+
+    def _grid_cell_range(self, cell, live):
+        dims = self.grid["dims"]
+        c = mi.UInt32((cell[2] * dims[1] + cell[1]) * dims[0] + cell[0])
+        s0 = gather(mi.UInt32, self.t["grid_start"], c, live)
+        s1 = gather(mi.UInt32, self.t["grid_start"], c + 1, live)
+        return s0, dr.select(live, s1, s0)
+
+    def _grid_closest(self, o, d, self_sph, self_out, active):
+        """The nearest sphere along (o, d) through the grid: (t, kind, tex, clip, aux).
+        Each listed sphere is tested as through a proxy (:meth:`_sphere_t`, its own-surface
+        rules; on an exact tie the sphere declared last wins); the walk stops in the first
+        cell whose far side lies beyond the nearest hit."""
+        n = dr.width(d)
+        T = self.t
+        has_clip = len(self.clip_planes) > 0
+
+        def test(k, m, best, aux):
+            if has_clip:
+                # the near root, or the far one where the near one is clipped away (§3.8)
+                a, b = self._sphere_t(o, d, k, self_sph, self_out, m, both=True)
+                cl = gather(mi.Int32, T["sphere_clip"], k, m)
+                t = dr.minimum(self._unclipped(o, d, a, cl, m), self._unclipped(o, d, b, cl, m))
+            else:
+                t = self._sphere_t(o, d, k, self_sph, self_out, m)
+            acc = m & ((t < best) | ((t == best) & (t < dr.inf) & (k > aux)))
+            return dr.select(acc, t, best), dr.select(acc, k, aux)
+
+        best = dr.full(mi.Float, dr.inf, n)
+        aux = dr.zeros(mi.UInt32, n)
+        if self.grid.get("has_outliers"):
+            def ocond(j, best, aux):
+                return active & (j < self.grid["nout"])
+
+            def obody(j, best, aux):
+                m = active & (j < self.grid["nout"])
+                k = gather(mi.UInt32, T["grid_outliers"], j, m)
+                best, aux = test(k, m, best, aux)
+                return j + 1, best, aux
+            _, best, aux = dr.while_loop((dr.zeros(mi.UInt32, n), best, aux), ocond, obody,
+                                         label="tachyon_grid_outliers")
+        cell, tnext, live, step, tdel = self._grid_enter(o, d, dr.inf, active)
+
+        def cond(cx, cy, cz, tx, ty, tz, live, best, aux):
+            return live
+
+        def body(cx, cy, cz, tx, ty, tz, live, best, aux):
+            j0, j1 = self._grid_cell_range((cx, cy, cz), live)
+
+            def icond(j, best, aux):
+                return j < j1
+
+            def ibody(j, best, aux):
+                m = j < j1
+                k = gather(mi.UInt32, T["grid_index"], j, m)
+                best, aux = test(k, m, best, aux)
+                return j + 1, best, aux
+            _, best, aux = dr.while_loop((mi.UInt32(j0), best, aux), icond, ibody, label="tachyon_grid_cell")
+            (cx, cy, cz), (tx, ty, tz), exit_t, inside = self._grid_next(
+                (cx, cy, cz), (tx, ty, tz), step, tdel)
+            live = live & inside & (best > exit_t)
+            return cx, cy, cz, tx, ty, tz, live, best, aux
+
+        state = (*cell, *tnext, live, best, aux)
+        *_, best, aux = dr.while_loop(state, cond, body, label="tachyon_grid")
+        found = best < dr.inf
+        kind = dr.select(found, mi.UInt32(K_SPHERE), mi.UInt32(0))
+        tex = gather(mi.UInt32, T["sphere_tex"], aux, found)
+        clip = dr.select(found, gather(mi.Int32, T["sphere_clip"], aux, found), -1)
+        return best, kind, tex, clip, aux
+
+    def _grid_shadow(self, p, L, dist, self_sph, self_out, active, filtering):
+        """(blocked, attenuation) of the spheres along the shadow ray p + t·L, 0 < t < dist,
+        through the grid: an opaque sphere with a root in range blocks; with filtering, each
+        root of a transparent one multiplies by 1 − opacity (counted in the one cell whose
+        stretch of the ray holds it: a sphere is listed in several)."""
+        n = dr.width(p)
+        T = self.t
+        opac = self.bsdf.opacity
+        has_filter = T.get("has_sphere_filter", False)
+        has_clip = len(self.clip_planes) > 0
+
+        def test(k, m, lo_t, hi_t, blocked, atten):
+            a, b = self._sphere_t(p, L, k, self_sph, self_out, m, both=True)
+            op = gather(mi.Float, opac, gather(mi.UInt32, T["sphere_tex"], k, m), m)
+            solid = op >= OPAQUE
+            near = dr.minimum(a, b)
+            if has_clip:
+                # an opaque sphere blocks where a crossing before the light is not clipped
+                # away; a transparent one filters at every crossing (the opacity test comes
+                # before the clip test, spec §3.8)
+                cl = gather(mi.Int32, T["sphere_clip"], k, m)
+                near = dr.minimum(self._unclipped(p, L, a, cl, m & solid),
+                                  self._unclipped(p, L, b, cl, m & solid))
+            blocked = blocked | (m & solid & (near < dist))
+            if filtering:
+                f = 1.0 - op
+                if has_filter:
+                    f = f * gather(mi.Float, T["sphere_filter"], k, m)
+                for r in (a, b):
+                    cross = m & NOT(solid) & (r < dist) & (r >= lo_t) & (r < hi_t)
+                    atten = dr.select(cross, atten * f, atten)
+            return blocked, atten
+
+        blocked = dr.zeros(mi.Bool, n)
+        atten = dr.full(mi.Float, 1.0, n)
+        if self.grid.get("has_outliers"):
+            def ocond(j, blocked, atten):
+                return active & NOT(blocked) & (j < self.grid["nout"])
+
+            def obody(j, blocked, atten):
+                m = active & NOT(blocked) & (j < self.grid["nout"])
+                k = gather(mi.UInt32, T["grid_outliers"], j, m)
+                blocked, atten = test(k, m, -dr.inf, dr.inf, blocked, atten)
+                return j + 1, blocked, atten
+            _, blocked, atten = dr.while_loop((dr.zeros(mi.UInt32, n), blocked, atten), ocond, obody,
+                                              label="tachyon_grid_shadow_outliers")
+        cell, tnext, live, step, tdel = self._grid_enter(p, L, dist, active & NOT(blocked))
+
+        def cond(cx, cy, cz, tx, ty, tz, t_in, live, blocked, atten):
+            return live
+
+        def body(cx, cy, cz, tx, ty, tz, t_in, live, blocked, atten):
+            j0, j1 = self._grid_cell_range((cx, cy, cz), live)
+            (nx, ny, nz), (ux, uy, uz), exit_t, inside = self._grid_next(
+                (cx, cy, cz), (tx, ty, tz), step, tdel)
+            more = inside & (exit_t < dist)
+            # the last cell's stretch runs on to the end (rounding at the grid's far side)
+            t_out = dr.select(more, exit_t, dr.inf)
+
+            def icond(j, blocked, atten):
+                return (j < j1) & NOT(blocked)
+
+            def ibody(j, blocked, atten):
+                m = (j < j1) & NOT(blocked)
+                k = gather(mi.UInt32, T["grid_index"], j, m)
+                blocked, atten = test(k, m, t_in, t_out, blocked, atten)
+                return j + 1, blocked, atten
+            _, blocked, atten = dr.while_loop((mi.UInt32(j0), blocked, atten), icond, ibody,
+                                              label="tachyon_grid_shadow_cell")
+            live = live & more & NOT(blocked)
+            return nx, ny, nz, ux, uy, uz, exit_t, live, blocked, atten
+
+        state = (*cell, *tnext, dr.full(mi.Float, -dr.inf, n), live, blocked, atten)
+        *_, blocked, atten = dr.while_loop(state, cond, body, label="tachyon_grid_shadow")
+        return blocked, atten
+
+    def _mesh_closest(self, scene, o, d, self_sph, self_out, active, ray64):
+        """The nearest hit among the mesh's primitives (proxies refined; see closest_hit)."""
+        n = dr.width(d)
         has_clip = len(self.clip_planes) > 0
         has_sph = self.t.get("has_spheres", False)
         has_cyl = self.t.get("has_cyls", False)
@@ -593,7 +799,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
             owner = dr.select(kind == K_CYL, aux | CYL_SELF, aux)
             t_hit, kind, tex, clip, aux = self._neighbours_first(
                 o, d, owner, post, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
+        return t_hit, prim, uv, kind, tex, clip, aux, found
 
+    def _closest_rest(self, o, d, active, self_sph, self_out, t_hit, prim, uv, kind, tex, aux, found):
+        """What no search structure holds: lights' RAD spheres, planes, infinite cylinders
+        and volume boxes, tested analytically against the nearest hit so far."""
+        clip = dr.full(mi.Int32, -1, dr.width(d))
         # lights' RAD spheres: few, tested analytically (a Mitsuba sphere shape costs every
         # traversal that passes near it, and a shadow ray, which ends at the light's centre
         # inside its sphere, would meet it once more)
@@ -739,16 +950,29 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_cyl = self.t.get("has_cyls", False)
         has_box = self.t.get("has_boxes", False)
         starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
+        grid = self.grid is not None
+        if grid:
+            # the spheres through their grid; what remains for the loop below is analytic
+            g_blocked, g_atten = self._grid_shadow(p, L, dist, self_sph, self_out, active, filtering)
+            if not (self.planes or self.icyls):
+                return active & NOT(g_blocked), g_atten
+            has_sph = False
 
         def cond(o, tacc, atten, blocked, live, it):
             return live
 
         def body(o, tacc, atten, blocked, live, it):
-            pi = scene.ray_intersect_preliminary(_segment(o, L, dr.maximum(dist - tacc, 0.0)),
-                                                 coherent=False, active=live)
-            valid = live & pi.is_valid()
-            t = dr.select(valid, pi.t, dr.inf)
-            k, tx, cl, ax, gid = self._prim(pi, valid)
+            if grid:                     # (the Mitsuba scene holds no shapes)
+                valid = dr.zeros(mi.Bool, n)
+                t = dr.full(mi.Float, dr.inf, n)
+                k, tx = dr.full(mi.UInt32, K_LIGHT, n), dr.zeros(mi.UInt32, n)
+                cl, ax, gid = dr.full(mi.Int32, -1, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n)
+            else:
+                pi = scene.ray_intersect_preliminary(_segment(o, L, dr.maximum(dist - tacc, 0.0)),
+                                                     coherent=False, active=live)
+                valid = live & pi.is_valid()
+                t = dr.select(valid, pi.t, dr.inf)
+                k, tx, cl, ax, gid = self._prim(pi, valid)
             flat_k = (k != K_SPHERE) & (k != K_CYL) & (k != K_BOX)
             own_flat = valid & ((gid | FLAT_SELF) == self_sph) & flat_k
             # coplanar neighbours at t ≈ 0 (see closest_hit)
@@ -800,7 +1024,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return o, tacc, atten, blocked, live, it + 1
 
         tacc0 = dr.zeros(mi.Float, n)
-        blocked0 = dr.zeros(mi.Bool, n)
+        blocked0 = g_blocked if grid else dr.zeros(mi.Bool, n)
         if self._core_now:
             # a ray that passes a point inside an opaque solid is blocked (compile/shadow_core):
             # one any-hit query instead of the face-by-face search; only from origins within
@@ -812,7 +1036,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if self.t.get("has_in_jump", False) and not self.volumes:
             o0, tacc0, jumped = self._shadow_jump(p, L, dist, self_sph, self_out, search, o0)
             blocked0 |= jumped
-        state = (mi.Point3f(o0), tacc0, dr.full(mi.Float, 1.0, n), blocked0,
+        state = (mi.Point3f(o0), tacc0, g_atten if grid else dr.full(mi.Float, 1.0, n), blocked0,
                  search & NOT(blocked0), dr.zeros(mi.UInt32, n))
         _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
         return active & NOT(blocked), atten

@@ -1,0 +1,130 @@
+"""A uniform grid of the spheres, for scenes whose bounded geometry is spheres alone.
+
+Where a scene has nothing but spheres (besides planes, infinite cylinders and lights' RAD
+spheres, which the integrator tests analytically), the integrator walks this grid cell by
+cell along each ray (a 3-D DDA) and tests the spheres listed in each cell exactly, as
+Tachyon's own grid does, instead of searching Embree's BVH of sphere proxies. Nothing is
+inexact about the grid: a sphere is listed in every cell its box, widened by
+``MARGIN`` of a cell, overlaps, so a ray finds every sphere it meets even where float32
+rounding of the walk misses the corner of a cell; a closest-hit search stops in the first
+cell whose far side lies beyond the nearest hit found so far; a shadow ray stops at the
+first opaque sphere. What it saves: the BVH build (balls.dat: 105 ms of the compile for its
+147,620 proxy faces, 10⁶ spheres 2.7 s for 8·10⁶) and, where spheres are dense, most of the
+traversal (a camera ray into 10⁶ spheres crosses ~5 cells; through the BVH it met 2.7
+proxies before the right sphere).
+
+Clip groups apply as on the proxies' path (the near root, or the far one where the near
+one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median radius, at most
+``MAX_OUTLIERS`` of them: a sky dome around small atoms) would make every cell huge; they are
+kept out of the grid and tested by every ray. Scenes with triangles, capless cylinders,
+rings, boxes, height fields or volumes keep the proxies (:mod:`.geometry`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+CELLS_PER_SPHERE = 2          # balls.dat and random boxes of 10⁴…10⁶ spheres: flat from 1 to 8
+MAX_CELLS = 1 << 24
+MARGIN = 0.01                 # of a cell: the walk's float32 rounding stays far below (~0.003)
+SLACK = 4e-5                  # × the largest distance involved: float32 walk rounding
+MAX_SLACK = 0.25              # of a cell: beyond, the spheres keep their proxies
+OUTLIER_RADIUS = 64.0         # × the median radius
+MAX_OUTLIERS = 16
+
+
+@dataclass(frozen=True)
+class SphereGrid:
+    lo: np.ndarray            # (3,) float64, local frame: the grid's lower corner
+    cell: np.ndarray          # (3,) cell size
+    dims: np.ndarray          # (3,) int64 cells per axis
+    start: np.ndarray         # (cells + 1,) uint32: cell c lists index[start[c]:start[c+1]]
+    index: np.ndarray         # (entries,) uint32 sphere indices
+    outliers: np.ndarray      # (K,) uint32 sphere indices tested by every ray
+
+
+def eligible(scene) -> Optional[str]:
+    """None where the grid can replace the proxies, else why not (for the stats)."""
+    g = scene.geometry
+    if len(g.spheres) == 0:
+        return "no spheres"
+    for name in ("triangles", "cylinders", "rings", "boxes", "scapes", "volumes"):
+        if len(getattr(g, name, ())):
+            return f"has {name}"
+    return None
+
+
+def _dims(ext: np.ndarray, target: float) -> np.ndarray:
+    """Cells per axis, about ``target`` in all, as cubic as the box allows (an axis thinner
+    than a cell gets one and the others share the count)."""
+    ext = np.maximum(ext, 1e-30)
+    free = np.ones(3, bool)
+    dims = np.ones(3, np.int64)
+    for _ in range(3):
+        k = int(free.sum())
+        if k == 0:
+            break
+        h = (np.prod(ext[free]) / max(target, 1.0)) ** (1.0 / k)
+        dims = np.where(free, np.maximum(1, np.ceil(ext / h)).astype(np.int64), dims)
+        thin = free & (dims == 1)
+        if not thin.any():
+            break
+        free &= ~thin
+    return dims
+
+
+def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[SphereGrid]:
+    """The grid of the spheres ``ids`` (indices into ``center``/``radius``, local frame),
+    or None where float32 cannot walk it (cells smaller than the rounding of distances
+    from the camera: a tiny cluster seen from very far)."""
+    ids = np.asarray(ids, np.int64)
+    r_all = radius[ids].astype(np.float64)
+    big = np.zeros(len(ids), bool)
+    if len(ids) > MAX_OUTLIERS:
+        med = float(np.partition(r_all, len(r_all) // 2)[len(r_all) // 2])
+        big = r_all > OUTLIER_RADIUS * med
+        if big.sum() > MAX_OUTLIERS:
+            big[:] = False
+    outliers = ids[big].astype(np.uint32)
+    ids = ids[~big]
+    c = center[ids].astype(np.float64)
+    r = radius[ids].astype(np.float64)
+    if len(ids) == 0:
+        z = np.zeros(3)
+        return SphereGrid(z, np.ones(3), np.ones(3, np.int64), np.zeros(2, np.uint32),
+                          np.zeros(0, np.uint32), outliers)
+    lo = (c - r[:, None]).min(0)
+    hi = (c + r[:, None]).max(0)
+    ext = hi - lo
+    dims = _dims(ext, min(CELLS_PER_SPHERE * len(ids), MAX_CELLS))
+    h = np.maximum(ext, 1e-30) / dims
+    # the walk runs in float32 in the camera's frame: its cell changes can come late or
+    # early by a few ulps of the distances involved (up to the grid's far corner), and by
+    # the steps' rounding; spheres are listed that much wider
+    slack = SLACK * (np.abs(np.r_[lo, hi]).max() + np.linalg.norm(ext))
+    if slack > MAX_SLACK * h.min():
+        return None
+    pad = r[:, None] + MARGIN * h + slack
+    a = np.clip(np.floor((c - pad - lo) / h), 0, dims - 1).astype(np.int64)
+    b = np.clip(np.floor((c + pad - lo) / h), 0, dims - 1).astype(np.int64)
+    span = b - a + 1
+    cnt = span[:, 0] * span[:, 1] * span[:, 2]
+    tot = int(cnt.sum())
+    # one entry per (sphere, cell) of its box: the k-th cell of sphere s is a + unravel(k)
+    owner = np.repeat(np.arange(len(ids)), cnt)
+    k = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    sx, sy = span[owner, 0], span[owner, 1]
+    ix = a[owner, 0] + k % sx
+    k //= sx
+    iy = a[owner, 1] + k % sy
+    iz = a[owner, 2] + k // sy
+    cell = (iz * dims[1] + iy) * dims[0] + ix
+    del ix, iy, iz, k, sx, sy
+    order = np.argsort(cell, kind="stable")         # within a cell: ascending sphere index
+    ncell = int(np.prod(dims))
+    start = np.zeros(ncell + 1, np.int64)
+    np.cumsum(np.bincount(cell, minlength=ncell), out=start[1:])
+    return SphereGrid(lo=lo, cell=h, dims=dims, start=start.astype(np.uint32),
+                      index=ids[owner[order]].astype(np.uint32), outliers=outliers)

@@ -1,0 +1,222 @@
+"""The sphere grid (compile/sphere_grid.py; integrator ``_grid_closest``/``_grid_shadow``):
+scenes of spheres alone find them by walking a uniform grid instead of Embree's proxies.
+The ladder: the grid lists every sphere in every cell it touches; the walk finds the very
+sphere a brute-force float64 search finds, ray by ray, for camera-like, inner and grazing
+rays among overlapping spheres of mixed sizes (outliers included), and its shadow answers
+are brute force's; images equal the proxies' bit for bit on opaque scenes with mirrors,
+clip groups and planes — and with one sphere's entries taken out of the grid they do not,
+so that comparison can fail; transparent shadows match tachyon-nox where the proxies' did
+not (transtest.dat); the mode is chosen only where it holds everything."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tachyon2mi.api import load_string
+from tachyon2mi.compile import sphere_grid as SG
+
+EXAMPLES = Path("/usr/share/doc/tachyon/examples/scenes")
+
+
+def _integrator_types():
+    from tachyon2mi.render import select_variant
+    select_variant("llvm_ad_rgb")
+    import drjit as dr
+    import mitsuba as mi
+    return dr, mi
+
+
+def _random_spheres(n=1500, seed=3):
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-1, 1, (n, 3))
+    r = rng.uniform(0.01, 0.08, n)
+    r[:3] = [0.6, 0.45, 0.3]                 # a few big ones, spanning many cells
+    return c, r
+
+
+# ---------------------------------------------------------------- the grid itself
+def test_every_sphere_is_listed_in_every_cell_it_touches():
+    c, r = _random_spheres()
+    g = SG.build(c, r, np.arange(len(r)))
+    assert g is not None and len(g.outliers) == 0
+    assert np.prod(g.dims) <= SG.CELLS_PER_SPHERE * len(r) * 1.5
+    cells = {}
+    for cell in range(int(np.prod(g.dims))):
+        for s in g.index[g.start[cell]:g.start[cell + 1]]:
+            cells.setdefault(int(s), set()).add(cell)
+    # brute force: a sphere touches a cell where the cell box and the ball intersect
+    ix = np.indices(g.dims).reshape(3, -1).T                  # (cells, 3) as (x, y, z)
+    lin = (ix[:, 2] * g.dims[1] + ix[:, 1]) * g.dims[0] + ix[:, 0]
+    lo = g.lo + ix * g.cell
+    hi = lo + g.cell
+    for s in range(len(r)):
+        nearest = np.clip(c[s], lo, hi)
+        touch = np.linalg.norm(nearest - c[s], axis=1) <= r[s]
+        assert set(lin[touch].tolist()) <= cells[s], s
+
+
+def test_far_larger_spheres_stay_out_of_the_grid_and_tiny_far_clusters_keep_proxies():
+    c, r = _random_spheres()
+    r = r.copy()
+    r[0] = 500.0                              # a dome around everything
+    g = SG.build(c, r, np.arange(len(r)))
+    assert g.outliers.tolist() == [0] and 0 not in set(g.index.tolist())
+    # 1 µm spheres 10⁴ from the camera: float32 cannot walk cells that fine there
+    assert SG.build(c * 1e-5 + 1e4, r * 1e-6 + 1e-7, np.arange(len(r))) is None
+
+
+# ---------------------------------------------------------------- the walk
+def _scene_text(c, r, extra="", res=(32, 32), light="LIGHT CENTER 4 5 -6 RAD 0 COLOR 1 1 1"):
+    body = "".join(f"SPHERE CENTER {x:.6f} {y:.6f} {z:.6f} RAD {q:.6f} m\n" for (x, y, z), q in zip(c, r))
+    return (f"BEGIN_SCENE RESOLUTION {res[0]} {res[1]}\nCAMERA ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 "
+            "RAYDEPTH 4 CENTER 0.1 0.05 -4 VIEWDIR 0 0 1 UPDIR 0 1 0 END_CAMERA\n"
+            f"{light}\nTEXDEF m AMBIENT 0.1 DIFFUSE 0.7 SPECULAR 0.3 OPACITY 1 COLOR 0.9 0.6 0.3 "
+            f"TEXFUNC 0\n{body}{extra}END_SCENE\n")
+
+
+def _brute(o, d, c, r, tmax=np.inf):
+    """Nearest root > 1e-6·r of each ray (float64) and its sphere, or (inf, -1)."""
+    f = o[:, None, :] - c[None]
+    b = -np.einsum("rsk,rk->rs", f, d)
+    l = f + b[..., None] * d[:, None, :]
+    disc = r[None] ** 2 - np.einsum("rsk,rsk->rs", l, l)
+    h = np.sqrt(np.maximum(disc, 0))
+    t0, t1 = b - h, b + h
+    tiny = 1e-6 * r[None]
+    t = np.where(t0 > tiny, t0, np.where(t1 > tiny, t1, np.inf))
+    t = np.where(disc > 0, t, np.inf)
+    t = np.where(t < tmax, t, np.inf)
+    k = np.argmin(t, axis=1)
+    return t[np.arange(len(o)), k], np.where(np.isfinite(t.min(1)), k, -1), t
+
+
+@pytest.mark.parametrize("kind", ["camera", "inside", "grazing"])
+def test_the_walk_finds_the_sphere_brute_force_finds(kind):
+    dr, mi = _integrator_types()
+    c, r = _random_spheres()
+    ts = load_string(_scene_text(c, r), spheres="grid")
+    integ = ts.compiled.integrator
+    assert integ.grid is not None
+    origin = ts.compiled.origin
+    cl = c - origin
+    rng = np.random.default_rng({"camera": 1, "inside": 2, "grazing": 3}[kind])
+    n = 6000
+    if kind == "camera":        # from the camera towards the cloud
+        o = np.zeros((n, 3))
+        d = rng.uniform(-0.3, 0.3, (n, 3)) + [0, 0, 1]
+    elif kind == "inside":      # from points inside the cloud, every direction
+        o = rng.uniform(-1, 1, (n, 3)) - origin
+        d = rng.normal(size=(n, 3))
+    else:                       # along the cells' faces and edges (zero components)
+        o = rng.uniform(-1, 1, (n, 3)) - origin
+        g = integ.t["grid_geometry"]
+        o[:, 0] = g["lo"][0] + g["cell"][0] * rng.integers(0, g["dims"][0], n)
+        d = rng.normal(size=(n, 3))
+        d[: n // 2, 0] = 0.0
+        d[n // 4: 3 * n // 4, 2] = 0.0
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o32, d32 = o.astype(np.float32), d.astype(np.float32)
+    O = mi.Point3f(*[mi.Float(o32[:, k]) for k in range(3)])
+    D = mi.Vector3f(*[mi.Float(d32[:, k]) for k in range(3)])
+    none = dr.full(mi.UInt32, 0xFFFFFFFF, n)
+    t, kind_, tex, clip, aux = integ._grid_closest(O, D, none, dr.zeros(mi.Bool, n), dr.full(mi.Bool, True, n))
+    t, aux = np.array(t), np.array(aux)
+    bt, bk, all_t = _brute(o32.astype(np.float64), d32.astype(np.float64), cl.astype(np.float32).astype(np.float64),
+                           r.astype(np.float32).astype(np.float64))
+    hit = np.isfinite(bt)
+    assert hit.sum() > n // 10
+    # where the nearest sphere is unambiguous (the runner-up is 1e-4 farther), the same one
+    second = np.sort(all_t, axis=1)[:, 1]
+    with np.errstate(invalid="ignore"):
+        clear = ~hit | (second - bt > 1e-4)
+    assert np.array_equal(np.isfinite(t)[clear], hit[clear])
+    assert np.array_equal(aux[clear & hit], bk[clear & hit])
+    # (float32 roots: measured within 3e-5 of float64 at distances up to 4)
+    assert np.allclose(t[clear & hit], bt[clear & hit], rtol=1e-5, atol=1e-4)
+    # and the shadow walk: blocked before a point 0.7 along the ray iff brute force has a root
+    L = mi.Float(np.full(n, 0.7, np.float32))
+    blocked, atten = integ._grid_shadow(O, D, L, none, dr.zeros(mi.Bool, n), dr.full(mi.Bool, True, n), True)
+    bb = np.isfinite(_brute(o32.astype(np.float64), d32.astype(np.float64), cl.astype(np.float32).astype(np.float64),
+                            r.astype(np.float32).astype(np.float64), tmax=0.7)[0])
+    near_end = np.any(np.abs(all_t - 0.7) < 1e-4, axis=1)
+    assert np.array_equal(np.array(blocked)[~near_end], bb[~near_end])
+
+
+# ---------------------------------------------------------------- images
+SCENES = {
+    "mirrors and a plane": _scene_text(*_random_spheres(300, 5), res=(64, 48),
+                                       extra="PLANE CENTER 0 -1.2 0 NORMAL 0 1 0 m\n"),
+    "a clip group": _scene_text(*_random_spheres(200, 6), res=(64, 48),
+                                extra="START_CLIPGROUP NUMPLANES 1 0.3 1 0 0.1\n"
+                                      "SPHERE CENTER 0 0 0 RAD 0.9 m\nSPHERE CENTER 0.5 0.2 -0.5 RAD 0.4 m\n"
+                                      "END_CLIPGROUP\n"),
+}
+
+
+def _image(text, spheres):
+    ts = load_string(text, spheres=spheres)
+    return ts, ts.numpy(ts.render())
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_images_equal_the_proxies_bit_for_bit(name):
+    a_ts, a = _image(SCENES[name], "grid")
+    b_ts, b = _image(SCENES[name], "proxies")
+    assert a_ts.compiled.info["spheres"] == "grid" and b_ts.compiled.info["spheres"] == "proxies"
+    assert np.ptp(a) > 0.3
+    np.testing.assert_array_equal(a, b)
+
+
+def test_a_sphere_left_out_of_the_grid_changes_the_image():
+    import drjit as dr
+    import mitsuba as mi
+    text = SCENES["mirrors and a plane"]
+    ts, right = _image(text, "grid")
+    T = ts.compiled.integrator.t
+    index = np.array(T["grid_index"])
+    # the sphere the most pixels see (it lies in the middle of the view)
+    lost = int(np.bincount(index).argmax())
+    start = np.array(T["grid_start"]).astype(np.int64)
+    keep = index != lost
+    T["grid_index"] = mi.UInt32(index[keep].astype(np.uint32))
+    T["grid_start"] = mi.UInt32(np.r_[0, np.cumsum(keep)][start].astype(np.uint32))
+    wrong = ts.numpy(ts.render())
+    assert np.count_nonzero(np.abs(wrong - right).max(axis=2) > 0.01) > 10
+
+
+@pytest.mark.skipif(not (EXAMPLES / "transtest.dat").exists(), reason="tachyon-doc's examples not installed")
+def test_transparent_shadows_match_tachyon(tmp_path):
+    import shutil
+    import subprocess
+    if shutil.which("tachyon-nox") is None:
+        pytest.skip("tachyon-nox not installed")
+    from tachyon2mi.imageio import quantize, read_ppm
+    from tachyon2mi.api import load
+    ref_path = tmp_path / "ref.ppm"
+    subprocess.run(["tachyon-nox", str(EXAMPLES / "transtest.dat"), "-o", str(ref_path), "-format", "PPM"],
+                   capture_output=True, check=True)
+    ref = read_ppm(str(ref_path)).astype(int)
+    out = {}
+    for mode in ("grid", "proxies"):
+        ts = load(str(EXAMPLES / "transtest.dat"), spheres=mode)
+        out[mode] = quantize(ts.numpy(ts.render())).astype(int)
+    err = {m: np.abs(v - ref).max(axis=2) for m, v in out.items()}
+    # measured: the grid within 1/255 everywhere; the proxies 15 pixels 3–21/255 off, where
+    # shadow rays cross both transparent spheres
+    assert np.count_nonzero(err["grid"] > 1) == 0
+    assert np.count_nonzero(err["proxies"] > 2) >= 10
+
+
+def test_the_grid_is_chosen_only_where_it_holds_everything():
+    c, r = _random_spheres(50, 7)
+    base = _scene_text(c, r)
+    assert load_string(base).compiled.info["spheres"] == "grid"
+    tri = "TRI V0 0 0 0 V1 1 0 0 V2 0 1 0 m\n"
+    mixed = load_string(base.replace("END_SCENE", tri + "END_SCENE"))
+    assert mixed.compiled.info["spheres"] == "proxies"
+    assert load_string(base.replace("END_SCENE", tri + "END_SCENE"), spheres="grid").compiled.info["spheres"] == "proxies"
+    assert load_string(base, spheres="proxies").compiled.info["spheres"] == "proxies"
+    assert SG.eligible(load_string(base).model) is None
+    assert SG.eligible(mixed.model) == "has triangles"
