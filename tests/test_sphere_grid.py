@@ -209,14 +209,69 @@ def test_transparent_shadows_match_tachyon(tmp_path):
     assert np.count_nonzero(err["proxies"] > 2) >= 10
 
 
-def test_the_grid_is_chosen_only_where_it_holds_everything():
+def test_the_mode_follows_the_scene_and_the_option():
     c, r = _random_spheres(50, 7)
     base = _scene_text(c, r)
-    assert load_string(base).compiled.info["spheres"] == "grid"
+    alone = load_string(base)
+    assert alone.compiled.info["spheres"] == "grid" and alone.compiled.integrator.grid["alone"]
+    assert alone.compiled.scene.shapes() == []           # no Mitsuba shape at all
+    # beside other geometry the spheres go to the grid and the rest stays in the mesh
     tri = "TRI V0 0 0 0 V1 1 0 0 V2 0 1 0 m\n"
     mixed = load_string(base.replace("END_SCENE", tri + "END_SCENE"))
-    assert mixed.compiled.info["spheres"] == "proxies"
-    assert load_string(base.replace("END_SCENE", tri + "END_SCENE"), spheres="grid").compiled.info["spheres"] == "proxies"
+    assert mixed.compiled.info["spheres"] == "grid" and not mixed.compiled.integrator.grid["alone"]
+    assert SG.eligible(mixed.model) is None
     assert load_string(base, spheres="proxies").compiled.info["spheres"] == "proxies"
-    assert SG.eligible(load_string(base).model) is None
-    assert SG.eligible(mixed.model) == "has triangles"
+    no_spheres = load_string(base.split("SPHERE")[0] + tri + "END_SCENE\n")
+    assert no_spheres.compiled.info["spheres"] == "proxies" and SG.eligible(no_spheres.model) == "no spheres"
+
+
+def _ball_and_stick(n=4, joints=True):
+    """Atoms joined by bonds that meet inside them (VMD's style: two half-bonds per bond,
+    their ends at the bond's middle), a triangle and a ring beside them."""
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-1, 1, (n * n, 3)) * [1.2, 0.9, 0.8]
+    lines = []
+    for i, p in enumerate(pts):
+        lines.append(f"SPHERE CENTER {p[0]:.5f} {p[1]:.5f} {p[2]:.5f} RAD 0.12 m\n")
+        for j in range(i + 1, len(pts)):
+            q = pts[j]
+            if np.linalg.norm(p - q) < 0.9:
+                mid = 0.5 * (p + q)
+                for a, b in ((p, mid), (mid, q)):
+                    lines.append(f"FCYLINDER BASE {a[0]:.5f} {a[1]:.5f} {a[2]:.5f} "
+                                 f"APEX {b[0]:.5f} {b[1]:.5f} {b[2]:.5f} RAD 0.04 s\n")
+    lines.append("TRI V0 -1.5 -1.2 0.5 V1 1.5 -1.2 0.5 V2 0 -1.2 2.5 m\n")
+    lines.append("RING CENTER 1.2 0.8 0.6 NORMAL 0 0.3 -1 INNER 0.1 OUTER 0.3 s\n")
+    head = _scene_text(np.zeros((0, 3)), np.zeros(0), res=(80, 60)).replace("END_SCENE\n", "")
+    head += "TEXDEF s AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.3 0.4 0.9 TEXFUNC 0\n"
+    return head + "".join(lines) + "END_SCENE\n"
+
+
+def test_beside_a_mesh_the_images_equal_the_proxies_bit_for_bit():
+    text = _ball_and_stick()
+    a_ts, a = _image(text, "auto")
+    b_ts, b = _image(text, "proxies")
+    assert a_ts.compiled.info["spheres"] == "grid" and b_ts.compiled.info["spheres"] == "proxies"
+    assert np.ptp(a) > 0.3
+    np.testing.assert_array_equal(a, b)
+
+
+CORPUS = Path(__file__).resolve().parents[2] / "shared" / "corpus"
+
+
+@pytest.mark.skipif(not (CORPUS / "vmd_enantiomers_vmdscene.dat").exists(),
+                    reason="../shared/corpus not present (outside the project's CI)")
+def test_a_vmd_export_renders_as_through_the_proxies():
+    # camera sample 9 of this export met a bond whose proxy it entered through a face
+    # coincident with its neighbour's: a mesh search bounded by the sphere the grid had
+    # found then missed the bond (its other faces lay beyond the sphere); unbounded, the
+    # images agree bit for bit
+    import drjit as dr
+    from tachyon2mi.api import load
+    imgs = {}
+    for mode in ("auto", "proxies"):
+        ts = load(str(CORPUS / "vmd_enantiomers_vmdscene.dat"), spheres=mode)
+        c = ts.compiled
+        imgs[mode] = np.array(c.integrator.render_image(c.scene, spp=1, sample_offset=9))
+        assert c.info["spheres"] == ("grid" if mode == "auto" else "proxies")
+    np.testing.assert_array_equal(imgs["auto"], imgs["proxies"])

@@ -94,7 +94,7 @@ INNER_MAX = 16      # longest inner list for which the search may stop on a prim
 INNER_MAX_PRIMS = 200_000   # more proxied primitives: no inner lists (compile time)
 
 
-def _neighbour_tables(tables, g, built, table, warn) -> None:
+def _neighbour_tables(tables, g, built, table, warn, grid: bool = False) -> None:
     """Neighbour lists of the proxied primitives (spheres, then cylinders) as "self ids"
     (sphere index, or cylinder index | CYL_SELF); the integrator tests them analytically.
 
@@ -106,6 +106,8 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     without another traversal. That is allowed (``in_stop``) only where no other kind of
     primitive (triangle, box, ring) reaches into A's proxy and the list is
     at most INNER_MAX long (a large sphere among many small ones keeps traversing).
+    ``grid``: the spheres are found through the sphere grid, not the mesh: they own lists
+    (a ray leaving one may start inside a cylinder's proxy) but are in none.
     """
     from .geometry import CYL_SELF, OPAQUE, proxy_neighbours
     from ..plugins import backend as be
@@ -140,7 +142,10 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     # (lights' RAD spheres are tested after every search, so they never hold one up)
     cen, surf, ext, ok = (np.concatenate(a) for a in (cen, surf, ext, ok))
     n_all = len(cen)
-    member_ok = ok[:P]
+    src_ok = ok[:P]                  # who gets lists
+    member_ok = src_ok.copy()        # who is in them
+    if grid:
+        member_ok[:S] = False
 
     refl = np.r_[table.specular[g.spheres.texture] > 0.001959 if S else np.zeros(0, bool),
                  table.specular[g.cylinders.texture] > 0.001959 if C else np.zeros(0, bool)]
@@ -152,12 +157,12 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     try:
         if not inner:
             raise ValueError("too many primitives for inner lists")
-        start, index = proxy_neighbours(cen, ext, ext, np.r_[member_ok, np.zeros(n_all - P, bool)])
+        start, index = proxy_neighbours(cen, ext, ext, np.r_[src_ok, np.zeros(n_all - P, bool)])
     except ValueError:
         # too dense for inner lists (the search then keeps traversing); mirror lists only
         inner = False
         try:
-            start, index = proxy_neighbours(cen, surf, ext, np.r_[refl & member_ok, np.zeros(n_all - P, bool)])
+            start, index = proxy_neighbours(cen, surf, ext, np.r_[refl & src_ok, np.zeros(n_all - P, bool)])
         except ValueError as e:
             if warn is not None:
                 warn(f"mirror rays between overlapping spheres may miss close neighbours: {e}", None)
@@ -205,7 +210,7 @@ def _neighbour_tables(tables, g, built, table, warn) -> None:
     weak = np.zeros(P, bool)
     np.logical_or.at(weak, own, ~casts[member])
     opaque_proxied = np.zeros(P, bool)
-    opaque_proxied[built.opaque_spheres] = True
+    opaque_proxied[built.opaque_spheres] = not grid
     jump = stop & opaque_proxied & ~weak
     tables["has_in_jump"] = bool(np.any(jump))
     tables["in_jump"] = be.column(np.r_[jump.astype(np.uint32), 0, 0], np.uint32)
@@ -515,12 +520,15 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         tables["grid_index"] = U(grid.index if len(grid.index) else [0])
         tables["grid_outliers"] = U(grid.outliers if len(grid.outliers) else [0])
         tables["grid_geometry"] = dict(lo=grid.lo, hi=grid.lo + grid.cell * grid.dims, cell=grid.cell,
-                                       dims=grid.dims, outliers=len(grid.outliers))
+                                       dims=grid.dims, outliers=len(grid.outliers),
+                                       alone=built.mesh is None)
         if np.any(built.sphere_shadow < 1):
             tables["has_sphere_filter"] = True
             tables["sphere_filter"] = F(built.sphere_shadow)
         built.stats["grid_cells"] = int(np.prod(grid.dims))
         built.stats["grid_entries"] = int(len(grid.index))
+        if C > 0:
+            _neighbour_tables(tables, g, built, table, warn, grid=True)
     elif len(built.opaque_spheres) + C > 0:
         _neighbour_tables(tables, g, built, table, warn)
     tables["cyl_tex"] = U(g.cylinders.texture if C else [0])
@@ -544,7 +552,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
                      lights=_lights(scene, origin), planes=planes, icyls=icyls, clip_planes=clip_planes,
                      origin=origin, tables=tables, light_spheres=built.light_spheres,
                      volumes=volumes)
-    if not be.scalar() and grid is None:
+    if not be.scalar():
         _attach_shadow_core(integrator, g, built, table, W * H * nspp)
     # pixels no bounded surface can reach are background: not traced (JIT variants)
     from .coverage import pixel_mask

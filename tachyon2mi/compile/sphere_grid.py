@@ -32,6 +32,7 @@ MARGIN = 0.01                 # of a cell: the walk's float32 rounding stays far
 SLACK = 4e-5                  # × the largest distance involved: float32 walk rounding
 MAX_SLACK = 0.25              # of a cell: beyond, the spheres keep their proxies
 OUTLIER_RADIUS = 64.0         # × the median radius
+HYBRID = True                 # spheres in the grid beside a mesh of everything else
 MAX_OUTLIERS = 16
 
 
@@ -50,6 +51,8 @@ def eligible(scene) -> Optional[str]:
     g = scene.geometry
     if len(g.spheres) == 0:
         return "no spheres"
+    if HYBRID:
+        return None
     for name in ("triangles", "cylinders", "rings", "boxes", "scapes", "volumes"):
         if len(getattr(g, name, ())):
             return f"has {name}"

@@ -229,7 +229,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             self.grid = dict(lo=op3(mi.Point3f, g["lo"]), hi=op3(mi.Point3f, g["hi"]),
                              h=op3(mi.Vector3f, g["cell"]), inv_h=op3(mi.Vector3f, 1.0 / g["cell"]),
                              dims=[opi(v) for v in g["dims"]], nout=dr.opaque(mi.UInt32, int(g["outliers"])),
-                             has_outliers=int(g["outliers"]) > 0)
+                             has_outliers=int(g["outliers"]) > 0, alone=bool(g["alone"]))
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._branches = (True, True)           # children a level may spawn (render_image)
@@ -506,6 +506,29 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t_hit, kind, tex, clip, aux = self._grid_closest(o, d, self_sph, self_out, active)
             prim, uv = dr.zeros(mi.UInt32, n), dr.zeros(mi.Point2f, n)
             found = t_hit < dr.inf
+            if not self.grid["alone"] and self.t.get("has_inner", False):
+                # the sphere's inner list: a bond whose far end lies inside it can be entered
+                # through its open end where it meets its other half (VMD's half-bonds) and
+                # show no proxy face to the ray at all; the proxies' search catches it in the
+                # list of the sphere it then stops on, and so must this
+                t_hit, kind, tex, clip, aux = self._neighbours_first(
+                    o, d, aux, found, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
+            if not self.grid["alone"]:
+                # the rest of the bounded geometry, in the mesh, searched as if alone: bounded
+                # by the sphere found, the search could miss a proxy it entered at a face it
+                # skipped as coincident with another's (its other faces lie beyond the bound;
+                # a VMD bond joint, measured) — the nearer of the two wins; on an exact tie
+                # between two of a kind (a ray through the joint of two half-bonds) the one
+                # declared last, as in the mesh's own search
+                mt, prim, uv, mk, mtex, mclip, maux, mfound = self._mesh_closest(
+                    scene, o, d, self_sph, self_out, active, ray64)
+                use = mfound & ((mt < t_hit) | ((mt == t_hit) & (mk == kind) & (maux > aux)))
+                t_hit = dr.select(use, mt, t_hit)
+                kind = dr.select(use, mk, kind)
+                tex = dr.select(use, mtex, tex)
+                clip = dr.select(use, mclip, clip)
+                aux = dr.select(use, maux, aux)
+                found = found | use
         else:
             t_hit, prim, uv, kind, tex, clip, aux, found = self._mesh_closest(
                 scene, o, d, self_sph, self_out, active, ray64)
@@ -951,10 +974,12 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_box = self.t.get("has_boxes", False)
         starts_on_flat = ((self_sph >> 30) == 3) & (self_sph != NO_SPHERE)
         grid = self.grid is not None
+        alone = grid and self.grid["alone"]       # nothing but spheres in bounded geometry
         if grid:
-            # the spheres through their grid; what remains for the loop below is analytic
+            # the spheres through their grid; what remains for the loop below is the mesh's
+            # (none where spheres are alone) and the analytic surfaces
             g_blocked, g_atten = self._grid_shadow(p, L, dist, self_sph, self_out, active, filtering)
-            if not (self.planes or self.icyls):
+            if alone and not (self.planes or self.icyls or self.volumes):
                 return active & NOT(g_blocked), g_atten
             has_sph = False
 
@@ -962,7 +987,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             return live
 
         def body(o, tacc, atten, blocked, live, it):
-            if grid:                     # (the Mitsuba scene holds no shapes)
+            if alone:                    # (the Mitsuba scene holds no shapes)
                 valid = dr.zeros(mi.Bool, n)
                 t = dr.full(mi.Float, dr.inf, n)
                 k, tx = dr.full(mi.UInt32, K_LIGHT, n), dr.zeros(mi.UInt32, n)
@@ -1030,8 +1055,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # one any-hit query instead of the face-by-face search; only from origins within
             # twice the extent the core's margins were made for (a plane's point near the
             # horizon, 10⁵ away, rounds by more than they allow)
-            near = active & (dr.max(dr.abs(o0)) <= self.core_reach)
-            blocked0 = near & self.core_scene.ray_test(_segment(o0, L, dist * (1.0 - 1e-5)), near)
+            near = active & NOT(blocked0) & (dr.max(dr.abs(o0)) <= self.core_reach)
+            blocked0 = blocked0 | (near & self.core_scene.ray_test(_segment(o0, L, dist * (1.0 - 1e-5)), near))
         search = active & NOT(blocked0)
         if self.t.get("has_in_jump", False) and not self.volumes:
             o0, tacc0, jumped = self._shadow_jump(p, L, dist, self_sph, self_out, search, o0)
