@@ -275,3 +275,19 @@ def test_a_vmd_export_renders_as_through_the_proxies():
         imgs[mode] = np.array(c.integrator.render_image(c.scene, spp=1, sample_offset=9))
         assert c.info["spheres"] == ("grid" if mode == "auto" else "proxies")
     np.testing.assert_array_equal(imgs["auto"], imgs["proxies"])
+
+
+def test_the_command_line_reports_and_forces_the_mode(tmp_path, capsys):
+    import json
+    from tachyon2mi import cli
+    scene = tmp_path / "s.dat"
+    scene.write_text(_scene_text(*_random_spheres(40, 9), res=(24, 16)))
+    seen = {}
+    for mode in ("auto", "grid", "proxies"):
+        assert cli.main([str(scene), "--spheres", mode, "--stats", "-nosave"]) == 0
+        err = capsys.readouterr().err
+        stats = json.loads(next(l for l in err.splitlines() if l.startswith("{")))
+        seen[mode] = stats["spheres"]
+    assert seen == {"auto": "grid", "grid": "grid", "proxies": "proxies"}
+    assert cli.main([str(scene), "--spheres", "octree", "-nosave"]) == 2
+    assert "octree" in capsys.readouterr().err

@@ -1,9 +1,9 @@
-"""A uniform grid of the spheres, for scenes whose bounded geometry is spheres alone.
+"""A uniform grid of the spheres, through which the CPU variants find them.
 
-Where a scene has nothing but spheres (besides planes, infinite cylinders and lights' RAD
-spheres, which the integrator tests analytically), the integrator walks this grid cell by
-cell along each ray (a 3-D DDA) and tests the spheres listed in each cell exactly, as
-Tachyon's own grid does, instead of searching Embree's BVH of sphere proxies. Nothing is
+The integrator walks this grid cell by cell along each ray (a 3-D DDA) and tests the spheres
+listed in each cell exactly, as Tachyon's own grid does, instead of searching Embree's BVH of
+sphere proxies; whatever else the scene has (triangles, capless cylinders, rings, boxes,
+height fields) stays in Embree's mesh and is searched beside it. Nothing is
 inexact about the grid: a sphere is listed in every cell its box, widened by
 ``MARGIN`` of a cell, overlaps, so a ray finds every sphere it meets even where float32
 rounding of the walk misses the corner of a cell; a closest-hit search stops in the first
@@ -16,8 +16,8 @@ proxies before the right sphere).
 Clip groups apply as on the proxies' path (the near root, or the far one where the near
 one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median radius, at most
 ``MAX_OUTLIERS`` of them: a sky dome around small atoms) would make every cell huge; they are
-kept out of the grid and tested by every ray. Scenes with triangles, capless cylinders,
-rings, boxes, height fields or volumes keep the proxies (:mod:`.geometry`).
+kept out of the grid and tested by every ray. ``HYBRID`` False would keep the proxies for
+every scene with more than spheres (the grid was first written for those alone).
 """
 from __future__ import annotations
 

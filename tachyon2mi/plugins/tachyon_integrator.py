@@ -168,6 +168,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
     differentiable with respect to the texture table and the light colours (naive AD:
     the ray tree is shallow).
 
+    Spheres are found through the compiler's sphere grid (``compile/sphere_grid.py``: a DDA
+    walk, each listed sphere intersected exactly) under the CPU variants, through proxy
+    polyhedra in the one Embree mesh otherwise; everything else bounded is in that mesh.
+
     Parameters (set by the compiler):
 
     * ``weight_cutoff`` — a branch of the ray tree whose accumulated weight is below
