@@ -41,7 +41,7 @@ def test_every_sphere_is_listed_in_every_cell_it_touches():
     c, r = _random_spheres()
     g = SG.build(c, r, np.arange(len(r)))
     assert g is not None and len(g.outliers) == 0
-    assert np.prod(g.dims) <= SG.CELLS_PER_SPHERE * len(r) * 1.5
+    assert np.prod(g.dims) <= SG.FINE_CELLS_PER_SPHERE * len(r) * 1.5
     cells = {}
     for cell in range(int(np.prod(g.dims))):
         for s in g.index[g.start[cell]:g.start[cell + 1]]:
@@ -55,6 +55,20 @@ def test_every_sphere_is_listed_in_every_cell_it_touches():
         nearest = np.clip(c[s], lo, hi)
         touch = np.linalg.norm(nearest - c[s], axis=1) <= r[s]
         assert set(lin[touch].tolist()) <= cells[s], s
+
+
+def test_the_cell_size_follows_the_spheres():
+    # random spheres: the fine grid (8 cells a sphere); a regular lattice of atoms, which the
+    # fine grid would split in 8 each: one cell per atom; a million: 2 cells a sphere
+    c, r = _random_spheres()
+    assert np.prod(SG.build(c, r, np.arange(len(r))).dims) > 4 * len(r)
+    g = np.stack(np.meshgrid(*[np.arange(9) * 0.125] * 3, indexing="ij"), -1).reshape(-1, 3)
+    lat = SG.build(g, np.full(len(g), 0.03125), np.arange(len(g)))
+    assert lat.dims.tolist() == [9, 9, 9] and len(lat.index) == len(g)
+    big = SG.FINE_CELLS_MAX // SG.FINE_CELLS_PER_SPHERE + 1
+    rng = np.random.default_rng(1)
+    many = SG.build(rng.uniform(-1, 1, (big, 3)), np.full(big, 0.004), np.arange(big))
+    assert np.prod(many.dims) <= SG.CELLS_PER_SPHERE * big * 1.2
 
 
 def test_far_larger_spheres_stay_out_of_the_grid_and_tiny_far_clusters_keep_proxies():

@@ -26,7 +26,15 @@ from typing import Optional
 
 import numpy as np
 
-CELLS_PER_SPHERE = 2          # balls.dat and random boxes of 10⁴…10⁶ spheres: flat from 1 to 8
+# cells per sphere: fine where that does not split the spheres much more than one cell per
+# sphere does (in-process A/B, K = 1/2/8/16/32 cells per sphere: balls 183/156/135/137/145 ms,
+# 820spheres 119/103/87/89/98, dna 69/58/47/45/44; but lattice.dat, a regular 9³ lattice, 241 ms
+# at 1 — one cell per atom — and 288 at 8, where each atom straddles 8 cells)
+FINE_CELLS_PER_SPHERE = 8
+COARSE_CELLS_PER_SPHERE = 1
+MAX_SPLIT = 4                 # fine lists may hold this many times the coarse ones' entries
+FINE_CELLS_MAX = 1 << 20      # beyond this many cells, 2 per sphere (10⁶ random spheres: the
+CELLS_PER_SPHERE = 2          # fine grid builds 1.4 s longer for a 15 % faster render)
 MAX_CELLS = 1 << 24
 MARGIN = 0.01                 # of a cell: the walk's float32 rounding stays far below (~0.003)
 SLACK = 4e-5                  # × the largest distance involved: float32 walk rounding
@@ -101,19 +109,29 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
     lo = (c - r[:, None]).min(0)
     hi = (c + r[:, None]).max(0)
     ext = hi - lo
-    dims = _dims(ext, min(CELLS_PER_SPHERE * len(ids), MAX_CELLS))
-    h = np.maximum(ext, 1e-30) / dims
     # the walk runs in float32 in the camera's frame: its cell changes can come late or
     # early by a few ulps of the distances involved (up to the grid's far corner), and by
     # the steps' rounding; spheres are listed that much wider
     slack = SLACK * (np.abs(np.r_[lo, hi]).max() + np.linalg.norm(ext))
+
+    def layout(target):
+        dims = _dims(ext, min(target, MAX_CELLS))
+        h = np.maximum(ext, 1e-30) / dims
+        pad = r[:, None] + MARGIN * h + slack
+        a = np.clip(np.floor((c - pad - lo) / h), 0, dims - 1).astype(np.int64)
+        b = np.clip(np.floor((c + pad - lo) / h), 0, dims - 1).astype(np.int64)
+        span = b - a + 1
+        return dims, h, a, span, span[:, 0] * span[:, 1] * span[:, 2]
+
+    n = len(ids)
+    if FINE_CELLS_PER_SPHERE * n <= FINE_CELLS_MAX:
+        fine = layout(FINE_CELLS_PER_SPHERE * n)
+        coarse = layout(COARSE_CELLS_PER_SPHERE * n)
+        dims, h, a, span, cnt = fine if fine[4].sum() <= MAX_SPLIT * coarse[4].sum() else coarse
+    else:
+        dims, h, a, span, cnt = layout(CELLS_PER_SPHERE * n)
     if slack > MAX_SLACK * h.min():
         return None
-    pad = r[:, None] + MARGIN * h + slack
-    a = np.clip(np.floor((c - pad - lo) / h), 0, dims - 1).astype(np.int64)
-    b = np.clip(np.floor((c + pad - lo) / h), 0, dims - 1).astype(np.int64)
-    span = b - a + 1
-    cnt = span[:, 0] * span[:, 1] * span[:, 2]
     tot = int(cnt.sum())
     # one entry per (sphere, cell) of its box: the k-th cell of sphere s is a + unravel(k)
     owner = np.repeat(np.arange(len(ids)), cnt)
