@@ -305,3 +305,21 @@ def test_the_command_line_reports_and_forces_the_mode(tmp_path, capsys):
     assert seen == {"auto": "grid", "grid": "grid", "proxies": "proxies"}
     assert cli.main([str(scene), "--spheres", "octree", "-nosave"]) == 2
     assert "octree" in capsys.readouterr().err
+
+
+def test_a_sphere_made_transparent_through_the_api_is_seen_through_in_shadows():
+    # all spheres opaque: shadow rays through the grid skip the texture reads; once the API
+    # makes them transparent they read them again: the image is the one of a scene written
+    # transparent from the start
+    text = SCENES["mirrors and a plane"]
+    ts = load_string(text, spheres="grid")
+    before = ts.numpy(ts.render())
+    assert ts.compiled.integrator.grid["opaque"] is True
+    ts.params["texture.m.opacity"] = 0.4
+    ts.params.update()
+    after = ts.numpy(ts.render())
+    assert ts.compiled.integrator.grid["opaque"] is False
+    fresh = load_string(text.replace("SPECULAR 0.3 OPACITY 1", "SPECULAR 0.3 OPACITY 0.4"), spheres="grid")
+    assert fresh.compiled.integrator.grid["opaque"] is False
+    assert np.abs(after - before).max() > 0.05
+    np.testing.assert_allclose(after, fresh.numpy(fresh.render()), atol=1e-6)

@@ -521,7 +521,8 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         tables["grid_outliers"] = U(grid.outliers if len(grid.outliers) else [0])
         tables["grid_geometry"] = dict(lo=grid.lo, hi=grid.lo + grid.cell * grid.dims, cell=grid.cell,
                                        dims=grid.dims, outliers=len(grid.outliers),
-                                       alone=built.mesh is None)
+                                       alone=built.mesh is None,
+                                       textures=np.unique(g.spheres.texture).astype(np.int64))
         if np.any(built.sphere_shadow < 1):
             tables["has_sphere_filter"] = True
             tables["sphere_filter"] = F(built.sphere_shadow)

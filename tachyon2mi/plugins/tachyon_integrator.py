@@ -233,7 +233,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
             self.grid = dict(lo=op3(mi.Point3f, g["lo"]), hi=op3(mi.Point3f, g["hi"]),
                              h=op3(mi.Vector3f, g["cell"]), inv_h=op3(mi.Vector3f, 1.0 / g["cell"]),
                              dims=[opi(v) for v in g["dims"]], nout=dr.opaque(mi.UInt32, int(g["outliers"])),
-                             has_outliers=int(g["outliers"]) > 0, alone=bool(g["alone"]))
+                             has_outliers=int(g["outliers"]) > 0, alone=bool(g["alone"]),
+                             textures=g["textures"], opaque=False)
         self.ao = None                          # set by the compiler: an object with evaluate(...)
         self._coverage = None                   # per-pixel primary-hit count of the last render
         self._branches = (True, True)           # children a level may spawn (render_image)
@@ -657,7 +658,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_filter = T.get("has_sphere_filter", False)
         has_clip = len(self.clip_planes) > 0
 
-        def test(k, m, lo_t, hi_t, blocked, atten):
+        if self.grid["opaque"] and not has_clip:
+            def test(k, m, lo_t, hi_t, blocked, atten):
+                t = self._sphere_t(p, L, k, self_sph, self_out, m)
+                return blocked | (m & (t < dist)), atten
+        else:
+            test = None
+
+        def test_any(k, m, lo_t, hi_t, blocked, atten):
             a, b = self._sphere_t(p, L, k, self_sph, self_out, m, both=True)
             op = gather(mi.Float, opac, gather(mi.UInt32, T["sphere_tex"], k, m), m)
             solid = op >= OPAQUE
@@ -678,6 +686,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
                     cross = m & NOT(solid) & (r < dist) & (r >= lo_t) & (r < hi_t)
                     atten = dr.select(cross, atten * f, atten)
             return blocked, atten
+        if test is None:
+            test = test_any
 
         blocked = dr.zeros(mi.Bool, n)
         atten = dr.full(mi.Float, 1.0, n)
@@ -1659,6 +1669,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self._branches = self._branches_used(spec, opac)
         self._add_mode = self._add_mode_for(spp)
         self._core_now = self._core_usable(opac)
+        if self.grid is not None:
+            # every sphere opaque now (the API may change that): shadow rays only ask whether
+            # some sphere has a root before the light, without reading textures
+            self.grid["opaque"] = bool(np.all(opac[self.grid["textures"]] >= OPAQUE))
         pixels = self._trace_order(W, H)
         pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
