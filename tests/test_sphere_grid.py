@@ -77,6 +77,13 @@ def test_far_larger_spheres_stay_out_of_the_grid_and_tiny_far_clusters_keep_prox
     r[0] = 500.0                              # a dome around everything
     g = SG.build(c, r, np.arange(len(r)))
     assert g.outliers.tolist() == [0] and 0 not in set(g.index.tolist())
+    # a stray small sphere 10⁴ away: tested by every ray, the grid stays where the others are
+    c2, r2 = np.r_[c, [[1e4, 0, 0]]], np.r_[r, 0.001]
+    g2 = SG.build(c2, r2, np.arange(len(r2)))
+    assert g2.outliers.tolist() == [0, len(r)] and np.all(g2.cell < 0.5)     # (and the dome)
+    # seventeen of them: the proxies are better
+    c3 = np.r_[c, 1e4 + np.arange(17)[:, None] * [1.0, 0, 0]]
+    assert SG.build(c3, np.r_[r, np.full(17, 0.001)], np.arange(len(c3))) is None
     # 1 µm spheres 10⁴ from the camera: float32 cannot walk cells that fine there
     assert SG.build(c * 1e-5 + 1e4, r * 1e-6 + 1e-7, np.arange(len(r))) is None
 

@@ -14,9 +14,10 @@ traversal (a camera ray into 10⁶ spheres crosses ~5 cells; through the BVH it 
 proxies before the right sphere).
 
 Clip groups apply as on the proxies' path (the near root, or the far one where the near
-one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median radius, at most
-``MAX_OUTLIERS`` of them: a sky dome around small atoms) would make every cell huge; they are
-kept out of the grid and tested by every ray. ``HYBRID`` False would keep the proxies for
+one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median radius: a sky dome around
+small atoms) or far from them (beyond their bulk's box by its own size: a stray atom) would
+make every cell huge; up to ``MAX_OUTLIERS`` of them are kept out of the grid and tested by
+every ray, more send the spheres back to their proxies. ``HYBRID`` False would keep the proxies for
 every scene with more than spheres (the grid was first written for those alone).
 """
 from __future__ import annotations
@@ -40,6 +41,9 @@ MARGIN = 0.01                 # of a cell: the walk's float32 rounding stays far
 SLACK = 4e-5                  # × the largest distance involved: float32 walk rounding
 MAX_SLACK = 0.25              # of a cell: beyond, the spheres keep their proxies
 OUTLIER_RADIUS = 64.0         # × the median radius
+FAR_MIN_SPHERES = 64          # below, a grid stretched by a far sphere still costs little
+FAR_QUANTILE = 5.0            # % of the spheres left out of the bulk's box (see _far_ones)
+FAR_REACH = 1.0               # × that box: spheres farther out are tested by every ray
 HYBRID = True                 # spheres in the grid beside a mesh of everything else
 MAX_OUTLIERS = 16
 
@@ -86,6 +90,29 @@ def _dims(ext: np.ndarray, target: float) -> np.ndarray:
     return dims
 
 
+def _far_ones(center, radius, ids):
+    """(the spheres for the grid, the few far from all the others), or (ids, None) where
+    too many lie far out for a grid to serve (the proxies then do). One atom 10⁴ away would
+    stretch the grid over 10⁴ and put every other sphere in one cell (the minimal-model
+    bench's far clipped sphere made balls.dat 137× slower)."""
+    if len(ids) < FAR_MIN_SPHERES:
+        return ids, np.zeros(0, np.int64)
+    c = center[ids].astype(np.float64)
+    r = radius[ids].astype(np.float64)
+    # the box of the bulk: per axis, without the k most extreme spheres on either side
+    # (more than MAX_OUTLIERS of them, so that too many far ones show as too many)
+    k = min(len(ids) // 8, max(MAX_OUTLIERS + 1, int(len(ids) * FAR_QUANTILE / 100.0)))
+    lo = np.partition(c - r[:, None], k, axis=0)[k]
+    hi = -np.partition(-(c + r[:, None]), k, axis=0)[k]
+    ext = np.maximum(hi - lo, 1e-30)
+    out = np.any((c + r[:, None] < lo - FAR_REACH * ext) | (c - r[:, None] > hi + FAR_REACH * ext), axis=1)
+    if not out.any():
+        return ids, np.zeros(0, np.int64)
+    if out.sum() > MAX_OUTLIERS:
+        return ids, None
+    return ids[~out], ids[out]
+
+
 def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[SphereGrid]:
     """The grid of the spheres ``ids`` (indices into ``center``/``radius``, local frame),
     or None where float32 cannot walk it (cells smaller than the rounding of distances
@@ -98,8 +125,13 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
         big = r_all > OUTLIER_RADIUS * med
         if big.sum() > MAX_OUTLIERS:
             big[:] = False
-    outliers = ids[big].astype(np.uint32)
-    ids = ids[~big]
+    ids_big, ids = ids[big], ids[~big]
+    ids, far = _far_ones(center, radius, ids)
+    if far is None:
+        return None
+    outliers = np.r_[ids_big, far].astype(np.uint32)
+    if len(outliers) > MAX_OUTLIERS:
+        return None
     c = center[ids].astype(np.float64)
     r = radius[ids].astype(np.float64)
     if len(ids) == 0:
