@@ -14,11 +14,10 @@ traversal (a camera ray into 10⁶ spheres crosses ~5 cells; through the BVH it 
 proxies before the right sphere).
 
 Clip groups apply as on the proxies' path (the near root, or the far one where the near
-one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median radius: a sky dome around
-small atoms) or far from them (beyond their bulk's box by its own size: a stray atom) would
-make every cell huge; up to ``MAX_OUTLIERS`` of them are kept out of the grid and tested by
-every ray, more send the spheres back to their proxies. ``HYBRID`` False would keep the proxies for
-every scene with more than spheres (the grid was first written for those alone).
+one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median
+radius: a sky dome around small atoms) or far from them (beyond their bulk's box by its own
+size: a stray atom) would make every cell huge; up to ``MAX_OUTLIERS`` of them are kept out
+of the grid and tested by every ray, more send the spheres back to their proxies.
 """
 from __future__ import annotations
 
@@ -44,7 +43,6 @@ OUTLIER_RADIUS = 64.0         # × the median radius
 FAR_MIN_SPHERES = 64          # below, a grid stretched by a far sphere still costs little
 FAR_QUANTILE = 5.0            # % of the spheres left out of the bulk's box (see _far_ones)
 FAR_REACH = 1.0               # × that box: spheres farther out are tested by every ray
-HYBRID = True                 # spheres in the grid beside a mesh of everything else
 MAX_OUTLIERS = 16
 
 
@@ -60,14 +58,8 @@ class SphereGrid:
 
 def eligible(scene) -> Optional[str]:
     """None where the grid can replace the proxies, else why not (for the stats)."""
-    g = scene.geometry
-    if len(g.spheres) == 0:
+    if len(scene.geometry.spheres) == 0:
         return "no spheres"
-    if HYBRID:
-        return None
-    for name in ("triangles", "cylinders", "rings", "boxes", "scapes", "volumes"):
-        if len(getattr(g, name, ())):
-            return f"has {name}"
     return None
 
 

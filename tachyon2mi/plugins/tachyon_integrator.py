@@ -584,6 +584,17 @@ class TachyonIntegrator(mi.CppADIntegrator):
         s1 = gather(mi.UInt32, self.t["grid_start"], c + 1, live)
         return s0, dr.select(live, s1, s0)
 
+    def _grid_list(self, table, j0, j1, go, test, state, label):
+        """``state = test(k, m, *state)`` for each entry k = table[j], j0 ≤ j < j1, of the
+        lanes where ``go(*state)`` holds (a cell's spheres, or the outliers)."""
+        def cond(j, *st):
+            return go(*st) & (j < j1)
+
+        def body(j, *st):
+            m = go(*st) & (j < j1)
+            return (j + 1, *test(gather(mi.UInt32, table, j, m), m, *st))
+        return dr.while_loop((mi.UInt32(j0), *state), cond, body, label=label)[1:]
+
     def _grid_closest(self, o, d, self_sph, self_out, active):
         """The nearest sphere along (o, d) through the grid: (t, kind, tex, clip, aux).
         Each listed sphere is tested as through a proxy (:meth:`_sphere_t`, its own-surface
@@ -607,16 +618,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         best = dr.full(mi.Float, dr.inf, n)
         aux = dr.zeros(mi.UInt32, n)
         if self.grid.get("has_outliers"):
-            def ocond(j, best, aux):
-                return active & (j < self.grid["nout"])
-
-            def obody(j, best, aux):
-                m = active & (j < self.grid["nout"])
-                k = gather(mi.UInt32, T["grid_outliers"], j, m)
-                best, aux = test(k, m, best, aux)
-                return j + 1, best, aux
-            _, best, aux = dr.while_loop((dr.zeros(mi.UInt32, n), best, aux), ocond, obody,
-                                         label="tachyon_grid_outliers")
+            best, aux = self._grid_list(T["grid_outliers"], dr.zeros(mi.UInt32, n), self.grid["nout"],
+                                        lambda best, aux: active, test, (best, aux),
+                                        "tachyon_grid_outliers")
         cell, tnext, live, step, tdel = self._grid_enter(o, d, dr.inf, active)
 
         def cond(cx, cy, cz, tx, ty, tz, live, best, aux):
@@ -624,16 +628,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
         def body(cx, cy, cz, tx, ty, tz, live, best, aux):
             j0, j1 = self._grid_cell_range((cx, cy, cz), live)
-
-            def icond(j, best, aux):
-                return j < j1
-
-            def ibody(j, best, aux):
-                m = j < j1
-                k = gather(mi.UInt32, T["grid_index"], j, m)
-                best, aux = test(k, m, best, aux)
-                return j + 1, best, aux
-            _, best, aux = dr.while_loop((mi.UInt32(j0), best, aux), icond, ibody, label="tachyon_grid_cell")
+            best, aux = self._grid_list(T["grid_index"], j0, j1, lambda best, aux: mi.Bool(True),
+                                        test, (best, aux), "tachyon_grid_cell")
             (cx, cy, cz), (tx, ty, tz), exit_t, inside = self._grid_next(
                 (cx, cy, cz), (tx, ty, tz), step, tdel)
             live = live & inside & (best > exit_t)
@@ -692,16 +688,11 @@ class TachyonIntegrator(mi.CppADIntegrator):
         blocked = dr.zeros(mi.Bool, n)
         atten = dr.full(mi.Float, 1.0, n)
         if self.grid.get("has_outliers"):
-            def ocond(j, blocked, atten):
-                return active & NOT(blocked) & (j < self.grid["nout"])
-
-            def obody(j, blocked, atten):
-                m = active & NOT(blocked) & (j < self.grid["nout"])
-                k = gather(mi.UInt32, T["grid_outliers"], j, m)
-                blocked, atten = test(k, m, -dr.inf, dr.inf, blocked, atten)
-                return j + 1, blocked, atten
-            _, blocked, atten = dr.while_loop((dr.zeros(mi.UInt32, n), blocked, atten), ocond, obody,
-                                              label="tachyon_grid_shadow_outliers")
+            blocked, atten = self._grid_list(
+                T["grid_outliers"], dr.zeros(mi.UInt32, n), self.grid["nout"],
+                lambda blocked, atten: active & NOT(blocked),
+                lambda k, m, blocked, atten: test(k, m, -dr.inf, dr.inf, blocked, atten),
+                (blocked, atten), "tachyon_grid_shadow_outliers")
         cell, tnext, live, step, tdel = self._grid_enter(p, L, dist, active & NOT(blocked))
 
         def cond(cx, cy, cz, tx, ty, tz, t_in, live, blocked, atten):
@@ -715,16 +706,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
             # the last cell's stretch runs on to the end (rounding at the grid's far side)
             t_out = dr.select(more, exit_t, dr.inf)
 
-            def icond(j, blocked, atten):
-                return (j < j1) & NOT(blocked)
-
-            def ibody(j, blocked, atten):
-                m = (j < j1) & NOT(blocked)
-                k = gather(mi.UInt32, T["grid_index"], j, m)
-                blocked, atten = test(k, m, t_in, t_out, blocked, atten)
-                return j + 1, blocked, atten
-            _, blocked, atten = dr.while_loop((mi.UInt32(j0), blocked, atten), icond, ibody,
-                                              label="tachyon_grid_shadow_cell")
+            blocked, atten = self._grid_list(
+                T["grid_index"], j0, j1, lambda blocked, atten: NOT(blocked),
+                lambda k, m, blocked, atten: test(k, m, t_in, t_out, blocked, atten),
+                (blocked, atten), "tachyon_grid_shadow_cell")
             live = live & more & NOT(blocked)
             return nx, ny, nz, ux, uy, uz, exit_t, live, blocked, atten
 
