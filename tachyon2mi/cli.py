@@ -184,7 +184,7 @@ OPTIONS: Tuple[Opt, ...] = (
         "triangles per camera sample), high (slower to build, faster to trace) or fast", 1,
         _choice("auto", "high", "fast"), metavar="MODE"),
     Opt(("--spheres",), "spheres", G_RENDER, "how rays find spheres: auto or grid (a uniform grid "
-        "where the scene has nothing else bounded; CPU) or proxies (polyhedra in Embree's BVH)", 1,
+        "of them beside Embree's mesh of the rest; CPU variants) or proxies (polyhedra in that mesh)", 1,
         _choice("auto", "grid", "proxies"), metavar="MODE"),
     Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
         "(parse_s, compile_s, render_s, kernel_s, write_s, spp, variant, shapes, primitives, kernel_cache, ...)"),
