@@ -330,3 +330,42 @@ def test_a_sphere_made_transparent_through_the_api_is_seen_through_in_shadows():
     assert fresh.compiled.integrator.grid["opaque"] is False
     assert np.abs(after - before).max() > 0.05
     np.testing.assert_allclose(after, fresh.numpy(fresh.render()), atol=1e-6)
+
+
+_CUT = """BEGIN_SCENE
+RESOLUTION 96 96
+CAMERA {proj} ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 4 CENTER 0 0 0.2 VIEWDIR 0 0 1 UPDIR 0 1 0
+END_CAMERA
+LIGHT CENTER 2 3 -4 RAD 0 COLOR 1 1 1
+LIGHT CENTER -2 1 0.1 RAD 0 COLOR 0.4 0.4 0.4
+TEXDEF m AMBIENT 0.1 DIFFUSE 0.6 SPECULAR 0.3 OPACITY 1 COLOR 0.9 0.6 0.3 TEXFUNC 0
+TEXDEF g AMBIENT 0.1 DIFFUSE 0.6 SPECULAR 0.2 OPACITY 0.5 COLOR 0.3 0.9 0.3 TEXFUNC 0
+SPHERE CENTER 0 0 0 RAD 0.8 m
+SPHERE CENTER 0.9 0.5 0.3 RAD 0.4 g
+SPHERE CENTER -0.7 -0.6 0.6 RAD 0.5 m
+SPHERE CENTER 0.1 0.9 1.5 RAD 0.3 g
+PLANE CENTER 0 0 3 NORMAL 0 0 -1 m
+END_SCENE
+"""
+
+
+@pytest.mark.parametrize("proj", ["PROJECTION ORTHOGRAPHIC ZOOM 0.5", "ZOOM 1"],
+                         ids=["view plane cutting spheres", "camera inside a sphere"])
+def test_rays_that_start_inside_spheres_match_tachyon(proj, tmp_path):
+    # camera rays starting inside opaque and transparent spheres, mirror and straight-through
+    # children among them; measured: the grid within 1/255 of tachyon-nox everywhere (the
+    # proxies up to 10/255 off in 0.1–0.3 % of the pixels)
+    import shutil
+    import subprocess
+    if shutil.which("tachyon-nox") is None:
+        pytest.skip("tachyon-nox not installed")
+    from tachyon2mi.imageio import quantize, read_ppm
+    scene = tmp_path / "cut.dat"
+    scene.write_text(_CUT.format(proj=proj))
+    subprocess.run(["tachyon-nox", str(scene), "-o", str(tmp_path / "ref.ppm"), "-format", "PPM"],
+                   capture_output=True, check=True)
+    ref = read_ppm(str(tmp_path / "ref.ppm")).astype(int)
+    ts = load_string(scene.read_text(), spheres="grid")
+    assert ts.compiled.info["spheres"] == "grid"
+    ours = quantize(ts.numpy(ts.render())).astype(int)
+    assert np.abs(ours - ref).max() <= 1
