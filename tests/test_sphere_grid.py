@@ -224,10 +224,11 @@ def test_transparent_shadows_match_tachyon(tmp_path):
         ts = load(str(EXAMPLES / "transtest.dat"), spheres=mode)
         out[mode] = quantize(ts.numpy(ts.render())).astype(int)
     err = {m: np.abs(v - ref).max(axis=2) for m, v in out.items()}
-    # measured: the grid within 1/255 everywhere; the proxies 15 pixels 3–21/255 off, where
-    # shadow rays cross both transparent spheres
+    # measured: the grid within 1/255 everywhere; the proxies one pixel 3/255 off, since their
+    # shadow loop counts a crossing once (a grazing shadow ray met a transparent sphere's exit
+    # surface again a step on, up to three times: 15 pixels were 3–21/255 off)
     assert np.count_nonzero(err["grid"] > 1) == 0
-    assert np.count_nonzero(err["proxies"] > 2) >= 10
+    assert np.count_nonzero(err["proxies"] > 2) <= 1 and err["proxies"].max() <= 3
 
 
 def test_the_mode_follows_the_scene_and_the_option():

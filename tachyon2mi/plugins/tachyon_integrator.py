@@ -982,10 +982,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 return active & NOT(g_blocked), g_atten
             has_sph = False
 
-        def cond(o, tacc, atten, blocked, live, it):
+        def cond(o, tacc, atten, blocked, live, it, last_k, last_ax, last_root):
             return live
 
-        def body(o, tacc, atten, blocked, live, it):
+        def body(o, tacc, atten, blocked, live, it, last_k, last_ax, last_root):
             if alone:                    # (the Mitsuba scene holds no shapes)
                 valid = dr.zeros(mi.Bool, n)
                 t = dr.full(mi.Float, dr.inf, n)
@@ -1019,6 +1019,16 @@ class TachyonIntegrator(mi.CppADIntegrator):
                 u1 = self._unclipped(p, L, r1, cl, prox)
                 prox_open = prox & NOT(dr.minimum(u0, u1) < dist)
                 q = dr.select(prox, p + dr.minimum(r0, r1) * L, q)
+                # which crossing this face stands for; a grazing ray's next search can meet
+                # the same surface again a step on (Mitsuba's sphere, measured on transtest:
+                # one exit counted three times), and a crossing filters once
+                root = dr.select(dr.abs(tacc + t - r1) < dr.abs(tacc + t - r0), mi.UInt32(1), mi.UInt32(0))
+                again = prox & (k == last_k) & (ax == last_ax) & (root == last_root)
+                real &= NOT(again)
+                seen = prox & real
+                last_k = dr.select(seen, k, last_k)
+                last_ax = dr.select(seen, ax, last_ax)
+                last_root = dr.select(seen, root, last_root)
             op = gather(mi.Float, opac, tx, real)
             hole = self._ring_reject(q, k, ax, real & (k < 100))
             clipped = dr.zeros(mi.Bool, n)
@@ -1045,7 +1055,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
             live = valid & NOT(blocked) & (it < 4 * MAX_SKIPS)
             o = dr.select(live, pf + L * step, o)
             tacc = dr.select(live, tacc + t + step, tacc)
-            return o, tacc, atten, blocked, live, it + 1
+            return o, tacc, atten, blocked, live, it + 1, last_k, last_ax, last_root
 
         tacc0 = dr.zeros(mi.Float, n)
         blocked0 = g_blocked if grid else dr.zeros(mi.Bool, n)
@@ -1060,9 +1070,10 @@ class TachyonIntegrator(mi.CppADIntegrator):
         if self.t.get("has_in_jump", False) and not self.volumes:
             o0, tacc0, jumped = self._shadow_jump(p, L, dist, self_sph, self_out, search, o0)
             blocked0 |= jumped
+        none = dr.full(mi.UInt32, 0xFFFFFFFF, n)
         state = (mi.Point3f(o0), tacc0, g_atten if grid else dr.full(mi.Float, 1.0, n), blocked0,
-                 search & NOT(blocked0), dr.zeros(mi.UInt32, n))
-        _, _, atten, blocked, _, _ = dr.while_loop(state, cond, body, label="tachyon_shadow")
+                 search & NOT(blocked0), dr.zeros(mi.UInt32, n), none, none, none)
+        _, _, atten, blocked, *_ = dr.while_loop(state, cond, body, label="tachyon_shadow")
         return active & NOT(blocked), atten
 
     def _reach_exit(self, o, d, self_sph, self_out, active, table="in_jump"):
