@@ -578,6 +578,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
         return cell, tnext, exit_t, inside
 
     def _grid_cell_range(self, cell, live):
+        """The cell's list as a range of ``grid_index`` (empty where not ``live``)."""
         dims = self.grid["dims"]
         c = mi.UInt32((cell[2] * dims[1] + cell[1]) * dims[0] + cell[0])
         s0 = gather(mi.UInt32, self.t["grid_start"], c, live)
