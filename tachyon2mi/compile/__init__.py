@@ -368,10 +368,10 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
 
     ortho = cam.projection == "orthographic"
     px_world = frame.py / H
-    # a scene of spheres alone finds them through a grid instead of Embree's BVH of proxies
-    # (compile/sphere_grid.py); on the CPU only (OptiX traverses the proxies in hardware)
-    # (``sphere_grid``: None where eligible, True the same — the grid is only ever taken
-    # where it holds everything — False never)
+    # spheres are found through a grid instead of Embree's BVH of proxies (compile/
+    # sphere_grid.py; everything else stays in the mesh), on the CPU only: OptiX traverses
+    # the proxies in hardware (``sphere_grid``: None or True, wherever there are spheres;
+    # False never)
     from . import sphere_grid as SG
     use_grid = (sphere_grid is not False and mi.variant().startswith("llvm")
                 and SG.eligible(scene) is None)

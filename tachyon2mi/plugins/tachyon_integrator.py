@@ -511,14 +511,14 @@ class TachyonIntegrator(mi.CppADIntegrator):
             t_hit, kind, tex, clip, aux = self._grid_closest(o, d, self_sph, self_out, active)
             prim, uv = dr.zeros(mi.UInt32, n), dr.zeros(mi.Point2f, n)
             found = t_hit < dr.inf
-            if not self.grid["alone"] and self.t.get("has_inner", False):
-                # the sphere's inner list: a bond whose far end lies inside it can be entered
-                # through its open end where it meets its other half (VMD's half-bonds) and
-                # show no proxy face to the ray at all; the proxies' search catches it in the
-                # list of the sphere it then stops on, and so must this
-                t_hit, kind, tex, clip, aux = self._neighbours_first(
-                    o, d, aux, found, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
             if not self.grid["alone"]:
+                if self.t.get("has_inner", False):
+                    # the sphere's inner list: a bond whose far end lies inside it can be
+                    # entered through its open end where it meets its other half (VMD's
+                    # half-bonds) and show no proxy face to the ray at all; the proxies'
+                    # search catches it in the list of the sphere it then stops on
+                    t_hit, kind, tex, clip, aux = self._neighbours_first(
+                        o, d, aux, found, t_hit, kind, tex, clip, aux, self_sph, self_out, table="in")
                 # the rest of the bounded geometry, in the mesh, searched as if alone: bounded
                 # by the sphere found, the search could miss a proxy it entered at a face it
                 # skipped as coincident with another's (its other faces lie beyond the bound;
@@ -655,12 +655,9 @@ class TachyonIntegrator(mi.CppADIntegrator):
         has_filter = T.get("has_sphere_filter", False)
         has_clip = len(self.clip_planes) > 0
 
-        if self.grid["opaque"] and not has_clip:
-            def test(k, m, lo_t, hi_t, blocked, atten):
-                t = self._sphere_t(p, L, k, self_sph, self_out, m)
-                return blocked | (m & (t < dist)), atten
-        else:
-            test = None
+        def test_opaque(k, m, lo_t, hi_t, blocked, atten):
+            t = self._sphere_t(p, L, k, self_sph, self_out, m)
+            return blocked | (m & (t < dist)), atten
 
         def test_any(k, m, lo_t, hi_t, blocked, atten):
             a, b = self._sphere_t(p, L, k, self_sph, self_out, m, both=True)
@@ -683,8 +680,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
                     cross = m & NOT(solid) & (r < dist) & (r >= lo_t) & (r < hi_t)
                     atten = dr.select(cross, atten * f, atten)
             return blocked, atten
-        if test is None:
-            test = test_any
+        test = test_opaque if self.grid["opaque"] and not has_clip else test_any
 
         blocked = dr.zeros(mi.Bool, n)
         atten = dr.full(mi.Float, 1.0, n)
