@@ -7,7 +7,9 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .errors import SceneError, SceneWarning, SourceLoc  # noqa: F401
+# The error types are imported on first use too: the ``tachyon2mi`` command's first step
+# (:mod:`tachyon2mi.client`) must start in milliseconds, and ``errors`` pulls in dataclasses.
+_ERRORS = ("SceneError", "SceneWarning", "SourceLoc")
 
 
 def parse(path, **kwargs):
@@ -23,6 +25,9 @@ def parse_string(text, base_dir=".", **kwargs):
 
 
 def __getattr__(name):
+    if name in _ERRORS:
+        from . import errors
+        return getattr(errors, name)
     # The Mitsuba-facing API is imported lazily so that ``--check`` stays fast.
     if name in ("load", "load_string", "TachyonScene"):
         from . import api

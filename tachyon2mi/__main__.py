@@ -1,3 +1,3 @@
-from .cli import console_main
+from .client import main
 
-raise SystemExit(console_main())
+raise SystemExit(main())

@@ -186,6 +186,10 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--spheres",), "spheres", G_RENDER, "how rays find spheres: auto or grid (a uniform grid "
         "of them beside Embree's mesh of the rest; CPU variants) or proxies (polyhedra in that mesh)", 1,
         _choice("auto", "grid", "proxies"), metavar="MODE"),
+    Opt(("--no-server",), "no_server", G_RENDER, "render in this process, not in the warm render "
+        "server (also TACHYON2MI_SERVER=off; see docs/server.md)"),
+    Opt(("--server",), "server", G_INFO, "status or stop: show or stop this user's render servers",
+        1, _choice("status", "stop"), metavar="ACTION"),
     Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
         "(parse_s, compile_s, render_s, kernel_s, write_s, spp, variant, shapes, primitives, kernel_cache, ...)"),
     # information
@@ -640,6 +644,9 @@ def _run(args: Args) -> int:
     if args.get("version"):
         print(version_text())
         return EXIT_OK
+    if args.get("server"):
+        from .client import server_command
+        return server_command(args.get("server"))
     for dest, msg in {**NEVER_SUPPORTED, **NOT_SUPPORTED_YET}.items():
         if dest in args.values:
             raise UsageError(msg)
@@ -704,9 +711,10 @@ def _run(args: Args) -> int:
     return status
 
 
-def console_main() -> int:
-    """The ``tachyon2mi`` command and ``python -m tachyon2mi``: :func:`main` in a process of
-    its own, which may skip what only library users need (``render.LEAN_START``)."""
+def console_main(exit: Callable[[int], None] = os._exit) -> int:
+    """The ``tachyon2mi`` command and ``python -m tachyon2mi`` in-process (the client's
+    fallback, and what a render server's worker runs, with its own ``exit``): :func:`main`
+    in a process of its own, which may skip what only library users need (``render.LEAN_START``)."""
     from . import memory, render
     render.LEAN_START = True
     memory.return_freed_memory_promptly()
@@ -715,7 +723,7 @@ def console_main() -> int:
     # as it compiles: skip the interpreter's teardown of Mitsuba and Dr.Jit (~0.08 s here)
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(rc)
+    exit(rc)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -71,3 +71,36 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
 def shared() -> Path:
     """The project's shared folder (fixture form of :func:`shared_dir`)."""
     return shared_dir()
+
+
+# --------------------------------------------------------------------------- the render server
+
+@pytest.fixture(scope="session", autouse=True)
+def _server_dir():
+    """Every ``python -m tachyon2mi`` the tests start talks to a render server of this run
+    (its own socket folder), stopped at the end; ``TACHYON2MI_SERVER=off pytest`` runs them
+    all in-process instead (docs/server.md)."""
+    import os
+    import tempfile
+    from tachyon2mi import client
+    old = os.environ.get(client.ENV_DIR)
+    d = tempfile.mkdtemp(prefix="t2mi-srv-")
+    os.chmod(d, 0o700)
+    os.environ[client.ENV_DIR] = d
+    yield d
+    client.server_command("stop", out=open(os.devnull, "w"))
+    if old is None:
+        os.environ.pop(client.ENV_DIR, None)
+    else:
+        os.environ[client.ENV_DIR] = old
+    shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture(params=["server", "in-process"])
+def cli_env(request):
+    """An environment for a ``python -m tachyon2mi`` subprocess, once through the render
+    server (``TACHYON2MI_SERVER=require``: no silent fallback) and once in-process."""
+    import os
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env["TACHYON2MI_SERVER"] = "require" if request.param == "server" else "off"
+    return env

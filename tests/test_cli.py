@@ -150,7 +150,8 @@ def test_negative_numbers_are_values():
 
 
 def test_readme_documents_every_option():
-    readme = (REPO / "README.md").read_text()
+    readme = (REPO / "README.md").read_text()     # or the page under docs/ of its feature
+    readme += "".join(p.read_text() for p in sorted((REPO / "docs").glob("*.md")))
     assert [n for o in cli.OPTIONS for n in o.names if f"`{n}" not in readme] == []
 
 
@@ -369,8 +370,7 @@ def test_check_several_scenes(capsys):
     assert "over the limit" in out
 
 
-def test_python_dash_m(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+def test_python_dash_m(tmp_path, cli_env):
     r = subprocess.run([sys.executable, "-m", "tachyon2mi", "--bogus"], capture_output=True,
-                       text=True, env=env, timeout=60)
+                       text=True, env=cli_env, timeout=300)
     assert r.returncode == 2 and "unknown option '--bogus'" in r.stderr

@@ -215,15 +215,15 @@ def test_renders_without_tachyon_on_path(capsys, tmp_path, scene, monkeypatch, r
     assert maxval == 255 and (img == q(reference)).all()
 
 
-def test_fresh_process_without_tachyon_on_path(tmp_path, scene, reference):
+def test_fresh_process_without_tachyon_on_path(tmp_path, scene, reference, cli_env):
     """The same in a new process, so that the libLLVM search and Mitsuba's start-up
-    also run with an empty PATH."""
+    also run with an empty PATH (in-process, and through the render server)."""
     import sys
     empty = tmp_path / "emptybin"
     empty.mkdir()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = {k: v for k, v in os.environ.items() if k not in ("PATH", "PYTHONPATH", "DRJIT_LIBLLVM_PATH")}
-    env.update(PATH=str(empty), PYTHONPATH=root)
+    env.update(PATH=str(empty), PYTHONPATH=root, TACHYON2MI_SERVER=cli_env["TACHYON2MI_SERVER"])
     if _USER_LIBLLVM:
         env["DRJIT_LIBLLVM_PATH"] = _USER_LIBLLVM
     out = tmp_path / "fresh.ppm"
