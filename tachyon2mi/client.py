@@ -236,8 +236,8 @@ def _start(p: dict):
         if child is not None:
             pid, status = os.waitpid(child, os.WNOHANG)
             if pid:
-                raise Unavailable(f"the server exited while starting ({_status_text(status)}; "
-                                  f"see {p['log']})")
+                _record_failure(p, f"the server exited while starting ({_status_text(status)}; "
+                                   f"see {p['log']})")
         fd = os.open(p["lock"], os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
         try:
             try:
@@ -345,6 +345,8 @@ def _serve(s, argv, ident: str) -> int:
                                        struct.pack(f"{len(fds)}i", *fds))])
             if sent < len(data):
                 s.sendall(data[sent:])
+        except (BrokenPipeError, ConnectionResetError):
+            pass                               # answered before it read: a restart, say
         except OSError as e:
             raise Unavailable(f"cannot send the request: {e.strerror or e}") from None
         finally:
@@ -361,8 +363,8 @@ def _serve(s, argv, ident: str) -> int:
                 if e.errno not in (errno.ECONNRESET,):
                     raise Unavailable(f"lost the server: {e.strerror or e}") from None
             if not chunk:
-                if relay.pid is None:
-                    raise Unavailable("the server closed the connection")
+                if relay.pid is None:          # an idle server exiting as we came, say
+                    raise _Restart("the server closed the connection")
                 return _orphaned(relay.pid)
             buf += chunk
             while b"\n" in buf:
@@ -377,7 +379,7 @@ def _serve(s, argv, ident: str) -> int:
                     _die_by(int(rest), relay)
                     return 128 + int(rest)
                 elif kind == b"R":
-                    raise _Restart()
+                    raise _Restart("the server kept asking for a restart")
                 elif kind == b"D":
                     raise Declined(rest.decode("utf-8", "replace"))
                 else:                          # E, or anything this client does not know
@@ -387,7 +389,8 @@ def _serve(s, argv, ident: str) -> int:
 
 
 class _Restart(Exception):
-    """The installed package changed: the old server stops, a new one is started."""
+    """Try again from the start: the installed package changed (the old server stops, a new
+    one is started), or the server closed the connection unanswered (it was exiting)."""
 
 
 def _die_by(sig: int, relay: _Relay) -> None:
@@ -445,6 +448,7 @@ def run(argv=None, mode: str = "on") -> int:
     ident = identity()
     p = paths(ident=ident)
     light = mode != "require" and (len(argv) < 2 or any(a in LIGHT_FLAGS for a in argv[1:]))
+    why = ""
     for _ in range(3):
         s = _connect(p["sock"])
         if s is None:
@@ -453,11 +457,12 @@ def run(argv=None, mode: str = "on") -> int:
             s = _start(p)
         try:
             return _serve(s, argv, ident)
-        except _Restart:
+        except _Restart as e:
+            why = str(e)
             continue
         finally:
             s.close()
-    raise Unavailable("the server kept asking for a restart")
+    raise Unavailable(why)
 
 
 def _in_process() -> int:

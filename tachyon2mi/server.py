@@ -224,6 +224,7 @@ class Server:
         signal.signal(signal.SIGINT, self._stop)
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
         lsock = self.listen(lock_fd)
+        self.last = time.monotonic()     # idle from now, not from before the warm-up
         self.write_status()
         self.print(f"listening on {self.path} (pid {os.getpid()}, fingerprint {self.fp})")
         poll = select.poll()
@@ -310,6 +311,10 @@ class Server:
             self.workers[pid] = conn
             poll.register(conn, select.POLLRDHUP)
             _send(conn, b"P %d\n" % pid)
+            try:
+                self.write_status()
+            except OSError:
+                pass
 
     def _client_gone(self, fd, poll) -> None:
         for pid, conn in self.workers.items():
