@@ -123,6 +123,7 @@ class Server:
         self.started = time.time()
         self.requests = 0
         self.workers = {}            # pid -> connection
+        self.spare = None            # (pid, link) of a worker forked ahead of its request
         self.orphans = {}            # pid -> when its client went away
         self.declined = None         # reason every request runs in-process
         self.stopping = False
@@ -238,8 +239,13 @@ class Server:
                 poll.unregister(lsock)
                 self.unlisten(lsock)
                 listening = False
+            if not listening and self.spare is not None:
+                self.spare[1].close()        # it sees the link close and exits
+                self.spare = None
             if not listening and not self.workers:
                 break
+            if listening and self.spare is None and len(self.workers) < MAX_WORKERS:
+                self._make_spare()
             now = time.monotonic()
             timeout = None
             if not self.workers:
@@ -303,11 +309,13 @@ class Server:
                 self.stopping = True
                 return
             self.requests += 1
-            sys.stdout.flush()
-            sys.stderr.flush()
-            pid = os.fork()
-            if pid == 0:
-                _worker(conn, self)          # never returns
+            pid = self._hand_to_spare(conn)
+            if pid is None:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                pid = os.fork()
+                if pid == 0:
+                    _worker(conn, self)          # never returns
             self.workers[pid] = conn
             poll.register(conn, select.POLLRDHUP)
             _send(conn, b"P %d\n" % pid)
@@ -315,6 +323,31 @@ class Server:
                 self.write_status()
             except OSError:
                 pass
+
+    def _make_spare(self) -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        pid = os.fork()
+        if pid == 0:
+            mine.close()
+            _spare(self, theirs)             # never returns
+        theirs.close()
+        self.spare = (pid, mine)
+
+    def _hand_to_spare(self, conn):
+        """The spare worker's pid once it holds ``conn``; None when there is none."""
+        if self.spare is None:
+            return None
+        pid, link = self.spare
+        self.spare = None
+        try:
+            link.sendmsg([b"c"], [(socket.SOL_SOCKET, socket.SCM_RIGHTS, struct.pack("i", conn.fileno()))])
+        except OSError:
+            return None
+        finally:
+            link.close()
+        return pid
 
     def _client_gone(self, fd, poll) -> None:
         for pid, conn in self.workers.items():
@@ -324,7 +357,7 @@ class Server:
                 return
 
     def _reap(self, poll) -> None:
-        while self.workers:
+        while True:
             try:
                 pid, status = os.waitpid(-1, os.WNOHANG)
             except ChildProcessError:
@@ -333,6 +366,9 @@ class Server:
                 return
             conn = self.workers.pop(pid, None)
             self.orphans.pop(pid, None)
+            if self.spare is not None and self.spare[0] == pid:
+                self.spare[1].close()            # it died unused; the loop makes another
+                self.spare = None
             if conn is None:
                 continue
             if os.WIFSIGNALED(status):
@@ -415,19 +451,51 @@ def _stdio(fd: int, info: bytes, write: bool):
                             write_through=wt == "1")
 
 
-def _worker(conn, server: Server) -> None:
+def _child(server: Server) -> None:
+    """In a freshly forked child: drop the parent's descriptors and signal handlers, and
+    start Dr.Jit's worker threads (see the module docstring)."""
+    signal.set_wakeup_fd(-1)
+    for fd in server.wake:
+        os.close(fd)
+    server.lsock.close()
+    for other in server.workers.values():
+        other.close()
+    if server.spare is not None:
+        server.spare[1].close()
+    for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    import drjit as dr
+    if server.threads:
+        dr.set_thread_count(server.threads)
+
+
+def _spare(server: Server, link) -> None:
+    """A worker forked ahead of its request (the fork, ~10 ms for this parent, is then off
+    a client's path): it waits for the parent to hand it a connection, or for the link to
+    close (the server stops)."""
+    try:
+        _child(server)
+        fds = []
+        msg, anc, _, _ = link.recvmsg(16, socket.CMSG_SPACE(4))
+        for level, kind, raw in anc:
+            if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
+                fds += list(struct.unpack(f"{len(raw) // 4}i", raw[:len(raw) - len(raw) % 4]))
+        link.close()
+        if not msg or len(fds) != 1:
+            os._exit(0)
+        conn = socket.socket(fileno=fds[0])
+    except BaseException:
+        os._exit(0)
+    _worker(conn, server, ready=True)
+
+
+def _worker(conn, server: Server, ready: bool = False) -> None:
     """The forked child: become the client's process and run the command line."""
     code = 70
     try:
-        signal.set_wakeup_fd(-1)
-        for fd in server.wake:
-            os.close(fd)
-        server.lsock.close()
-        for other in server.workers.values():
-            other.close()
-        for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, signal.SIG_DFL)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        if not ready:
+            _child(server)
         fields, fds = _recv_request(conn)
         if fields[0] != C.PROTOCOL or fields[1].decode("utf-8", "surrogateescape") != server.ident:
             _send(conn, b"E the server's identity or protocol differs from the client's\n")
@@ -464,9 +532,6 @@ def _worker(conn, server: Server) -> None:
         sys.stdin = sys.__stdin__ = _stdio(0, infos[0], False)
         sys.stdout = sys.__stdout__ = _stdio(1, infos[1], True)
         sys.stderr = sys.__stderr__ = _stdio(2, infos[2], True)
-        import drjit as dr
-        if server.threads:
-            dr.set_thread_count(server.threads)
         from . import cli
 
         def report(rc: int) -> None:

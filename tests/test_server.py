@@ -274,17 +274,21 @@ def test_interrupt_leaves_no_partial_file(sdir, scenes, mode, sig):
     out = scenes / "slow"
     out.mkdir()
     p = subprocess.Popen([sys.executable, "-m", "tachyon2mi", "big.dat", "-o", "slow/big.png",
-                          "--spp", "64"], cwd=scenes, env=env, stdout=subprocess.PIPE,
+                          "--spp", "64", "--progress"], cwd=scenes, env=env, stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE)
-    if mode == "require":
-        assert _wait_for(lambda: any(st["active"] for st in _servers(sdir)) or p.poll() is not None)
-    time.sleep(1.5)                        # well into the render
-    assert p.poll() is None, p.communicate()
+    err = []
+    import threading
+    reader = threading.Thread(target=lambda: err.extend(iter(lambda: p.stderr.read(1), b"")))
+    reader.start()
+    # into the render (its progress line is drawn), past the imports: a Ctrl-C while
+    # Python imports Dr.Jit is another matter, in-process as through the server
+    assert _wait_for(lambda: b"rendering" in b"".join(err) or p.poll() is not None)
+    assert p.poll() is None, b"".join(err)
     p.send_signal(getattr(signal, sig))
     rc = p.wait(timeout=120)
-    err = p.stderr.read().decode()
-    p.stdout.close()
+    reader.join()
     p.stderr.close()
+    err = b"".join(err).decode()
     if sig == "SIGINT":
         assert rc == 130, err
         assert err.strip().endswith("tachyon2mi: interrupted"), err

@@ -9,7 +9,9 @@ Parts (``--parts``, comma-separated; default all):
 * ``scaling``  parse time, render_s and peak memory against the primitive count (:mod:`.scaling`);
 * ``minimal``  features used / compiled per scene and the cost of one feature forced on
   (:mod:`.minimal`);
-* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`).
+* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`);
+* ``startup``  whole processes of small scenes, first and later invocations (the render
+  server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -32,7 +34,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "startup")
 
 
 def _res(s: str):
@@ -70,6 +72,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frames-src", type=Path, default=C.CORPUS / "vmd_gammps_DPP.dat")
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--frames-res", type=_res, default=None)
+    p.add_argument("--startup-scenes", default="null,2balls", help="scenes of the 'startup' part")
+    p.add_argument("--startup-pairs", type=int, default=7,
+                   help="interleaved pairs per median in 'startup' (default 7; first invocations: --repeat)")
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
     return p
 
@@ -170,6 +175,14 @@ def main(argv=None) -> int:
                          ("from disk cache", "kernels_disk", "{}")]))
             C.write_table(rows, a.out, "camera_path")
         section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
+    if "startup" in parts:
+        from . import startup
+        print(f"== startup ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = startup.run([s.strip() for s in a.startup_scenes.split(",") if s.strip()],
+                           a.startup_pairs, a.repeat, a.out, a.timeout)
+        section(f"Start-up, whole processes ({startup.cpu()}; medians of interleaved pairs; "
+                f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, startup.COLS))
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))
