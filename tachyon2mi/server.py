@@ -207,7 +207,7 @@ class Server:
 
     def write_status(self) -> None:
         st = {"pid": os.getpid(), "started": self.started, "requests": self.requests,
-              "active": len(self.workers), "rss_mb": rss_mb(), "idle_s": self.idle_s,
+              "active": len(self.workers), "workers": sorted(self.workers), "rss_mb": rss_mb(), "idle_s": self.idle_s,
               "package": self.package, "fingerprint": self.fp, "declined": self.declined}
         tmp = self.status_path + ".tmp"
         with open(tmp, "w") as fh:

@@ -297,6 +297,26 @@ def test_interrupt_leaves_no_partial_file(sdir, scenes, mode, sig):
     assert list(out.iterdir()) == []
 
 
+def _state(pid) -> str:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+
+
+def test_ctrl_z_stops_and_fg_resumes_the_worker(sdir, scenes):
+    env = dict(_env(sdir), **{client.ENV_MODE: "require"})
+    cli(["ball.dat", "-o", "warm.ppm"], env, cwd=scenes)
+    p = subprocess.Popen([sys.executable, "-m", "tachyon2mi", "big.dat", "-o", "z.png", "--spp", "8"],
+                         cwd=scenes, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    assert _wait_for(lambda: any(st.get("workers") for st in _servers(sdir)))
+    worker, = [w for st in _servers(sdir) for w in st["workers"]]
+    p.send_signal(signal.SIGTSTP)
+    assert _wait_for(lambda: _state(p.pid) == "T" and _state(worker) == "T", timeout=30)
+    p.send_signal(signal.SIGCONT)
+    assert _wait_for(lambda: p.poll() is not None or _state(worker) != "T", timeout=30)
+    assert p.wait(timeout=300) == 0, p.stderr.read()
+    p.stderr.close()
+    assert (scenes / "z.png").exists()
+
+
 # --------------------------------------------------------------------------- life cycle
 
 
