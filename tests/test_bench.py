@@ -62,3 +62,16 @@ def test_minimal_part_reports_switches(tmp_path):
         assert r[f"{v}_mae"] == 0.0, v           # these forced features change no pixel
     # the plane behind the camera shows only in the mirror sphere's backward reflections
     assert r["+plane_mae"] < 1.0
+
+
+def test_startup_part(tmp_path, tachyon_nox, examples_dir):
+    from tachyon2mi.bench import startup
+    assert "wide float32" in startup.cpu()
+    rows = startup.run(["null"], repeat=1, first_repeat=1, out=tmp_path)
+    kinds = {(r["scene"], r["kind"]): r for r in rows}
+    for kind in ("first", "later", "in-process"):
+        r = kinds[("null", kind)]
+        assert r["ours_s"] > 0 and r["tachyon_s"] > 0 and r["n"] == 1, r
+    assert kinds[("null", "later")]["meets"] in ("yes", "no")
+    assert kinds[("–", "python -c pass")]["ours_s"] > 0
+    assert json.loads((tmp_path / "startup.json").read_text())[0]["kind"] == "python -c pass"

@@ -486,3 +486,20 @@ def test_switches_off(sdir, scenes):
             assert not list(d.iterdir())         # nothing started, nothing created
         finally:
             shutil.rmtree(d, ignore_errors=True)
+
+
+def test_console_script_goes_through_the_client(sdir, scenes):
+    """pyproject's console script is the client's main, as ``python -m tachyon2mi`` is."""
+    import tomllib
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"tachyon2mi": "tachyon2mi.client:main"}
+    assert "from .client import main" in (REPO / "tachyon2mi" / "__main__.py").read_text()
+    # what pip's generated script does, under the command's own name
+    code = ("import sys; sys.argv[0] = 'tachyon2mi'; from tachyon2mi.client import main; "
+            "sys.exit(main())")
+    env = dict(_env(sdir), **{client.ENV_MODE: "require"})
+    before = sum(st["requests"] for st in _servers(sdir))
+    r = subprocess.run([sys.executable, "-c", code, "ball.dat", "-o", "cs.ppm"], env=env, cwd=scenes,
+                       capture_output=True, timeout=300)
+    assert r.returncode == 0 and (scenes / "cs.ppm").exists(), r.stderr
+    assert sum(st["requests"] for st in _servers(sdir)) == before + 1
