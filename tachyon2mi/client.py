@@ -524,13 +524,16 @@ def server_command(action: str, out=None) -> int:
             continue
         sock = path[:-len(".status")] + ".sock"
         alive = _alive(st.get("pid"), sock)
-        if not alive:
-            for ext in (".status", ".sock"):
-                try:
-                    if ext == ".status" or _connect(sock) is None:
-                        os.unlink(path[:-len(".status")] + ext)
-                except OSError:
-                    pass
+        if not alive:                          # a server that died without tidying up
+            try:
+                os.unlink(path)
+                s = _connect(sock)
+                if s is None:
+                    os.unlink(sock)
+                else:
+                    s.close()
+            except (OSError, Unavailable):
+                pass
             continue
         found += 1
         star = "*" if sock == mine["sock"] else " "
