@@ -503,3 +503,19 @@ def test_console_script_goes_through_the_client(sdir, scenes):
                        capture_output=True, timeout=300)
     assert r.returncode == 0 and (scenes / "cs.ppm").exists(), r.stderr
     assert sum(st["requests"] for st in _servers(sdir)) == before + 1
+
+
+def test_declines_where_its_start_warned(own_dir, scenes):
+    """$DRJIT_LIBLLVM_PATH naming no library: the libLLVM guard warns while the server
+    starts, so the server declines and each run renders in-process, printing that warning
+    itself, with no word about the server."""
+    env = _env(own_dir, DRJIT_LIBLLVM_PATH="/nonexistent/libLLVM-99.so")
+    runs = [cli(["ball.dat", "-o", f"{n}.ppm"], env, cwd=scenes) for n in ("a", "b")]
+    own = cli(["ball.dat", "-o", "c.ppm"], env, cwd=scenes, mode="off")
+    print("\n" + own.stderr.decode())
+    assert b"DRJIT_LIBLLVM_PATH" in own.stderr
+    for r, n in zip(runs, "ab"):
+        assert r.returncode == 0 and b"render server" not in r.stderr
+        assert same(r.stderr) == same(own.stderr.replace(b"c.ppm", f"{n}.ppm".encode()))
+    st, = _servers(own_dir)
+    assert st["declined"] and "DRJIT_LIBLLVM_PATH" in st["declined"] and st["requests"] == 0
