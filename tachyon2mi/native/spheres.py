@@ -180,8 +180,7 @@ def _texture_class():
 
         def __init__(self, props):
             mi.Texture.__init__(self, props)
-            self.name = props.get("name", COLOR_ATTRIBUTE) if props.has_property("name") \
-                else COLOR_ATTRIBUTE
+            self.name = props.get("name", COLOR_ATTRIBUTE)
 
         def _value(self, si, active):
             return si.shape.eval_attribute_3(self.name, si, active)
