@@ -122,11 +122,19 @@ def _rep_ell_scaled(mi, c, r, reach, rng):
     return k, _ellipsoids(mi, (c * k).astype(np.float32), (r * k).astype(np.float32))
 
 
+def _rep_curve(mi, c, r, reach, rng, segment=1e-5):
+    """One linearcurve shape of sphere segments, unscaled (segment: length in radii)."""
+    from ..native import spheres as S
+    shape = S._curve_shape(mi, S._variant_classes()[1], c, r, np.ones(c.shape, np.float32),
+                           mi.load_dict({"type": "diffuse"}), segment=segment)
+    return 1.0, {"c": shape}
+
+
 def _rep_chosen(mi, c, r, reach, rng, opaque=True):
     from ..native import spheres as S
-    k = S.scene_scale(r, reach, opaque=opaque)
+    k = S.scene_scale(r, opaque=opaque)
     return k, S.sphere_shapes((c * k).astype(np.float32), (r * k).astype(np.float32), None,
-                              opaque=opaque, variant=VARIANT, reach=reach * k)
+                              opaque=opaque, variant=VARIANT)
 
 
 REPS = {
@@ -134,6 +142,7 @@ REPS = {
     "ellipsoids (extent 1)": _rep_ell,
     "ellipsoids (extent 3, random quaternions)": _rep_ell3q,
     "ellipsoids, scene scaled by 1/r": _rep_ell_scaled,
+    "linearcurve spheres (L = 1e-5 r), unscaled": _rep_curve,
     "chosen (sphere_shapes, opaque)": _rep_chosen,
     "chosen (sphere_shapes, transparent)": lambda *a: _rep_chosen(*a, opaque=False),
 }
@@ -233,6 +242,35 @@ def sweep_table(mi, quick=False):
     return lines, rows
 
 
+def curve_table(mi, quick=False):
+    """linearcurve spheres against radius (world units) and segment length: the basis of
+    CURVE_MIN_RADIUS, CURVE_RADIUS and SEGMENT."""
+    rs = (0.1, 8.0) if quick else (0.01, 0.1, 0.3, 1.0, 8.0, 1e3, 1e5)
+    segs = (1e-5,) if quick else (1e-7, 1e-6, 1e-5)
+    lines = ["### `linearcurve` spheres against radius and segment length (the basis of the "
+             "rescaling)\n",
+             "Unscaled world; segment length L in radii. Each cell: hits found / within "
+             "1e-3 r, max |dt|/r (144 rays); D/r = 10 and 10^4.\n",
+             "| r (world) | L/r | centre, D/r 10 | rim, D/r 10 | centre, D/r 1e4 | rim, D/r 1e4 |",
+             "|---|---|---|---|---|---|"]
+    rows = []
+    for r in rs:
+        for seg in segs:
+            cells = []
+            for dr_ in (10, 1e4):
+                rng = np.random.default_rng(0)
+                c, rr, cam = layout(rng, r, dr_)
+                k, shapes = _rep_curve(mi, c, rr, 0.0, rng, segment=seg)
+                for kind in ("centre", "rim"):
+                    o, d = rays(rng, kind, c, rr, cam)
+                    t_ref = nearest_hit_f64(o, d, c, rr)
+                    sc = score(t_ref / rr, trace(mi, shapes, k, o, d) / rr)
+                    rows.append({"r": r, "L/r": seg, "D/r": dr_, "kind": kind, "score": sc})
+                    cells.append(f"{100 * sc[0]:.0f} / {100 * sc[1]:.0f} %, {sc[2]:.1e}")
+            lines.append(f"| {r:g} | {seg:g} | " + " | ".join(cells) + " |")
+    return lines, rows
+
+
 # ----------------------------------------------------------------------------- speed
 
 def speed_child(kind: str, n: int, transparent: int) -> dict:
@@ -248,20 +286,24 @@ def speed_child(kind: str, n: int, transparent: int) -> dict:
     r = np.ones(n, np.float32)
     col = rng.uniform(0.2, 0.9, (n, 3)).astype(np.float32)
     eye = np.array([0.3, 0.4, 2.0]) * side
-    reach = S.reach_from(eye, c, r)
     t0 = time.perf_counter()
     if kind == "sphere":
         shapes = {f"s{i}": {"type": "sphere", "center": c[i].tolist(), "radius": 1.0,
                             "bsdf": {"type": "ref", "id": "mat"}} for i in range(n)}
         shapes["mat"] = {"type": "diffuse"}
+    elif kind == "ellipsoids":
+        shapes = _ellipsoids(mi, c, r)
+        shapes["e"]["face_color"] = mi.TensorXf(col)
+        shapes["e"]["bsdf"] = {"type": "diffuse", "reflectance": {"type": S.TEXTURE_PLUGIN}}
+        S.register_texture()
     else:
-        k = S.scene_scale(r, reach)
+        k = S.scene_scale(r)
         opq = np.arange(n) >= transparent
         shapes = S.sphere_shapes(c[opq] * k, r[opq] * k, col[opq], opaque=True,
-                                 variant=VARIANT, reach=reach * k, prefix="opaque")
+                                 variant=VARIANT, prefix="opaque")
         if transparent:
             shapes.update(S.sphere_shapes(c[~opq] * k, r[~opq] * k, col[~opq], opaque=False,
-                                          variant=VARIANT, reach=reach * k, prefix="glass",
+                                          variant=VARIANT, prefix="glass",
                                           bsdf={"type": "thindielectric"}))
         eye = eye * k
     t_dict = time.perf_counter() - t0
@@ -305,11 +347,13 @@ def speed_case(kind, n, transparent=0, timeout=900):
     return {"kind": kind, "n": n, "transparent": transparent, "error": err}
 
 
-SPEED_NAMES = {"sphere": "sphere (one shape each)", "chosen": "chosen (one ellipsoids shape)"}
+SPEED_NAMES = {"sphere": "sphere (one shape each)", "ellipsoids": "ellipsoids (one shape)",
+               "chosen": "chosen: one linearcurve shape"}
 
 
 def speed_table(quick=False, repeat=1, big_spheres=False):
-    cases = [("chosen", n, 0) for n in ((10**3, 10**5) if quick else (10**3, 10**4, 10**5, 10**6))]
+    sizes = (10**3, 10**5) if quick else (10**3, 10**4, 10**5, 10**6)
+    cases = [(kind, n, 0) for n in sizes for kind in ("chosen", "ellipsoids")]
     cases += [("sphere", n, 0) for n in ((10**3,) if quick else
                                          ((10**3, 10**4, 10**5) if big_spheres else (10**3, 10**4)))]
     if not quick:
@@ -422,6 +466,8 @@ def main(argv=None) -> int:
         lines, raw["accuracy"] = accuracy_tables(mi, a.quick)
         parts.append("\n".join(lines))
         lines, raw["sweep"] = sweep_table(mi, a.quick)
+        parts.append("\n".join(lines))
+        lines, raw["curve"] = curve_table(mi, a.quick)
         parts.append("\n".join(lines))
     if not a.no_speed:
         lines, raw["speed"] = speed_table(a.quick, a.repeat, a.big_spheres)

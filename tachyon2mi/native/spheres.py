@@ -5,33 +5,35 @@ shapes that Mitsuba's own integrators (``path``, ``prb``, ``direct_projective``,
 trace, exactly and fast.  Measured basis (``python -m tachyon2mi.bench.native_spheres``,
 tables in ``docs/native-spheres.md``; Mitsuba 3.9.1, Dr.Jit 1.5, ``llvm_ad_rgb``):
 
-* A built-in ``sphere`` per sphere is exact everywhere -- its Embree callback solves the
-  quadratic in float64 -- and handles rays that start inside (transparent spheres), but each
-  one is a separate shape: an N-way dispatch per ray, so 10^4 of them already take seconds
-  per render.
-* One ``ellipsoids`` shape holds 10^6 spheres, loads in about a second and renders in a
-  fraction of one, but (read in ``src/shapes/ellipsoids.cpp`` at v3.9.1) it culls back faces
-  with no option to turn that off (a ray starting inside misses the sphere), and its
-  closest-approach step divides by ``|d|`` where ``|d|^2`` is meant; ``d`` has length ``1/s``
-  in unit-sphere space (``s`` = radius x extent), so the shifted origin lands about
-  ``P = (D/r)*|1/s - 1|`` radii off the closest point and float32 loses the hit.  No choice of
-  ``extent``, scale or quaternion changes ``|d| = 1/s``: only a world where the radius is 1
-  removes the error.  Even at ``s = 1`` its float32 arithmetic leaves ~1.2-1.7e-3 r at
-  10^4 radii near the rim (within 1e-3 r up to 3000 radii).
+* A built-in ``sphere`` per sphere is exact everywhere (its Embree callback solves the
+  quadratic in float64) and handles rays that start inside (transparent spheres), but each is
+  a separate shape: an N-way dispatch per ray, seconds per render from 10^4 on.
+* One ``ellipsoids`` shape is fast but inexact unless the radius is 1 in world units: its
+  closest-approach step (``src/shapes/ellipsoids.cpp``, v3.9.1) divides by ``|d|`` where
+  ``|d|^2`` is meant, ``d`` having length ``1/s`` in unit-sphere space, and no choice of
+  ``extent``, scale or quaternion changes that; even at radius 1 its float32 arithmetic
+  leaves ~1.5e-3 r at 10^4 radii; it culls back faces with no option to turn that off.
+* One ``linearcurve`` shape whose segments are spheres -- two control points ``L = 1e-5 r``
+  apart, so each segment is a capsule within ``L/2`` of the sphere -- is traced by Embree's
+  own round-curve intersector: within 1e-3 r up to 10^4 radii away for every radius from
+  1 to 10^5 scene units at once, and as fast as ``ellipsoids`` with less memory.  Below radius
+  ~1 (absolute) and for shorter segments it loses hits, hence the rescaling below.  It also
+  culls back faces (documented by Mitsuba), and it is built from control-point buffers
+  (``mi.traverse``) rather than a text file, so the entry is a loaded ``mi.Shape``.
 
-Selection rule (per sphere; constants below come from the measured sweep):
+Selection rule (per sphere, in the caller's -- possibly rescaled -- world units):
 
-1. fewer than :data:`FEW` spheres in the call -> every sphere a built-in ``sphere``
-   (exact, and that few cost nothing);
-2. ``opaque=False`` -> built-in ``sphere`` (ellipsoids cull rays starting inside);
-3. ``reach/r <= MAX_REACH_RADII`` and ``(reach/r)*|1/r - 1| <= MAX_OFFSET_RADII`` (``r`` in
-   the caller's -- possibly rescaled -- world units) -> the one ``ellipsoids`` shape;
+1. fewer than :data:`FEW` spheres in the call -> every sphere a built-in ``sphere``;
+2. ``opaque=False`` -> built-in ``sphere`` (curves and ellipsoids miss rays starting inside);
+3. radius in ``[CURVE_MIN_RADIUS, CURVE_MAX_RADIUS]`` and the smallest coordinate of the
+   centre within ``MAX_OFFSET_RADII`` radii of the world origin (so that a segment of at
+   least 2 float32 ulps stays within 5e-4 r) -> the one ``linearcurve`` shape;
 4. otherwise a built-in ``sphere``.
 
-To put as many spheres as possible into rule 3, rescale the WHOLE scene by
-:func:`scene_scale` first (it maps the best-populated radius band to 1) and call
-:func:`sphere_shapes` with the rescaled centres, radii and reach.  How the caller applies a
-scale ``k`` to the rest of the scene, so that the image stays the same:
+Rule 3 needs radii >= 1: rescale the WHOLE scene by ``k = scene_scale(radii)`` (a power of
+two that brings the smallest opaque radius near :data:`CURVE_RADIUS`) and pass the rescaled
+centres and radii.  How the caller applies ``k`` to the rest of the scene so that the image
+stays the same:
 
 * every position and length x k: shape centres/vertices/radii, cylinder ends, rectangle and
   disk sizes, light positions, camera origin (``to_world`` translation), orthographic
@@ -43,26 +45,38 @@ scale ``k`` to the rest of the scene, so that the image stays the same:
 * ray lengths reported by Mitsuba (``si.t``) are k times the original; a gradient with
   respect to an original coordinate is k times the gradient with respect to the scaled one.
 
-Per-sphere colours: every shape this module returns carries the colour under the attribute
-:data:`COLOR_ATTRIBUTE` (a ``(N, 3)`` tensor on the ellipsoids, a nested ``srgb`` texture on each
-built-in sphere, where Mitsuba stores it as a texture attribute).  Mitsuba's ``mesh_attribute``
-texture reads black on ellipsoids (they lack the spectral ``eval_attribute``), so read it with
-the registered texture ``{'type': 'shape_attribute'}`` (:class:`ShapeAttributeTexture`), which
-forwards to ``si.shape.eval_attribute_3``.  Without colours the attribute reads (1, 1, 1).
+Per-sphere colours: every shape returned carries the colour under the attribute
+:data:`COLOR_ATTRIBUTE`: on the curve a texture attribute that gathers by ``si.prim_index``
+(segment i is sphere i), on each built-in sphere a nested ``srgb`` texture.  Read it with the
+registered texture ``{'type': 'shape_attribute'}`` (:class:`ShapeAttributeTexture`), which
+forwards to ``si.shape.eval_attribute_3`` (Mitsuba's ``mesh_attribute`` only accepts
+``vertex_``/``face_`` mesh attributes and reads black on ``ellipsoids``).  Without colours
+the attribute reads (1, 1, 1).  Gradients: curve control points are not differentiable in
+Mitsuba 3.9; a caller that needs sphere-position gradients should ask for built-in spheres
+(``builtin=True``).
 """
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass
 from typing import Dict, Optional
 
 import numpy as np
 
-#: Below this many spheres every one is a built-in ``sphere`` (10^3 render in ~0.5-1 s warm).
+#: Below this many spheres every one is a built-in ``sphere`` (10^3 of them render in about
+#: a second; fewer cost nothing and keep every Mitsuba feature, gradients included).
 FEW = 100
-#: ``ellipsoids`` stay within 1e-3 r up to this many radii from the ray origin (at s = 1).
-MAX_REACH_RADII = 3000.0
-#: ...and while the closest-approach offset ``(D/r)*|1/r - 1|`` stays below this many radii.
-MAX_OFFSET_RADII = 30.0
+#: :func:`scene_scale` maps the smallest opaque radius to this (curves lose hits below ~1).
+CURVE_RADIUS = 8.0
+#: Radius range (world units, after rescaling) in which the curve spheres were measured exact.
+CURVE_MIN_RADIUS = 1.0
+CURVE_MAX_RADIUS = 1e5
+#: Segment length of a curve sphere, in radii (shorter segments lose hits).
+SEGMENT = 1e-5
+#: A curve sphere's segment runs along the axis where its centre's coordinate is smallest;
+#: beyond this many radii from the origin on that axis, 2 ulps exceed 5e-4 r.
+MAX_OFFSET_RADII = 2000.0
 #: Attribute name under which every returned shape carries its sphere's colour.
 COLOR_ATTRIBUTE = "face_color"
 #: Plugin name of :class:`ShapeAttributeTexture`.
@@ -71,10 +85,10 @@ TEXTURE_PLUGIN = "shape_attribute"
 
 @dataclass(frozen=True)
 class SpherePlan:
-    """Which input sphere goes where: ``ellipsoids[j]`` is the input index of the j-th row of
-    the ellipsoids shape, ``spheres`` the input indices drawn as built-in ``sphere`` shapes
+    """Which input sphere goes where: ``curve[j]`` is the input index of segment j of the
+    ``linearcurve`` shape, ``spheres`` the input indices drawn as built-in ``sphere`` shapes
     (shape key ``f'{prefix}_{i}'``)."""
-    ellipsoids: np.ndarray
+    curve: np.ndarray
     spheres: np.ndarray
 
 
@@ -96,87 +110,78 @@ def _check(centers, radii, colors):
     return c, r, colors
 
 
-def default_reach(centers, radii) -> float:
-    """The diagonal of the spheres' bounding box: the reach assumed when the caller gives none
-    (a camera within about one scene extent of the spheres).  Pass the real one --
-    :func:`reach_from` -- when the camera is farther."""
-    c, r, _ = _check(centers, radii, None)
-    if c.shape[0] == 0:
-        return 0.0
-    lo, hi = (c - r[:, None]).min(0), (c + r[:, None]).max(0)
-    return float(np.linalg.norm(hi - lo))
-
-
-def reach_from(origin, centers, radii) -> float:
-    """Longest distance a ray travels to a sphere: from ``origin`` (the camera) to the farthest
-    sphere surface, or across the spheres' bounding box (secondary rays), whichever is larger."""
-    c, r, _ = _check(centers, radii, None)
-    if c.shape[0] == 0:
-        return 0.0
-    far = float((np.linalg.norm(c - np.asarray(origin, dtype=np.float64), axis=1) + r).max())
-    return max(far, default_reach(c, r))
-
-
-def _eligible(radii, reach, opaque):
-    """Mask of spheres that could be ellipsoids at some scale (rules 2 and the reach of 3)."""
-    if not opaque:
-        return np.zeros(radii.shape, bool)
-    return reach / radii <= MAX_REACH_RADII
-
-
-def scene_scale(radii, reach: float, opaque: bool = True) -> float:
-    """The factor ``k`` for the whole scene that puts the most spheres into rule 3.
-
-    Sphere ``i`` (radius ``r_i``, ``D_i = reach/r_i`` radii) qualifies at scale ``k = 1/rc``
-    when ``D_i*|rc/r_i - 1| <= MAX_OFFSET_RADII``, i.e. ``rc`` within ``MAX_OFFSET_RADII*r_i/D_i``
-    of ``r_i``; the best ``rc`` is the point covered by most of these intervals (a sweep over
-    their ends).  Returns 1.0 when no sphere can be an ellipsoid, so that nothing moves for
-    nothing.  ``reach`` is in the same (unscaled) units as ``radii``; scale it by ``k`` too."""
+def scene_scale(radii, opaque: bool = True) -> float:
+    """The factor ``k`` for the whole scene that brings the smallest radius near
+    :data:`CURVE_RADIUS` (within a factor sqrt 2), so that rule 3 holds for every radius up
+    to ``CURVE_MAX_RADIUS/k``, four decades above the smallest.  A power of two, so that
+    scaling float32 coordinates is exact and adds no rounding.  1.0 when nothing would
+    become a curve (transparent, or too few)."""
     r = np.asarray(radii, dtype=np.float64).reshape(-1)
-    if r.size == 0 or not reach > 0:
+    if not opaque or r.size < FEW:
         return 1.0
-    ok = _eligible(r, float(reach), opaque)
-    if not ok.any():
-        return 1.0
-    rs = r[ok]
-    half = MAX_OFFSET_RADII * rs * rs / float(reach)
-    lo, hi = rs - half, rs + half
-    # Sweep: +1 at each interval start, -1 just after each end; starts before ends at a tie.
-    pos = np.concatenate([lo, hi])
-    step = np.concatenate([np.ones(lo.size), -np.ones(hi.size)])
-    order = np.lexsort((-step, pos))
-    cover = np.cumsum(step[order])
-    best = int(np.argmax(cover))
-    rc = float(pos[order][best])
-    # Centre rc inside the winning overlap [rc, next end] so rounding keeps every member in.
-    ends = hi[(lo <= rc) & (hi >= rc)]
-    rc = 0.5 * (rc + float(ends.min()))
-    return 1.0 / rc
+    if not (np.isfinite(r).all() and (r > 0).all()):
+        raise ValueError("sphere radii must be finite and positive")
+    return float(2.0 ** round(np.log2(CURVE_RADIUS / float(r.min()))))
 
 
-def plan(centers, radii, *, opaque: bool, reach: Optional[float] = None) -> SpherePlan:
+def _segment_axis(c):
+    return np.argmin(np.abs(c), axis=1)
+
+
+def plan(centers, radii, *, opaque: bool, builtin: bool = False) -> SpherePlan:
     """Apply the selection rule (module docstring) to spheres in the caller's world units."""
     c, r, _ = _check(centers, radii, None)
     n = r.shape[0]
-    reach = default_reach(c, r) if reach is None else float(reach)
-    if n < FEW:
-        ell = np.zeros(n, bool)
+    if n < FEW or not opaque or builtin:
+        curve = np.zeros(n, bool)
     else:
-        d = reach / r
-        ell = _eligible(r, reach, opaque) & (d * np.abs(1.0 / r - 1.0) <= MAX_OFFSET_RADII)
+        off = np.abs(c).min(axis=1)
+        curve = (r >= CURVE_MIN_RADIUS) & (r <= CURVE_MAX_RADIUS) & (off <= MAX_OFFSET_RADII * r)
     idx = np.arange(n)
-    return SpherePlan(ellipsoids=idx[ell], spheres=idx[~ell])
+    return SpherePlan(curve=idx[curve], spheres=idx[~curve])
 
 
-def _texture_class():
+def control_points(centers, radii, segment: float = SEGMENT) -> np.ndarray:
+    """(2N, 4) float32 control points (x, y, z, radius) of the curve spheres: the two ends of
+    a segment ``max(segment*r, 2 ulp)`` long centred on each centre, along the axis of its
+    smallest coordinate."""
+    c = np.asarray(centers, np.float32)
+    r = np.asarray(radii, np.float32).reshape(-1)
+    n = c.shape[0]
+    ax = _segment_axis(c)
+    rows = np.arange(n)
+    x = c[rows, ax]
+    half = np.maximum(np.float32(segment / 2) * r, np.spacing(np.abs(x)))
+    a, b = c.copy(), c.copy()
+    a[rows, ax] = x - half
+    b[rows, ax] = x + half
+    # where rounding still gives one point (|x| huge against half), push b one more ulp
+    same = a[rows, ax] == b[rows, ax]
+    b[rows[same], ax[same]] = np.nextafter(b[rows[same], ax[same]], np.float32(np.inf))
+    cp = np.empty((n, 2, 4), np.float32)
+    cp[:, 0, :3], cp[:, 1, :3] = a, b
+    cp[:, :, 3] = r[:, None]
+    return cp.reshape(2 * n, 4)
+
+
+def write_curve_file(path, centers, radii) -> None:
+    """The curve spheres as Mitsuba's ``linearcurve`` text file (for XML export: ``{'type':
+    'linearcurve', 'filename': path}`` loads the same shape, without the colours)."""
+    cp = control_points(centers, radii).reshape(-1, 2, 4)
+    with open(path, "w") as f:
+        for seg in cp:
+            f.write("%.9g %.9g %.9g %.9g\n%.9g %.9g %.9g %.9g\n\n" % tuple(seg.ravel().tolist()))
+
+
+def _classes():
     import drjit as dr
     import mitsuba as mi
 
     class ShapeAttributeTexture(mi.Texture):
-        """Texture that reads a 3-channel attribute of the shape that was hit
-        (``si.shape.eval_attribute_3``): per-sphere colours of ``ellipsoids`` and of built-in
-        spheres built by :func:`sphere_shapes`.  Parameter ``name`` (default
-        :data:`COLOR_ATTRIBUTE`)."""
+        """Texture reading a 3-channel attribute of the shape that was hit
+        (``si.shape.eval_attribute_3``): per-sphere colours of the shapes built by
+        :func:`sphere_shapes` (and of ``ellipsoids`` attributes, mesh attributes).
+        Parameter ``name`` (default :data:`COLOR_ATTRIBUTE`)."""
 
         def __init__(self, props):
             mi.Texture.__init__(self, props)
@@ -218,22 +223,72 @@ def _texture_class():
         def to_string(self):
             return f"ShapeAttributeTexture[name={self.name!r}]"
 
-    return ShapeAttributeTexture
+    class PrimitiveColorTexture(mi.Texture):
+        """Per-primitive colours of one shape, gathered by ``si.prim_index``; attached to the
+        curve as its :data:`COLOR_ATTRIBUTE` texture attribute.  ``colors`` traverses as a
+        differentiable ``Float`` (3 per primitive)."""
+
+        def __init__(self, colors):
+            mi.Texture.__init__(self, mi.Properties())
+            self.colors = mi.Float(np.ascontiguousarray(colors, np.float32).ravel())
+
+        def _value(self, si, active):
+            return dr.gather(mi.Color3f, self.colors, si.prim_index, active)
+
+        def eval(self, si, active=True):
+            return self._value(si, active)
+
+        def eval_3(self, si, active=True):
+            return self._value(si, active)
+
+        def eval_1(self, si, active=True):
+            return mi.luminance(self._value(si, active))
+
+        def eval_1_grad(self, si, active=True):
+            return mi.Vector2f(0.0)
+
+        def mean(self):
+            return float(np.mean(np.array(self.colors))) if dr.width(self.colors) else 0.0
+
+        def sample_spectrum(self, si, sample, active=True):
+            return mi.Vector3f(0.0), self._value(si, active)
+
+        def pdf_spectrum(self, si, active=True):
+            return dr.zeros(mi.Color3f)
+
+        def is_spatially_varying(self):
+            return True
+
+        def traverse(self, cb):
+            cb.put("colors", self.colors, mi.ParamFlags.Differentiable)
+
+        def parameters_changed(self, keys):
+            pass
+
+        def to_string(self):
+            return f"PrimitiveColorTexture[{dr.width(self.colors) // 3} colours]"
+
+    return ShapeAttributeTexture, PrimitiveColorTexture
 
 
-_REGISTERED = set()
+_CLASSES: Dict[str, tuple] = {}
+
+
+def _variant_classes():
+    import mitsuba as mi
+    v = mi.variant()
+    if v is None:
+        raise RuntimeError("set a Mitsuba variant first")
+    if v not in _CLASSES:
+        _CLASSES[v] = _classes()
+        cls = _CLASSES[v][0]
+        mi.register_texture(TEXTURE_PLUGIN, lambda props: cls(props))
+    return _CLASSES[v]
 
 
 def register_texture() -> None:
     """Register ``shape_attribute`` for the current Mitsuba variant (idempotent)."""
-    import mitsuba as mi
-    v = mi.variant()
-    if v is None:
-        raise RuntimeError("set a Mitsuba variant before registering 'shape_attribute'")
-    if v not in _REGISTERED:
-        cls = _texture_class()
-        mi.register_texture(TEXTURE_PLUGIN, lambda props: cls(props))
-        _REGISTERED.add(v)
+    _variant_classes()
 
 
 def _use_variant(variant: str):
@@ -246,58 +301,65 @@ def _use_variant(variant: str):
             raise ValueError(f"Mitsuba variant {variant!r} is not available "
                              f"(have: {', '.join(mi.variants())})")
         mi.set_variant(variant)
-    register_texture()
-    return mi
+    return mi, _variant_classes()
+
+
+def _curve_shape(mi, prim_color, centers, radii, colors, bsdf, segment=SEGMENT):
+    """A loaded ``linearcurve`` shape holding the spheres (Mitsuba reads curves only from a
+    file: load a two-point one, then replace its buffers)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "seed.txt")
+        with open(path, "w") as f:
+            f.write("0 0 0 1\n1 0 0 1\n")
+        shape = mi.load_dict({"type": "linearcurve", "filename": path, "bsdf": bsdf,
+                              COLOR_ATTRIBUTE: prim_color(colors)})
+    n = centers.shape[0]
+    p = mi.traverse(shape)
+    p["control_points"] = mi.Float(control_points(centers, radii, segment).ravel())
+    p["segment_indices"] = mi.UInt32(np.arange(n, dtype=np.uint32) * 2)
+    p["control_point_count"] = 2 * n
+    p.update()
+    return shape
 
 
 def sphere_shapes(centers: np.ndarray, radii: np.ndarray, colors: Optional[np.ndarray] = None, *,
                   bsdf: Optional[dict] = None, opaque: bool = True, variant: str = "llvm_ad_rgb",
-                  reach: Optional[float] = None, prefix: str = "sphere") -> Dict[str, dict]:
+                  builtin: bool = False, prefix: str = "sphere") -> Dict[str, object]:
     """Mitsuba scene-dict entries for the spheres, chosen by the rule in the module docstring.
 
-    ``centers`` (N, 3), ``radii`` (N,) and ``reach`` are in the units the scene will be
-    rendered in: after the caller's rescaling by :func:`scene_scale`, if any.  ``reach``
-    defaults to :func:`default_reach`.  ``bsdf``: one BSDF dict shared by all of them; when
-    omitted, a ``diffuse`` BSDF reading the per-sphere colours (or Mitsuba's default when
-    there are none).  Returns ``{key: dict}`` to merge into a ``mi.load_dict`` scene dict:
+    ``centers`` (N, 3) and ``radii`` (N,) are in the units the scene will be rendered in:
+    after the caller's rescaling by :func:`scene_scale`.  ``bsdf``: one BSDF dict for all of
+    them (instantiated once and shared); when omitted, a ``diffuse`` BSDF reading the
+    per-sphere colours (or Mitsuba's default grey when there are none).  ``builtin=True``
+    forces built-in spheres (e.g. for gradients of positions).  Returns ``{key: entry}`` to
+    merge into a ``mi.load_dict`` scene dict:
 
-    * ``f'{prefix}_ellipsoids'``: one ``ellipsoids`` shape (``extent`` 1, identity quaternions,
-      the colours as the ``(N, 3)`` attribute :data:`COLOR_ATTRIBUTE`), rows in the order of
-      :func:`plan`'s ``ellipsoids``;
-    * ``f'{prefix}_{i}'``: a built-in ``sphere`` for input sphere ``i``, its colour as a nested
-      ``srgb`` texture under :data:`COLOR_ATTRIBUTE`;
-    * ``f'{prefix}_bsdf'``: the shared BSDF, which every shape above references (one BSDF
-      instance, so per-sphere colours add no BSDF dispatch).
+    * ``f'{prefix}_curve'``: a loaded ``mi.Shape`` (``linearcurve``), segment j = input sphere
+      ``plan(...).curve[j]``, colours as its :data:`COLOR_ATTRIBUTE` texture attribute;
+    * ``f'{prefix}_{i}'``: a built-in ``sphere`` dict for input sphere ``i``, its colour a
+      nested ``srgb`` texture under :data:`COLOR_ATTRIBUTE`.
     """
     c, r, col = _check(centers, radii, colors)
-    mi = _use_variant(variant)
-    p = plan(c, r, opaque=opaque, reach=reach)
+    mi, (_, prim_color) = _use_variant(variant)
+    p = plan(c, r, opaque=opaque, builtin=builtin)
     if bsdf is None:
         bsdf = ({"type": "diffuse", "reflectance": {"type": TEXTURE_PLUGIN}}
                 if col is not None else {"type": "diffuse"})
     if col is None:
         col = np.ones(c.shape, np.float32)
-    out: Dict[str, dict] = {f"{prefix}_bsdf": bsdf} if c.shape[0] else {}
-    ref = {"type": "ref", "id": f"{prefix}_bsdf"}
-    e = p.ellipsoids
-    if e.size:
-        n = e.size
-        out[f"{prefix}_ellipsoids"] = {
-            "type": "ellipsoids",
-            "centers": mi.TensorXf(np.ascontiguousarray(c[e], np.float32)),
-            "scales": mi.TensorXf(np.ascontiguousarray(np.repeat(r[e, None], 3, 1), np.float32)),
-            "quaternions": mi.TensorXf(np.tile(np.float32([0, 0, 0, 1]), (n, 1))),
-            "extent": 1.0,  # the plugin's default is 3 (a Gaussian's support)
-            COLOR_ATTRIBUTE: mi.TensorXf(np.ascontiguousarray(col[e], np.float32)),
-            "bsdf": ref,
+    out: Dict[str, object] = {}
+    if c.shape[0] == 0:
+        return out
+    shared = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
+    if p.curve.size:
+        out[f"{prefix}_curve"] = _curve_shape(mi, prim_color, c[p.curve], r[p.curve],
+                                              col[p.curve], shared)
+    for i in p.spheres.tolist():
+        out[f"{prefix}_{i}"] = {
+            "type": "sphere", "center": c[i].tolist(), "radius": float(r[i]),
+            # an 'srgb' texture object (a plain 'rgb' value would be a property, not a
+            # texture attribute); in RGB variants it holds the colour as given
+            COLOR_ATTRIBUTE: {"type": "srgb", "color": col[i].tolist(), "unbounded": True},
+            "bsdf": shared,
         }
-    if p.spheres.size:
-        for i in p.spheres.tolist():
-            out[f"{prefix}_{i}"] = {
-                "type": "sphere", "center": c[i].tolist(), "radius": float(r[i]),
-                # an 'srgb' texture object (a plain 'rgb' value would be a property,
-                # not a texture attribute); in RGB variants it holds the colour as given
-                COLOR_ATTRIBUTE: {"type": "srgb", "color": col[i].tolist(), "unbounded": True},
-                "bsdf": ref,
-            }
     return out
