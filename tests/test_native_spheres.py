@@ -22,12 +22,12 @@ def mi():
 
 # ----------------------------------------------------------------------------- the rule (numpy only)
 
-def test_scale_is_a_power_of_two_bringing_the_smallest_radius_near_curve_radius():
+def test_scale_is_a_power_of_two_bringing_the_smallest_radius_to_curve_radius():
     for rmin in (1e-3, 0.017, 1.0, 3.3, 1e3):
         r = np.concatenate([np.full(200, rmin), np.full(50, rmin * 30)])
         k = S.scene_scale(r)
         assert np.log2(k) == round(np.log2(k))
-        assert S.CURVE_RADIUS / 2 ** 0.5 <= k * rmin <= S.CURVE_RADIUS * 2 ** 0.5
+        assert S.CURVE_RADIUS <= k * rmin < 2 * S.CURVE_RADIUS
         p = S.plan(np.zeros((250, 3)), r * k, opaque=True)
         assert p.curve.size == 250 and p.spheres.size == 0
     assert S.scene_scale(np.ones(500), opaque=False) == 1.0

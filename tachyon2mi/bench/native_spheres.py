@@ -125,9 +125,28 @@ def _rep_ell_scaled(mi, c, r, reach, rng):
 def _rep_curve(mi, c, r, reach, rng, segment=1e-5):
     """One linearcurve shape of sphere segments, unscaled (segment: length in radii)."""
     from ..native import spheres as S
-    shape = S._curve_shape(mi, S._variant_classes()[1], c, r, np.ones(c.shape, np.float32),
+    shape = S._curve_shape(mi, S._variant_classes(), c, r, np.ones(c.shape, np.float32),
                            mi.load_dict({"type": "diffuse"}), segment=segment)
     return 1.0, {"c": shape}
+
+
+def _rep_ellmesh(mi, c, r, reach, rng):
+    d = _ellipsoids(mi, c, r)
+    d["e"]["type"] = "ellipsoidsmesh"  # Mitsuba's tessellated ellipsoids, default shell
+    return 1.0, d
+
+
+def _rep_instance(mi, c, r, reach, rng):
+    """A shapegroup holding a sphere of each radius; instances that only translate."""
+    out, ids = {}, {}
+    for j, rv in enumerate(np.unique(r)):
+        ids[float(rv)] = f"g{j}"
+        out[f"g{j}"] = {"type": "shapegroup", "s": {"type": "sphere", "radius": float(rv)}}
+    T = mi.ScalarTransform4f()
+    for i in range(c.shape[0]):
+        out[f"i{i}"] = {"type": "instance", "shape": {"type": "ref", "id": ids[float(r[i])]},
+                        "to_world": T.translate(c[i].tolist())}
+    return 1.0, out
 
 
 def _rep_chosen(mi, c, r, reach, rng, opaque=True):
@@ -142,6 +161,8 @@ REPS = {
     "ellipsoids (extent 1)": _rep_ell,
     "ellipsoids (extent 3, random quaternions)": _rep_ell3q,
     "ellipsoids, scene scaled by 1/r": _rep_ell_scaled,
+    "ellipsoidsmesh (default shell)": _rep_ellmesh,
+    "instance (translate only) of a shapegroup sphere": _rep_instance,
     "linearcurve spheres (L = 1e-5 r), unscaled": _rep_curve,
     "chosen (sphere_shapes, opaque)": _rep_chosen,
     "chosen (sphere_shapes, transparent)": lambda *a: _rep_chosen(*a, opaque=False),
@@ -222,11 +243,11 @@ def accuracy_tables(mi, quick=False):
 
 
 def sweep_table(mi, quick=False):
-    """ellipsoids' error against the radius in world units near 1 (what scene_scale leaves)
-    and D/r: the basis of MAX_REACH_RADII and MAX_OFFSET_RADII."""
+    """ellipsoids' error against the radius in world units near 1 and D/r: how narrow the
+    band is in which rescaling would make them exact (why they are not the chosen shape)."""
     rs = (1.0, 1.1) if quick else (1.0, 1.003, 1.01, 0.99, 1.03, 1.1, 0.9, 1.3, 2.0, 0.5)
     drs = (1e3,) if quick else (100, 1e3, 3e3, 1e4)
-    lines = ["### `ellipsoids` near radius 1 (the basis of the selection rule)\n",
+    lines = ["### `ellipsoids` near radius 1 (how narrow their exact band is)\n",
              "P = (D/r)·|1/r − 1| is the offset of the closest-approach point in radii. "
              "Each cell: hits within 1e-3 r (200 rays), max |dt|/r; centre rays / rim rays.\n",
              "| r (world) | D/r | P | centre | rim |", "|---|---|---|---|---|"]
@@ -273,6 +294,12 @@ def curve_table(mi, quick=False):
 
 # ----------------------------------------------------------------------------- speed
 
+def _cpu() -> float:
+    """CPU seconds of this process, all threads (user + system)."""
+    t = os.times()
+    return t.user + t.system
+
+
 def speed_child(kind: str, n: int, transparent: int) -> dict:
     """One timed case, run in its own process by :func:`speed_case`."""
     import resource
@@ -286,7 +313,7 @@ def speed_child(kind: str, n: int, transparent: int) -> dict:
     r = np.ones(n, np.float32)
     col = rng.uniform(0.2, 0.9, (n, 3)).astype(np.float32)
     eye = np.array([0.3, 0.4, 2.0]) * side
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     if kind == "sphere":
         shapes = {f"s{i}": {"type": "sphere", "center": c[i].tolist(), "radius": 1.0,
                             "bsdf": {"type": "ref", "id": "mat"}} for i in range(n)}
@@ -294,8 +321,9 @@ def speed_child(kind: str, n: int, transparent: int) -> dict:
     elif kind == "ellipsoids":
         shapes = _ellipsoids(mi, c, r)
         shapes["e"]["face_color"] = mi.TensorXf(col)
-        shapes["e"]["bsdf"] = {"type": "diffuse", "reflectance": {"type": S.TEXTURE_PLUGIN}}
-        S.register_texture()
+        # the same colour lookup as the curve's (it reads black on ellipsoids: timing only)
+        shapes["e"]["bsdf"] = {"type": "diffuse", "reflectance": {
+            "type": "mesh_attribute", "name": S.COLOR_ATTRIBUTE}}
     else:
         k = S.scene_scale(r)
         opq = np.arange(n) >= transparent
@@ -306,27 +334,29 @@ def speed_child(kind: str, n: int, transparent: int) -> dict:
                                           variant=VARIANT, prefix="glass",
                                           bsdf={"type": "thindielectric"}))
         eye = eye * k
-    t_dict = time.perf_counter() - t0
+    t_dict, cpu_dict = time.perf_counter() - t0, _cpu() - c0
     sensor = {"type": "perspective", "fov": 35,
               "to_world": mi.ScalarTransform4f().look_at(origin=eye.tolist(), target=[0, 0, 0],
                                                          up=[0, 0, 1]),
               "sampler": {"type": "independent", "sample_count": 1},
               "film": {"type": "hdrfilm", "width": 512, "height": 512, "rfilter": {"type": "box"}}}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     scene = mi.load_dict({"type": "scene", **shapes, "sensor": sensor,
                           "env": {"type": "constant", "radiance": 0.5},
                           "sun": {"type": "directional", "direction": [-0.3, -0.4, -1],
                                   "irradiance": 2.0}})
-    t_load = time.perf_counter() - t0
-    out = {"kind": kind, "n": n, "transparent": transparent, "dict_s": t_dict, "load_s": t_load}
+    t_load, cpu_load = time.perf_counter() - t0, _cpu() - c0
+    out = {"kind": kind, "n": n, "transparent": transparent, "dict_s": t_dict, "load_s": t_load,
+           "load_cpu": cpu_dict + cpu_load}
     for integ in ("direct", "path"):
         it = mi.load_dict({"type": integ} if integ == "direct" else {"type": "path", "max_depth": 6})
         for rep in ("first", "second"):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu()
             img = mi.render(scene, integrator=it, spp=1, seed=1)
             dr.eval(img)
             dr.sync_thread()
             out[f"{integ}_{rep}_s"] = time.perf_counter() - t0
+            out[f"{integ}_{rep}_cpu"] = _cpu() - c0
         out[f"{integ}_mean"] = float(np.array(img).mean())
     out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
@@ -364,8 +394,13 @@ def speed_table(quick=False, repeat=1, big_spheres=False):
             results[c].append(speed_case(*c))
     lines = ["### Speed and memory (512x512, 1 spp)\n",
              f"Median of {repeat} run(s) per case, cases interleaved; " + _load() + ".\n",
-             "| representation | N | of which built-in `sphere` | dict | load | direct first / second "
-             "| path first / second | peak RSS |", "|---|---|---|---|---|---|---|---|"]
+             "`build` = making the entries (`sphere_shapes`: curve buffers), `load_dict` = "
+             "Mitsuba's scene build (BVH); load = the sum. In brackets: CPU seconds of the "
+             "second render, all threads (on an otherwise idle machine with this many CPUs "
+             "the wall time would be about CPU / CPUs).\n",
+             "| representation | N | of which built-in `sphere` | build + load_dict = load "
+             "| direct first / second | path first / second | peak RSS |",
+             "|---|---|---|---|---|---|---|"]
     rows = []
     for c, rs in results.items():
         ok = [x for x in rs if "error" not in x]
@@ -373,18 +408,23 @@ def speed_table(quick=False, repeat=1, big_spheres=False):
         name = SPEED_NAMES[kind] + (f" + {tr} transparent as `sphere`" if tr else "")
         nsph = n if kind == "sphere" else tr
         if not ok:
-            lines.append(f"| {name} | {n:.0e} | {nsph} | {rs[0]['error']} | | | | |")
+            lines.append(f"| {name} | {n:.0e} | {nsph} | {rs[0]['error']} | | | |")
             rows.append(rs[0])
             continue
-        m = {k: float(np.median([x[k] for x in ok])) for k in ok[0] if k.endswith(("_s", "_mb"))}
+        m = {k: float(np.median([x[k] for x in ok])) for k in ok[0]
+             if k.endswith(("_s", "_mb", "_cpu"))}
         rows.append({**ok[0], **m})
-        lines.append(f"| {name} | {n:.0e} | {nsph} | {m['dict_s']:.2f} s | {m['load_s']:.2f} s | "
-                     f"{m['direct_first_s']:.2f} / {m['direct_second_s']:.2f} s | "
-                     f"{m['path_first_s']:.2f} / {m['path_second_s']:.2f} s | "
+        tot = m["dict_s"] + m["load_s"]
+        lines.append(f"| {name} | {n:.0e} | {nsph} | {m['dict_s']:.2f} + {m['load_s']:.2f} = "
+                     f"**{tot:.2f} s** | "
+                     f"{m['direct_first_s']:.2f} / {m['direct_second_s']:.2f} s "
+                     f"({m['direct_second_cpu']:.2f} s CPU) | "
+                     f"{m['path_first_s']:.2f} / {m['path_second_s']:.2f} s "
+                     f"({m['path_second_cpu']:.2f} s CPU) | "
                      f"{m['peak_mb']:.0f} MB |")
     if not big_spheres and not quick:
         lines.append("| sphere (one shape each) | 1e+05, 1e+06 | all | not run by default "
-                     "(`--big-spheres` runs 1e5: minutes and ~7 GB) | | | | |")
+                     "(`--big-spheres` runs 1e5: minutes and ~7 GB) | | | |")
     return lines, rows
 
 

@@ -16,10 +16,11 @@ tables in ``docs/native-spheres.md``; Mitsuba 3.9.1, Dr.Jit 1.5, ``llvm_ad_rgb``
 * One ``linearcurve`` shape whose segments are spheres -- two control points ``L = 1e-5 r``
   apart, so each segment is a capsule within ``L/2`` of the sphere -- is traced by Embree's
   own round-curve intersector: within 1e-3 r up to 10^4 radii away for every radius from
-  1 to 10^5 scene units at once, and as fast as ``ellipsoids`` with less memory.  Below radius
-  ~1 (absolute) and for shorter segments it loses hits, hence the rescaling below.  It also
-  culls back faces (documented by Mitsuba), and it is built from control-point buffers
-  (``mi.traverse``) rather than a text file, so the entry is a loaded ``mi.Shape``.
+  1 to 10^5 scene units at once, at the speed and memory of ``ellipsoids``.  Below radius ~1
+  (absolute) it loses hits (measured; the cause is inside Embree), hence the rescaling
+  below.  It culls back faces too (Mitsuba's documentation says so), and it is built from
+  control-point buffers (``mi.traverse``) rather than a text file, so its entry is a loaded
+  ``mi.Shape``, not a dict (:func:`write_curve_file` writes the file an XML export needs).
 
 Selection rule (per sphere, in the caller's -- possibly rescaled -- world units):
 
@@ -31,7 +32,7 @@ Selection rule (per sphere, in the caller's -- possibly rescaled -- world units)
 4. otherwise a built-in ``sphere``.
 
 Rule 3 needs radii >= 1: rescale the WHOLE scene by ``k = scene_scale(radii)`` (a power of
-two that brings the smallest opaque radius near :data:`CURVE_RADIUS`) and pass the rescaled
+two that brings the smallest opaque radius into [8, 16)) and pass the rescaled
 centres and radii.  How the caller applies ``k`` to the rest of the scene so that the image
 stays the same:
 
@@ -46,14 +47,14 @@ stays the same:
   respect to an original coordinate is k times the gradient with respect to the scaled one.
 
 Per-sphere colours: every shape returned carries the colour under the attribute
-:data:`COLOR_ATTRIBUTE`: on the curve a texture attribute that gathers by ``si.prim_index``
-(segment i is sphere i), on each built-in sphere a nested ``srgb`` texture.  Read it with the
-registered texture ``{'type': 'shape_attribute'}`` (:class:`ShapeAttributeTexture`), which
-forwards to ``si.shape.eval_attribute_3`` (Mitsuba's ``mesh_attribute`` only accepts
-``vertex_``/``face_`` mesh attributes and reads black on ``ellipsoids``).  Without colours
-the attribute reads (1, 1, 1).  Gradients: curve control points are not differentiable in
-Mitsuba 3.9; a caller that needs sphere-position gradients should ask for built-in spheres
-(``builtin=True``).
+:data:`COLOR_ATTRIBUTE` as a *texture attribute* (Mitsuba's ``Shape`` keeps nested textures
+as attributes): on the curve a texture that gathers by ``si.prim_index`` (segment j is
+``plan(...).curve[j]``), on each built-in sphere a nested ``srgb`` texture.  Mitsuba's own
+``{'type': 'mesh_attribute', 'name': 'face_color'}`` reads both (it reads black on
+``ellipsoids``, whose attributes are not texture attributes), so no extra plugin is needed;
+the default BSDF is ``diffuse`` with that reflectance.  Without colours the attribute reads
+(1, 1, 1).  Gradients: curve control points are not differentiable in Mitsuba 3.9; a caller
+that needs sphere-position gradients asks for built-in spheres (``builtin=True``).
 """
 from __future__ import annotations
 
@@ -67,7 +68,8 @@ import numpy as np
 #: Below this many spheres every one is a built-in ``sphere`` (10^3 of them render in about
 #: a second; fewer cost nothing and keep every Mitsuba feature, gradients included).
 FEW = 100
-#: :func:`scene_scale` maps the smallest opaque radius to this (curves lose hits below ~1).
+#: :func:`scene_scale` maps the smallest opaque radius to [this, twice this): curve spheres
+#: were exact from radius 1 with 1e-5 r segments and from 8 with any segment >= 1e-7 r.
 CURVE_RADIUS = 8.0
 #: Radius range (world units, after rescaling) in which the curve spheres were measured exact.
 CURVE_MIN_RADIUS = 1.0
@@ -79,8 +81,6 @@ SEGMENT = 1e-5
 MAX_OFFSET_RADII = 2000.0
 #: Attribute name under which every returned shape carries its sphere's colour.
 COLOR_ATTRIBUTE = "face_color"
-#: Plugin name of :class:`ShapeAttributeTexture`.
-TEXTURE_PLUGIN = "shape_attribute"
 
 
 @dataclass(frozen=True)
@@ -111,17 +111,17 @@ def _check(centers, radii, colors):
 
 
 def scene_scale(radii, opaque: bool = True) -> float:
-    """The factor ``k`` for the whole scene that brings the smallest radius near
-    :data:`CURVE_RADIUS` (within a factor sqrt 2), so that rule 3 holds for every radius up
-    to ``CURVE_MAX_RADIUS/k``, four decades above the smallest.  A power of two, so that
-    scaling float32 coordinates is exact and adds no rounding.  1.0 when nothing would
-    become a curve (transparent, or too few)."""
+    """The factor ``k`` for the whole scene that brings the smallest radius into
+    ``[CURVE_RADIUS, 2*CURVE_RADIUS)``, so that rule 3 holds for every radius up to
+    ``CURVE_MAX_RADIUS/k`` (four decades above the smallest).  A power of two, so that scaling
+    float32 coordinates is exact and adds no rounding.  1.0 when nothing would become a
+    curve (transparent, or too few)."""
     r = np.asarray(radii, dtype=np.float64).reshape(-1)
     if not opaque or r.size < FEW:
         return 1.0
     if not (np.isfinite(r).all() and (r > 0).all()):
         raise ValueError("sphere radii must be finite and positive")
-    return float(2.0 ** round(np.log2(CURVE_RADIUS / float(r.min()))))
+    return float(2.0 ** np.ceil(np.log2(CURVE_RADIUS / float(r.min()))))
 
 
 def _segment_axis(c):
@@ -177,52 +177,6 @@ def _classes():
     import drjit as dr
     import mitsuba as mi
 
-    class ShapeAttributeTexture(mi.Texture):
-        """Texture reading a 3-channel attribute of the shape that was hit
-        (``si.shape.eval_attribute_3``): per-sphere colours of the shapes built by
-        :func:`sphere_shapes` (and of ``ellipsoids`` attributes, mesh attributes).
-        Parameter ``name`` (default :data:`COLOR_ATTRIBUTE`)."""
-
-        def __init__(self, props):
-            mi.Texture.__init__(self, props)
-            self.name = props.get("name", COLOR_ATTRIBUTE)
-
-        def _value(self, si, active):
-            return si.shape.eval_attribute_3(self.name, si, active)
-
-        def eval(self, si, active=True):
-            return self._value(si, active)
-
-        def eval_3(self, si, active=True):
-            return self._value(si, active)
-
-        def eval_1(self, si, active=True):
-            return mi.luminance(self._value(si, active))
-
-        def eval_1_grad(self, si, active=True):
-            return mi.Vector2f(0.0)
-
-        def mean(self):
-            return 0.5
-
-        def sample_spectrum(self, si, sample, active=True):
-            return mi.Vector3f(0.0), self._value(si, active)
-
-        def pdf_spectrum(self, si, active=True):
-            return dr.zeros(mi.Color3f)
-
-        def is_spatially_varying(self):
-            return True
-
-        def traverse(self, cb):
-            pass
-
-        def parameters_changed(self, keys):
-            pass
-
-        def to_string(self):
-            return f"ShapeAttributeTexture[name={self.name!r}]"
-
     class PrimitiveColorTexture(mi.Texture):
         """Per-primitive colours of one shape, gathered by ``si.prim_index``; attached to the
         curve as its :data:`COLOR_ATTRIBUTE` texture attribute.  ``colors`` traverses as a
@@ -268,27 +222,18 @@ def _classes():
         def to_string(self):
             return f"PrimitiveColorTexture[{dr.width(self.colors) // 3} colours]"
 
-    return ShapeAttributeTexture, PrimitiveColorTexture
+    return PrimitiveColorTexture
 
 
-_CLASSES: Dict[str, tuple] = {}
+_CLASSES: Dict[str, type] = {}
 
 
 def _variant_classes():
     import mitsuba as mi
     v = mi.variant()
-    if v is None:
-        raise RuntimeError("set a Mitsuba variant first")
     if v not in _CLASSES:
         _CLASSES[v] = _classes()
-        cls = _CLASSES[v][0]
-        mi.register_texture(TEXTURE_PLUGIN, lambda props: cls(props))
     return _CLASSES[v]
-
-
-def register_texture() -> None:
-    """Register ``shape_attribute`` for the current Mitsuba variant (idempotent)."""
-    _variant_classes()
 
 
 def _use_variant(variant: str):
@@ -330,7 +275,8 @@ def sphere_shapes(centers: np.ndarray, radii: np.ndarray, colors: Optional[np.nd
     ``centers`` (N, 3) and ``radii`` (N,) are in the units the scene will be rendered in:
     after the caller's rescaling by :func:`scene_scale`.  ``bsdf``: one BSDF dict for all of
     them (instantiated once and shared); when omitted, a ``diffuse`` BSDF reading the
-    per-sphere colours (or Mitsuba's default grey when there are none).  ``builtin=True``
+    per-sphere colours through ``mesh_attribute`` (or Mitsuba's default grey when there are
+    none).  ``builtin=True``
     forces built-in spheres (e.g. for gradients of positions).  Returns ``{key: entry}`` to
     merge into a ``mi.load_dict`` scene dict:
 
@@ -340,10 +286,11 @@ def sphere_shapes(centers: np.ndarray, radii: np.ndarray, colors: Optional[np.nd
       nested ``srgb`` texture under :data:`COLOR_ATTRIBUTE`.
     """
     c, r, col = _check(centers, radii, colors)
-    mi, (_, prim_color) = _use_variant(variant)
+    mi, prim_color = _use_variant(variant)
     p = plan(c, r, opaque=opaque, builtin=builtin)
     if bsdf is None:
-        bsdf = ({"type": "diffuse", "reflectance": {"type": TEXTURE_PLUGIN}}
+        bsdf = ({"type": "diffuse", "reflectance": {"type": "mesh_attribute",
+                                                    "name": COLOR_ATTRIBUTE}}
                 if col is not None else {"type": "diffuse"})
     if col is None:
         col = np.ones(c.shape, np.float32)
