@@ -292,6 +292,54 @@ def curve_table(mi, quick=False):
     return lines, rows
 
 
+def image_table(mi, quick=False):
+    """The same scene rendered by Mitsuba's own integrators with the chosen shapes (curve, in
+    the rescaled world) and with built-in spheres: the difference against the built-in
+    spheres' own seed-to-seed noise."""
+    from ..native import spheres as S
+    rng = np.random.default_rng(2)
+    n, r0 = 1000, 0.017
+    c = rng.uniform(-0.3, 0.3, (n, 3)).astype(np.float32)
+    r = np.where(rng.uniform(size=n) < 0.5, r0, 0.6 * r0).astype(np.float32)
+    col = rng.uniform(0.1, 0.9, (n, 3)).astype(np.float32)
+    eye = np.array([0.0, 0.0, 1.5])
+    res, spp = (64, 16) if quick else (128, 64)
+
+    def scene(shapes, k):
+        return mi.load_dict({
+            "type": "scene", **shapes,
+            "sensor": {"type": "perspective", "fov": 30,
+                       "to_world": mi.ScalarTransform4f().look_at(
+                           origin=(eye * k).tolist(), target=[0, 0, 0], up=[0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": res, "height": res,
+                                "rfilter": {"type": "box"}}},
+            "env": {"type": "constant", "radiance": 1.0},
+            "sun": {"type": "directional", "direction": [-0.3, -0.5, -1], "irradiance": 2.0}})
+
+    k = S.scene_scale(r)
+    chosen = scene(S.sphere_shapes(c * k, r * k, col, opaque=True, variant=VARIANT), k)
+    builtin = scene(S.sphere_shapes(c, r, col, opaque=True, variant=VARIANT, builtin=True), 1.0)
+    lines = ["### Images: chosen shapes against built-in spheres\n",
+             f"{n} spheres of radius {r0} and {0.6 * r0:g} (two classes), per-sphere colours "
+             f"through `mesh_attribute`, camera 1.5 away, {res}x{res}, {spp} spp; the chosen "
+             f"scene is rescaled by k = {k:g}.\n",
+             "| integrator | image mean chosen / built-in | mean abs diff (same seed) | "
+             "built-in vs built-in, other seed |", "|---|---|---|---|"]
+    rows = []
+    for integ in ("direct", "path"):
+        it = mi.load_dict({"type": integ})
+        a = np.array(mi.render(chosen, integrator=it, spp=spp, seed=3))
+        b = np.array(mi.render(builtin, integrator=it, spp=spp, seed=3))
+        b2 = np.array(mi.render(builtin, integrator=it, spp=spp, seed=4))
+        row = {"integrator": integ, "mean_chosen": float(a.mean()), "mean_builtin": float(b.mean()),
+               "diff": float(np.abs(a - b).mean()), "noise": float(np.abs(b - b2).mean())}
+        rows.append(row)
+        lines.append(f"| `{integ}` | {row['mean_chosen']:.4f} / {row['mean_builtin']:.4f} | "
+                     f"{row['diff']:.4f} | {row['noise']:.4f} |")
+    del chosen, builtin
+    return lines, rows
+
+
 # ----------------------------------------------------------------------------- speed
 
 def _cpu() -> float:
@@ -318,12 +366,13 @@ def speed_child(kind: str, n: int, transparent: int) -> dict:
         shapes = {f"s{i}": {"type": "sphere", "center": c[i].tolist(), "radius": 1.0,
                             "bsdf": {"type": "ref", "id": "mat"}} for i in range(n)}
         shapes["mat"] = {"type": "diffuse"}
-    elif kind == "ellipsoids":
+    elif kind == "ellipsoids":  # plain diffuse: ellipsoid colours read black in Mitsuba's textures
         shapes = _ellipsoids(mi, c, r)
-        shapes["e"]["face_color"] = mi.TensorXf(col)
-        # the same colour lookup as the curve's (it reads black on ellipsoids: timing only)
-        shapes["e"]["bsdf"] = {"type": "diffuse", "reflectance": {
-            "type": "mesh_attribute", "name": S.COLOR_ATTRIBUTE}}
+        shapes["e"]["bsdf"] = {"type": "diffuse"}
+    elif kind == "curve-plain":  # the chosen curve, plain diffuse: the same BSDF as above
+        k = S.scene_scale(r)
+        shapes = S.sphere_shapes(c * k, r * k, None, opaque=True, variant=VARIANT)
+        eye = eye * k
     else:
         k = S.scene_scale(r)
         opq = np.arange(n) >= transparent
@@ -377,13 +426,15 @@ def speed_case(kind, n, transparent=0, timeout=900):
     return {"kind": kind, "n": n, "transparent": transparent, "error": err}
 
 
-SPEED_NAMES = {"sphere": "sphere (one shape each)", "ellipsoids": "ellipsoids (one shape)",
-               "chosen": "chosen: one linearcurve shape"}
+SPEED_NAMES = {"sphere": "sphere (one shape each)",
+               "ellipsoids": "ellipsoids (one shape), plain diffuse",
+               "curve-plain": "linearcurve (as chosen), plain diffuse",
+               "chosen": "chosen: one linearcurve shape, per-sphere colours"}
 
 
 def speed_table(quick=False, repeat=1, big_spheres=False):
     sizes = (10**3, 10**5) if quick else (10**3, 10**4, 10**5, 10**6)
-    cases = [(kind, n, 0) for n in sizes for kind in ("chosen", "ellipsoids")]
+    cases = [(kind, n, 0) for n in sizes for kind in ("chosen", "curve-plain", "ellipsoids")]
     cases += [("sphere", n, 0) for n in ((10**3,) if quick else
                                          ((10**3, 10**4, 10**5) if big_spheres else (10**3, 10**4)))]
     if not quick:
@@ -398,7 +449,7 @@ def speed_table(quick=False, repeat=1, big_spheres=False):
              "Mitsuba's scene build (BVH); load = the sum. In brackets: CPU seconds of the "
              "second render, all threads (on an otherwise idle machine with this many CPUs "
              "the wall time would be about CPU / CPUs).\n",
-             "| representation | N | of which built-in `sphere` | build + load_dict = load "
+             "| representation | N | of which built-in `sphere` | build + load_dict = load (CPU) "
              "| direct first / second | path first / second | peak RSS |",
              "|---|---|---|---|---|---|---|"]
     rows = []
@@ -416,7 +467,7 @@ def speed_table(quick=False, repeat=1, big_spheres=False):
         rows.append({**ok[0], **m})
         tot = m["dict_s"] + m["load_s"]
         lines.append(f"| {name} | {n:.0e} | {nsph} | {m['dict_s']:.2f} + {m['load_s']:.2f} = "
-                     f"**{tot:.2f} s** | "
+                     f"**{tot:.2f} s** ({m['load_cpu']:.2f} s CPU) | "
                      f"{m['direct_first_s']:.2f} / {m['direct_second_s']:.2f} s "
                      f"({m['direct_second_cpu']:.2f} s CPU) | "
                      f"{m['path_first_s']:.2f} / {m['path_second_s']:.2f} s "
@@ -508,6 +559,8 @@ def main(argv=None) -> int:
         lines, raw["sweep"] = sweep_table(mi, a.quick)
         parts.append("\n".join(lines))
         lines, raw["curve"] = curve_table(mi, a.quick)
+        parts.append("\n".join(lines))
+        lines, raw["image"] = image_table(mi, a.quick)
         parts.append("\n".join(lines))
     if not a.no_speed:
         lines, raw["speed"] = speed_table(a.quick, a.repeat, a.big_spheres)
