@@ -140,6 +140,11 @@ def test_what_the_rule_works_around_is_still_there(mi):
     assert res["rim"][1] < 0.95 and res["inside"][0] < 0.5
 
 
+def test_unknown_variant_is_a_clear_error(mi):
+    with pytest.raises(ValueError, match="not available"):
+        S.sphere_shapes(np.zeros((1, 3)), np.ones(1), variant="no_such_variant")
+
+
 # ----------------------------------------------------------------------------- colours
 
 def _nearest_index(o, d, c, r):

@@ -6,12 +6,19 @@ Accuracy: spheres of one radius on a jittered grid (pitch 3 r) in a plane facing
 0.9 r from it (the rim), and from a point 0.5 r inside each sphere in a random direction (the
 exit a transparent sphere needs).  Reference: the nearest root over all spheres in float64
 from the same float32 inputs, so the error is the shape's arithmetic, not input rounding.
-Reported: the fraction of reference hits found, and max / median of |dt|/r over them.
+Reported: the fraction of reference hits found, the fraction within 1e-3 r, and max / median
+of |dt|/r.  Representations: built-in spheres, ``ellipsoids`` (two parametrisations, and in a
+world scaled by 1/r), ``ellipsoidsmesh``, translate-only instances, ``linearcurve`` spheres
+unscaled, and what :func:`~tachyon2mi.native.spheres.sphere_shapes` chooses.  Then: mixed
+radius classes; ``ellipsoids`` against radii near 1; ``linearcurve`` spheres against radius and
+segment length; an image comparison (chosen shapes against built-in spheres under ``direct``
+and ``path``).
 
 Speed: one process per case (peak RSS is the process's); N spheres of radius 1 at 10 %
 packing in a cube, camera two cube sides away, 512x512, 1 spp, ``direct`` then ``path``
-(max_depth 6), a constant environment and a directional light.  The first render includes
-tracing and compiling the kernels (or reading them from Dr.Jit's disk cache ``~/.drjit``).
+(max_depth 6), a constant environment and a directional light; wall and CPU seconds.  The
+first render includes tracing and compiling the kernels (or reading them from Dr.Jit's disk
+cache ``~/.drjit``).
 
 Writes the tables between the markers of ``docs/native-spheres.md`` (``--doc``), leaving the
 hand-written text around them alone.  ``--quick`` runs a reduced set (for a smoke test).
