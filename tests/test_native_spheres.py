@@ -140,6 +140,18 @@ def test_what_the_rule_works_around_is_still_there(mi):
     assert res["rim"][1] < 0.95 and res["inside"][0] < 0.5
 
 
+def test_curve_file_loads_the_same_control_points(mi, tmp_path):
+    rng = np.random.default_rng(7)
+    c = rng.uniform(-500, 500, (150, 3)).astype(np.float32)
+    r = rng.uniform(8, 20, 150).astype(np.float32)
+    S.write_curve_file(tmp_path / "c.txt", c, r)
+    shape = mi.load_dict({"type": "linearcurve", "filename": str(tmp_path / "c.txt")})
+    from_file = np.array(mi.traverse(shape)["control_points"])
+    built = S.sphere_shapes(c, r, None, opaque=True, variant=VARIANT)["sphere_curve"]
+    np.testing.assert_array_equal(from_file, np.array(mi.traverse(built)["control_points"]))
+    np.testing.assert_array_equal(from_file, S.control_points(c, r).ravel())
+
+
 def test_unknown_variant_is_a_clear_error(mi):
     with pytest.raises(ValueError, match="not available"):
         S.sphere_shapes(np.zeros((1, 3)), np.ones(1), variant="no_such_variant")

@@ -113,7 +113,7 @@ def _check(centers, radii, colors):
 def scene_scale(radii, opaque: bool = True) -> float:
     """The factor ``k`` for the whole scene that brings the smallest radius into
     ``[CURVE_RADIUS, 2*CURVE_RADIUS)``, so that rule 3 holds for every radius up to
-    ``CURVE_MAX_RADIUS/k`` (four decades above the smallest).  A power of two, so that scaling
+    ``CURVE_MAX_RADIUS/k`` (at least 6000 times the smallest).  A power of two, so that scaling
     float32 coordinates is exact and adds no rounding.  1.0 when nothing would become a
     curve (transparent, or too few)."""
     r = np.asarray(radii, dtype=np.float64).reshape(-1)
