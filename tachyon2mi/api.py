@@ -472,7 +472,7 @@ def load(path, *, spp: Optional[int] = None, resolution=None, overrides=None, va
     ``spp``: default samples per pixel (ANTIALIASING + 1 otherwise). ``resolution``:
     ``(W, H)`` as Tachyon's ``-res`` (changes the horizontal field of view as Tachyon
     does). ``overrides``: a :class:`tachyon2mi.overrides.Overrides` (the other command-
-    line scene flags). ``variant``: ``auto``, ``llvm_ad_rgb`` or ``cuda_ad_rgb``.
+    line scene flags). ``variant``: ``auto`` (the CPU, llvm_ad_rgb), ``llvm_ad_rgb`` or ``cuda_ad_rgb`` (unverified).
     ``bvh``: ``auto``, ``high`` or ``fast`` (``--bvh``; an optimisation loop that renders
     a low-resolution preview many times wants ``high``). ``spheres``: ``auto``, ``grid`` or
     ``proxies`` (``--spheres``).

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from . import __version__
-from .errors import SceneError, WarningSink, did_you_mean
+from .errors import RenderSink, SceneError, WarningSink, did_you_mean
 from .options import RenderOptions
 from .overrides import (FOG_FLAGS, HIGHLIGHT_FLAGS, NORMAL_FIXUPS, SHADER_FLAGS,
                         SHADOW_FILTER_FLAGS, TRANS_FLAGS, Overrides)
@@ -153,8 +153,8 @@ OPTIONS: Tuple[Opt, ...] = (
         "output file, or a folder (existing, or ending in /) for a batch; "
         "default: the scene name with .png in the current folder", 1, metavar="PATH"),
     Opt(("-format", "--format"), "format", G_OUTPUT,
-        "TARGA, BMP, PPM, PPM48, PSD48, RGB, PNG or EXR; default: from the extension "
-        "(Tachyon writes TARGA whatever the name)", 1, metavar="FMT"),
+        "TARGA, BMP, PPM, PPM48, PSD48, RGB, PNG, EXR or JPEG; default: from a known "
+        "extension, else TARGA (as Tachyon)", 1, metavar="FMT"),
     Opt(("-clamp",), "post", G_OUTPUT, "clamp to 0..1 when writing (default)", const="clamp"),
     Opt(("-normalize",), "post", G_OUTPUT, "map the image's min..max to 0..1", const="normalize"),
     Opt(("-gamma",), "gamma", G_OUTPUT, "normalize, then raise to 1/G", 1, _positive_float,
@@ -169,7 +169,8 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--spp",), "spp", G_RENDER, "samples per pixel (default: ANTIALIASING + 1)", 1, _int(1),
         metavar="N"),
     Opt(("--seed",), "seed", G_RENDER, "random seed (default 0)", 1, _int(0), metavar="N"),
-    Opt(("--variant",), "variant", G_RENDER, "Mitsuba variant (default auto)", 1,
+    Opt(("--variant",), "variant", G_RENDER, "Mitsuba variant: auto (the CPU, llvm_ad_rgb), "
+        "llvm_ad_rgb, scalar_rgb, or cuda_ad_rgb (GPU; unverified by this project)", 1,
         _choice("auto", "llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"), metavar="NAME"),
     Opt(("-numthreads", "--threads"), "threads", G_RENDER, "CPU threads (default: all)", 1, _int(1),
         metavar="N"),
@@ -193,6 +194,9 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("+V",), "verbose", G_INFO, "verbose", const=True),
     Opt(("-V",), "verbose", G_INFO, "not verbose (default)", const=False),
     Opt(("--version",), "version", G_INFO, "print versions and the libLLVM in use"),
+    Opt(("--tachyon-compat",), "compat", G_INFO, "behave as Tachyon toward a caller (also run as 'tachyon')"),
+    Opt(("--install-sage",), "sage", G_INFO, "make this environment's Sage run us", const="install"),
+    Opt(("--uninstall-sage",), "sage", G_INFO, "undo --install-sage", const="uninstall"),
     Opt(("-h", "--help"), "help", G_INFO, "this text"),
     # no effect
     Opt(("-nobounding",), "nobounding", G_COMPAT, "Tachyon's grid switch: Mitsuba builds its own BVH"),
@@ -215,8 +219,12 @@ NEVER_SUPPORTED: Dict[str, str] = {
 }
 # Tachyon's -format names and the file extension each gets when we choose the name.
 FORMAT_EXT = {"TARGA": ".tga", "BMP": ".bmp", "PPM": ".ppm", "PPM48": ".ppm", "PSD48": ".psd",
-              "RGB": ".rgb", "PNG": ".png", "EXR": ".exr"}
-FORMAT_ALIASES = {"TGA": "TARGA", "SGI": "RGB", "PSD": "PSD48"}
+              "RGB": ".rgb", "PNG": ".png", "EXR": ".exr", "JPEG": ".jpg"}
+FORMAT_ALIASES = {"TGA": "TARGA", "SGI": "RGB", "PSD": "PSD48", "JPG": "JPEG"}
+# Extensions that name a format when -format is not given; any other name (Sage's
+# tmp_filename(), os.devnull, a FIFO) is written as TARGA, as Tachyon writes every file.
+KNOWN_EXT = {".tga": "TARGA", ".bmp": "BMP", ".ppm": "PPM", ".psd": "PSD48", ".rgb": "RGB",
+             ".png": "PNG", ".exr": "EXR", ".jpg": "JPEG", ".jpeg": "JPEG"}
 SIXTEEN_BIT = ("PPM48", "PSD48")
 
 
@@ -342,27 +350,29 @@ def _ext_for(spec: OutputSpec) -> str:
     return FORMAT_EXT[spec.fmt] if spec.fmt else ".png"
 
 
-def output_paths(scenes: Sequence[str], spec: OutputSpec) -> List[str]:
-    """One output path per scene (see ``-o`` in --help); raises UsageError."""
+def format_of(path: str, spec: OutputSpec) -> str:
+    """The format written to ``path``: -format, else a known extension, else TARGA."""
+    return spec.fmt or KNOWN_EXT.get(os.path.splitext(path)[1].lower(), "TARGA")
+
+
+def output_paths(scenes: Sequence[str], spec: OutputSpec, default_stem: Optional[str] = None
+                 ) -> List[str]:
+    """One output path per scene (see ``-o`` in --help); raises UsageError.  Without -o,
+    ``default_stem`` (compat: Tachyon's ``outfile``, TARGA's .tga) replaces the scene's."""
     target = spec.target
-    ext = _ext_for(spec)
+    ext = _ext_for(spec) if default_stem is None else FORMAT_EXT[spec.fmt or "TARGA"]
     as_dir = target is not None and (target.endswith(("/", os.sep)) or os.path.isdir(target))
     if target is not None and not as_dir and len(scenes) > 1:
         raise UsageError(f"-o {target}: several scenes need an output folder (end it with '/')")
     paths = []
     for s in scenes:
-        stem = os.path.splitext(os.path.basename(s))[0] or "scene"
+        stem = default_stem or os.path.splitext(os.path.basename(s))[0] or "scene"
         if target is None:
             p = stem + ext
         elif as_dir:
             p = os.path.join(target, stem + ext)
         else:
             p = target
-        if spec.fmt is None:
-            known = (".tga", ".bmp", ".ppm", ".psd", ".rgb", ".png", ".exr")
-            if os.path.splitext(p)[1].lower() not in known:
-                raise UsageError(f"cannot tell the image format of {p!r} from its extension; "
-                                 f"use -format ({', '.join(FORMAT_EXT)})")
         paths.append(p)
     return paths
 
@@ -390,8 +400,6 @@ def help_text() -> str:
             note = ""
             if o.dest in NOT_SUPPORTED_YET:
                 note = " [not supported yet]"
-            elif o.dest in NEVER_SUPPORTED:
-                note = ""
             text = o.help.replace("%%", "%") + note
             if len(left) > 26:
                 lines += [f"  {left}", f"  {'':26}  {text}"]
@@ -555,16 +563,20 @@ def _emit_stats(stats: dict) -> None:
 
 
 def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: RenderOptions,
-                args: Args, verbose: Optional[bool], batch: Optional[_Batch] = None) -> int:
+                args: Args, verbose: Optional[bool], batch: Optional[_Batch] = None,
+                report=None) -> int:
+    """Parse, render, write one scene; ``report`` (:mod:`.compat`) owns what is printed."""
     from . import memory
     from .overrides import frames
     batch = batch or _Batch(1, "off", bool(args.get("stats")))
-    sink = WarningSink(echo=sys.stderr)
+    sink = RenderSink(echo=sys.stderr if report is None else report.warnings, loud=bool(verbose))
     t0 = time.perf_counter()
     with memory.cap(opts.max_memory):
         scene = _parse_scene(path, sink)
     scenes = frames(scene, ov)
     parse_s = time.perf_counter() - t0
+    if report is not None:
+        report.parsed(path, scene, parse_s)
     if len(scenes) > 1:                       # -camfile: each view is a frame of the batch
         batch.total += len(scenes) - 1
     render, write_image = _backend()
@@ -580,7 +592,7 @@ def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: Rend
             alpha = result.alpha if spec.alpha else None
             if spec.alpha and alpha is None:
                 _err(f"{PROG}: warning: the renderer gave no alpha channel; writing none")
-            write_image(target, result.image, spec.fmt, bits=spec.bits, srgb=spec.srgb,
+            write_image(target, result.image, format_of(target, spec), bits=spec.bits, srgb=spec.srgb,
                         alpha=alpha, post=spec.post, gamma=spec.gamma, protect=path)
         now = time.perf_counter()
         # the parse belongs to the first view of a -camfile file
@@ -603,13 +615,16 @@ def _render_one(path: str, out: str, spec: OutputSpec, ov: Overrides, opts: Rend
                 stats["kernel_cache"] = ("none" if stats.get("variant", "").startswith("scalar")
                                          else "cold" if kern["compiled"] else "warm")
             _emit_stats({"target": target, **stats})
-        if verbose is not False:
+        if report is not None:
+            report.frame(dict(getattr(result, "stats", {}) or {}, write_s=now - tw))
+        elif verbose or (verbose is None and sys.stderr.isatty()):
+            # a line for a person watching; a caller's pipe gets none unless +V asks
             what = target if spec.save else "(not saved)"
             _err(f"{path} -> {what} ({time.perf_counter() - t0:.2f} s)")
         batch.show()
         if batch.on and k + 1 < len(scenes):
             batch.clear()
-    if verbose:
+    if verbose and report is None:
         from .llvm import describe
         _err(f"{PROG}: CPU backend: {describe()}")
     return EXIT_OK
@@ -627,13 +642,18 @@ def _check_writable(scene: str, out: str, target: str) -> None:
             os.makedirs(folder, exist_ok=True)
         except OSError as e:
             raise SceneError(f"cannot create the output folder: {e.strerror}", file=folder) from None
-    if not os.access(folder, os.W_OK):
-        raise SceneError("cannot write: permission denied", file=out)
     if os.path.isdir(out):
         raise SceneError("cannot write: it is a folder", file=out)
+    # a device or FIFO is written through (imageio.write_image): its folder does not matter
+    if not os.access(out if os.path.exists(out) and not os.path.isfile(out) else folder, os.W_OK):
+        raise SceneError("cannot write: permission denied", file=out)
 
 
-def _run(args: Args) -> int:
+def _run(args: Args, report=None) -> int:
+    """Everything after parsing the command line; ``report``: see :func:`_render_one`."""
+    if args.get("sage"):
+        from .sage import install_command
+        return install_command(args.get("sage"))
     if args.get("help"):
         print(help_text())
         return EXIT_OK
@@ -662,12 +682,12 @@ def _run(args: Args) -> int:
                 _err(e.format())
                 status = EXIT_SCENE
         return status
-    outs = output_paths(args.scenes, spec)
+    outs = output_paths(args.scenes, spec, None if report is None else report.default_stem)
     if spec.save:
         from .imageio import format_for
         for path, out in zip(args.scenes, outs):
             try:
-                fmt = format_for(out, spec.fmt, spec.bits)
+                fmt = format_for(out, format_of(out, spec), spec.bits)
             except ValueError as e:
                 raise UsageError(str(e)) from None
             if spec.alpha and not fmt.alpha:
@@ -681,9 +701,11 @@ def _run(args: Args) -> int:
         for path, out in zip(args.scenes, outs):
             batch.clear()
             try:
-                _render_one(path, out, spec, ov, opts, args, verbose, batch)
+                _render_one(path, out, spec, ov, opts, args, verbose, batch, report)
             except SceneError as e:           # includes NotSupported and LLVMError
                 batch.clear()
+                if report is not None and report.failed(path, e):
+                    continue                  # a parse error, told Tachyon's way (stdout, status 0)
                 _err(e.format())
                 status = EXIT_SCENE
                 batch.failed.append(path)
@@ -718,14 +740,23 @@ def console_main() -> int:
     os._exit(rc)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run the command line; returns the exit status (never raises, never a traceback)."""
+def main(argv: Optional[Sequence[str]] = None, prog: Optional[str] = None) -> int:
+    """Run the command line; returns the exit status (never raises, never a traceback).
+    ``prog``: the name run (default ``sys.argv[0]``); ``tachyon`` selects :mod:`.compat`."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    prog = os.path.basename(sys.argv[0] if prog is None else prog)
+    from . import compat
+    if compat.wanted(prog, argv):
+        return compat.main(argv, prog)
+    return guarded(lambda: _run(parse_args(argv)))
+
+
+def guarded(step: Callable[[], int], prog: str = PROG) -> int:
+    """``step()``'s exit status, every failure turned into one line on stderr."""
     try:
-        args = parse_args(argv)
-        return _run(args)
+        return step()
     except UsageError as e:
-        _err(f"{PROG}: error: {e}\nTry '{PROG} --help' for the options.")
+        _err(f"{PROG}: error: {e}\nTry '{prog} {'-help' if prog != PROG else '--help'}' for the options.")
         return EXIT_USAGE
     except SceneError as e:
         _err(e.format())

@@ -148,5 +148,22 @@ class WarningSink:
                 print("warning: further warnings suppressed (see --check)", file=self.echo)
 
 
+# Notes that never change a render: --check lists them and +V prints them, a plain
+# render does not (Sage writes every scene without a final newline).
+QUIET_NOTES = ("does not end with a newline",)
+
+
+@dataclass
+class RenderSink(WarningSink):
+    """The render path's warnings: echoed as they come, except QUIET_NOTES unless loud."""
+    loud: bool = False
+
+    def warn(self, message: str, loc=None) -> None:
+        if self.loud or not any(q in message for q in QUIET_NOTES):
+            super().warn(message, loc)
+        else:
+            self.items.append(SceneWarning(message, loc))
+
+
 def stderr_sink() -> WarningSink:
     return WarningSink(echo=sys.stderr)

@@ -6,16 +6,20 @@ all channels) to 0..1 and ``-gamma g`` normalizes and then raises to 1/g.  Quant
 truncates, it does not round: q = trunc(v·255) (16-bit: trunc(v·65535)), clamped.
 
 Every writer here is our own (struct + zlib + numpy) so that output is bit-exact and
-needs no imaging library; only EXR goes through ``mitsuba.Bitmap``, imported lazily so
-that this module stays importable (and fast) without Mitsuba.
+needs no imaging library; only EXR and JPEG go through ``mitsuba.Bitmap``, imported lazily
+so that this module stays importable (and fast) without Mitsuba.
 
 Images are float numpy arrays (H, W, 3), linear, row 0 = the top of the picture; uint8 /
 uint16 arrays are taken as samples that are already quantised (written unchanged).
-Writes are atomic: a temporary file in the target folder, then ``os.replace``.
+Writes to a regular file (or a new name) are atomic: a temporary file in the target
+folder, then ``os.replace``.  A target that exists and is not a regular file (a device
+node such as ``/dev/null``, a FIFO, a socket) is opened and written *through*, never
+replaced: replacing ``/dev/null`` with a picture, as root, would break the machine.
 """
 from __future__ import annotations
 
 import os
+import stat
 import struct
 import tempfile
 import zlib
@@ -134,6 +138,28 @@ def _enc_sgi(q: np.ndarray) -> bytes:
     return head + planes.tobytes()
 
 
+# Tachyon's JPEG writer asks libjpeg for quality 95 (read back from the quantisation
+# table of a tachyon-nox ``-format JPEG`` file: it starts 2, 1, 1, 1, 1, 1, 2, 1).
+JPEG_QUALITY = 95
+
+
+def _enc_jpeg(q: np.ndarray) -> bytes:
+    """Baseline JPEG at Tachyon's quality, encoded by ``mitsuba.Bitmap`` (libjpeg)."""
+    from .llvm import LLVMError, ensure_llvm
+    try:
+        ensure_llvm()      # before Dr.Jit's first import picks a libLLVM (see llvm.py)
+    except LLVMError:
+        pass               # Bitmap I/O runs no JIT kernel: any libLLVM, or none, will do
+    import mitsuba as mi   # lazy: only JPEG (and EXR) need it
+    if mi.variant() is None:
+        mi.set_variant("scalar_rgb")
+    stream = mi.MemoryStream()
+    bitmap = mi.Bitmap(np.ascontiguousarray(q[..., :3]), mi.Bitmap.PixelFormat.RGB)
+    bitmap.write(stream, mi.Bitmap.FileFormat.JPEG, JPEG_QUALITY)
+    stream.seek(0)
+    return stream.read(stream.size())
+
+
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
@@ -168,10 +194,11 @@ FORMATS = {f.name: f for f in (
     Format("RGB", ".rgb", (8,), False, _enc_sgi),
     Format("PNG", ".png", (8, 16), True, _enc_png),
     Format("EXR", ".exr", (32, 8, 16), True, None),   # always float32, whatever bits says
+    Format("JPEG", ".jpg", (8,), False, _enc_jpeg),
 )}
 
 _BY_EXT = {".tga": "TARGA", ".bmp": "BMP", ".ppm": "PPM", ".psd": "PSD48",
-           ".rgb": "RGB", ".png": "PNG", ".exr": "EXR"}
+           ".rgb": "RGB", ".png": "PNG", ".exr": "EXR", ".jpg": "JPEG", ".jpeg": "JPEG"}
 # A 16-bit request promotes an 8-bit format to its 48-bit sibling (``-o x.ppm`` + 16 bits).
 _DEEPER = {"PPM": "PPM48"}
 
@@ -180,7 +207,7 @@ def format_for(path: str, fmt: Optional[str] = None, bits: int = 8) -> Format:
     """The :class:`Format` for an explicit ``fmt`` name (case-insensitive) or else the extension."""
     if fmt is not None:
         name = fmt.upper()
-        name = {"TGA": "TARGA", "SGI": "RGB"}.get(name, name)
+        name = {"TGA": "TARGA", "SGI": "RGB", "JPG": "JPEG"}.get(name, name)
         if name not in FORMATS:
             raise ValueError(f"unknown image format {fmt!r}; known: {', '.join(FORMATS)}")
     else:
@@ -268,6 +295,30 @@ def _same_file(a: str, b: str) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
+def _write_through(path: str) -> bool:
+    """Whether ``path`` is an existing non-regular file (device, FIFO, socket) that must be
+    opened and written, not replaced.  Symbolic links are followed: a link to a device
+    is the device."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False                 # a new name (or a dangling link): the atomic write
+    return not stat.S_ISREG(mode) and not stat.S_ISDIR(mode)
+
+
+def _write_into(path: str, data: Optional[bytes], img, alpha, post, gamma) -> None:
+    """Write the encoded image through an existing non-regular target.  EXR, which
+    Mitsuba writes to a file name, is encoded in a private temporary folder first."""
+    if data is None:
+        with tempfile.TemporaryDirectory(prefix="tachyon2mi-") as d:
+            tmp = os.path.join(d, "image.exr")
+            _write_exr(tmp, img, alpha, post, gamma)
+            with open(tmp, "rb") as fh:
+                data = fh.read()
+    with open(path, "wb") as fh:     # a FIFO blocks here until a reader opens it, as in Tachyon
+        fh.write(data)
+
+
 def write_image(path, image, fmt: Optional[str] = None, *, bits: int = 8, srgb: bool = False,
                 alpha=None, post: str = "clamp", gamma: Optional[float] = None,
                 protect=None) -> str:
@@ -281,7 +332,8 @@ def write_image(path, image, fmt: Optional[str] = None, *, bits: int = 8, srgb: 
     ``gamma`` are Tachyon's ``-clamp``/``-normalize``/``-gamma`` (spec §10).
     ``protect``: a path (the input scene) that must never be overwritten.
 
-    The file appears atomically or not at all.  Returns the path written.
+    A regular file appears atomically or not at all; an existing non-regular target (a
+    device, a FIFO) is written through (see the module docstring).  Returns the path.
     """
     path = os.fspath(path)
     f = format_for(path, fmt, bits)
@@ -292,6 +344,9 @@ def write_image(path, image, fmt: Optional[str] = None, *, bits: int = 8, srgb: 
         raise ValueError(f"{f.name} has no alpha channel (PNG and EXR have)")
     data = None if f.encode is None else encode_image(img, f.name, bits=bits, srgb=srgb,
                                                       alpha=alpha, post=post, gamma=gamma)
+    if _write_through(path):
+        _write_into(path, data, img, alpha, post, gamma)
+        return path
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
     try:
@@ -488,7 +543,7 @@ def _read_via_mitsuba(path) -> np.ndarray:
     import mitsuba as mi
     if mi.variant() is None:
         mi.set_variant("scalar_rgb")
-    return np.array(mi.Bitmap(path))
+    return np.array(mi.Bitmap(os.fspath(path)))
 
 
 _READERS = {".ppm": read_ppm, ".pgm": read_ppm, ".pnm": read_ppm, ".png": read_png,

@@ -395,10 +395,7 @@ def ensure_llvm(environ=None, stream=None) -> LLVMChoice:
     if already:
         cand = Candidate(already, library_version(already), "loaded")
         if not cand.usable:
-            raise LLVMError(f"libLLVM {format_version(cand.version)} at {already} is already "
-                            f"loaded and is too old for drjit 1.5 (needs >= {MIN_VERSION}); "
-                            f"call tachyon2mi.llvm.ensure_llvm() before anything loads LLVM, "
-                            f"or {FIX_HINT}")
+            raise LLVMError(_too_late(cand, env))
         choice = LLVMChoice(cand)
     else:
         choice = choose(env)
@@ -414,6 +411,23 @@ def ensure_llvm(environ=None, stream=None) -> LLVMChoice:
     if environ is None:
         _ENSURED = choice
     return choice
+
+
+def _too_late(loaded: Candidate, environ: Mapping[str, str]) -> str:
+    """The one sentence for a process whose Dr.Jit already loaded an old libLLVM (it does
+    so when ``drjit``/``mitsuba`` is imported, before tachyon2mi could choose): it cannot
+    be swapped in the running process (drjit-core's shutdown and re-init did not load
+    another one, tried with drjit 1.5), so say which fix works and name the libLLVM."""
+    rest = {k: v for k, v in environ.items() if k != ENV_PATH}
+    try:
+        good = choose(rest).path
+    except LLVMError:
+        good = None
+    fix = (f"start Python with {ENV_PATH}={good}" if good else
+           f"install a newer one ({FIX_HINT})")
+    return (f"drjit already loaded libLLVM {format_version(loaded.version)} ({loaded.path}), "
+            f"which is too old for drjit 1.5 (it needs >= {MIN_VERSION}): import tachyon2mi "
+            f"before mitsuba and drjit, or {fix}")
 
 
 def describe(environ: Mapping[str, str] = os.environ) -> str:

@@ -33,21 +33,29 @@ def _cuda_works() -> bool:
         return False
 
 
+# A GPU run has not verified the CUDA path yet (conformance and tests): until one has,
+# ``auto`` means the CPU and cuda_ad_rgb is an explicit, unverified choice (docs/callers.md).
+CUDA_VERIFIED = False
+
+
 def select_variant(name: str = "auto", stream=None) -> str:
-    """Set and return the Mitsuba variant. ``auto``: ``cuda_ad_rgb`` when a GPU works,
-    else ``llvm_ad_rgb`` on a libLLVM that drjit can use (never the 14/15 that abort)."""
+    """Set and return the Mitsuba variant.  ``auto``: ``llvm_ad_rgb`` (the CPU backend, on a
+    libLLVM that drjit can use, never the 14/15 that abort) -- also where a GPU works, since
+    ``cuda_ad_rgb`` has not been verified by a GPU run (:data:`CUDA_VERIFIED`); that one is
+    used only when asked for by name."""
     if name not in ("auto", "llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"):
         raise SceneError(f"unknown variant '{name}' (expected auto, llvm_ad_rgb, cuda_ad_rgb or scalar_rgb)")
+    gpu_auto = name == "auto" and CUDA_VERIFIED
     if name in ("auto", "llvm_ad_rgb"):
         from . import llvm
         try:
             llvm.ensure_llvm(stream=stream)
         except SceneError:
-            if name == "llvm_ad_rgb" or not _cuda_works():
+            if not gpu_auto or not _cuda_works():
                 raise
     import mitsuba as mi
     if name == "auto":
-        name = "cuda_ad_rgb" if _cuda_works() and "cuda_ad_rgb" in mi.variants() else "llvm_ad_rgb"
+        name = "cuda_ad_rgb" if gpu_auto and _cuda_works() and "cuda_ad_rgb" in mi.variants() else "llvm_ad_rgb"
     if name == "cuda_ad_rgb" and not _cuda_works():
         raise SceneError("--variant cuda_ad_rgb: no working CUDA device/driver was found "
                          "(use --variant llvm_ad_rgb for the CPU)")

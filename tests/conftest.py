@@ -12,6 +12,16 @@ from pathlib import Path
 
 import pytest
 
+# Dr.Jit loads its libLLVM as soon as drjit is imported (mitsuba imports it), and test
+# modules import mitsuba at collection: the package's guard must choose first, or on a
+# machine whose only libLLVM is 15 (or whose DRJIT_LIBLLVM_PATH names it) Dr.Jit takes 15
+# and the suite stops at collection (.ci/only-llvm15 reproduces that machine).
+try:
+    from tachyon2mi.llvm import LLVMError, ensure_llvm
+    ensure_llvm()
+except LLVMError as _e:          # none usable: the tests that render fail with this reason
+    print(f"conftest: {_e.message}")
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = Path("/usr/share/doc/tachyon/examples/scenes")
 

@@ -79,7 +79,6 @@ def test_every_tachyon_flag_is_known():
     (["x.dat", "-spaceball"], "-spaceball is not supported"),
     (["x.dat", "-spaceballport", "/dev/ttyS0"], "not supported"),
     (["a.dat", "b.dat", "-o", "one.png"], "several scenes need an output folder"),
-    (["x.dat", "-o", "x.jpeg"], "cannot tell the image format"),
 ])
 def test_usage_errors_exit_2(capsys, argv, words):
     rc, out, err = run(capsys, *argv)
@@ -150,7 +149,9 @@ def test_negative_numbers_are_values():
 
 
 def test_readme_documents_every_option():
-    readme = (REPO / "README.md").read_text()
+    # the README, or a page of docs/ that it links to (docs/callers.md: compat and Sage)
+    readme = (REPO / "README.md").read_text() + "".join(
+        p.read_text() for p in sorted((REPO / "docs").glob("*.md")))
     assert [n for o in cli.OPTIONS for n in o.names if f"`{n}" not in readme] == []
 
 
