@@ -143,6 +143,23 @@ def test_verbose_counts_match_tachyon(capsys, examples_dir, tachyon_nox, tmp_pat
         assert rc == 0 and re.findall(r"^Scene contains .*$", out, re.M) == want, name
 
 
+@pytest.mark.parametrize("spheres", [14, 15])
+def test_verbose_grid_line_starts_above_boundthresh(capsys, tachyon_nox, tmp_path, fake_backend,
+                                                    spheres):
+    """SMALL plus 14 spheres is 16 objects: no grid, no line; plus 15 is 17: the line
+    (both as tachyon-nox prints them)."""
+    body = "".join(f"SPHERE CENTER {0.3 * i - 2} 0 0 RAD 0.1 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 "
+                   "SPECULAR 0 OPACITY 1 COLOR 1 0.5 0.2 TEXFUNC 0\n" for i in range(spheres))
+    scene = tmp_path / "g.dat"
+    scene.write_text(SMALL.replace("SPHERE", body + "SPHERE", 1))
+    ref = subprocess.run([tachyon_nox, "+V", str(scene), "-o", str(tmp_path / "r.tga")],
+                         capture_output=True, text=True).stdout
+    rc, out, _ = run(capsys, "+V", scene, "-o", tmp_path / "o.tga", prog="tachyon")
+    assert rc == 0
+    assert re.findall(r"^Scene contains .*$", out, re.M) == re.findall(r"^Scene contains .*$",
+                                                                       ref, re.M)[:2]
+
+
 # --------------------------------------------------------------------------- own name: quiet
 
 
