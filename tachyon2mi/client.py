@@ -20,8 +20,8 @@ The server is started on first use, one per user and *start-up identity*
 (:func:`identity`: interpreter, package folder, the environment variables read while
 Mitsuba, Dr.Jit and libLLVM start, resource limits, CPU affinity, niceness), with its
 UNIX socket in a folder only the user can open (:func:`socket_dir`).  Where it cannot
-be used the command runs in this process with one warning on stderr (none when run as
-``tachyon``, whose stderr stays silent).  ``TACHYON2MI_SERVER=off`` or ``--no-server``
+be used the command runs in this process with one warning on stderr (none in the
+Tachyon-compatible mode, whose stderr stays silent).  ``TACHYON2MI_SERVER=off`` or ``--no-server``
 always run in-process; ``TACHYON2MI_SERVER=require`` fails instead of falling back (for
 CI).  ``--server status|stop`` is answered by :func:`server_command`.
 """
@@ -420,10 +420,15 @@ def _orphaned(pid: int) -> int:
 # --------------------------------------------------------------------------- the command
 
 
-def tachyon_name(argv0: str) -> bool:
-    """Run under Tachyon's name (``tachyon``, ``tachyon-nox``, a link...): stderr stays silent."""
-    base = os.path.basename(argv0 or "")
-    return base.startswith("tachyon") and not base.startswith("tachyon2mi")
+def tachyon_mode(argv, env=os.environ) -> bool:
+    """The Tachyon-compatible mode, whose stderr stays silent: the rule of
+    :func:`tachyon2mi.compat.wanted` (run as ``tachyon``, ``--tachyon-compat``, or
+    ``$TACHYON2MI_COMPAT``), repeated here without its imports (a test keeps them equal)."""
+    name = os.path.basename(argv[0] if argv else "")
+    if name.lower().endswith(".exe"):
+        name = name[:-4]
+    return (name == "tachyon" or "--tachyon-compat" in argv[1:]
+            or env.get("TACHYON2MI_COMPAT", "").strip() not in ("", "0"))
 
 
 def _mode(argv, env) -> str:
@@ -484,7 +489,7 @@ def main() -> int:
             sys.stderr.write(f"tachyon2mi: error: render server unavailable: {e} "
                              f"({ENV_MODE}=require)\n")
             return 1
-        if not tachyon_name(sys.argv[0]):
+        if not tachyon_mode(sys.argv):
             sys.stderr.write(f"tachyon2mi: warning: render server unavailable ({e}); "
                              f"rendering in this process\n")
             sys.stderr.flush()

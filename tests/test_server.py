@@ -43,9 +43,12 @@ TIMING = re.compile(rb"\(\d+\.\d\d s\)")
 LIMIT = re.compile(rb"\(limit [^)]*\)")       # 80 % of MemAvailable: moves between any two runs
 
 
+SECONDS = re.compile(rb"\d+\.\d+ seconds")     # the Tachyon-compatible mode's timing lines
+
+
 def same(text: bytes) -> bytes:
     """Output with what differs between any two runs (timings, the memory limit) masked."""
-    return LIMIT.sub(b"(limit L)", TIMING.sub(b"(T s)", text))
+    return SECONDS.sub(b"T seconds", LIMIT.sub(b"(limit L)", TIMING.sub(b"(T s)", text)))
 
 
 def _env(d, **extra):
@@ -519,3 +522,42 @@ def test_declines_where_its_start_warned(own_dir, scenes):
         assert same(r.stderr) == same(own.stderr.replace(b"c.ppm", f"{n}.ppm".encode()))
     st, = _servers(own_dir)
     assert st["declined"] and "DRJIT_LIBLLVM_PATH" in st["declined"] and st["requests"] == 0
+
+
+TACHYON_CASES = {
+    "render": ["ball.dat", "-o", "out/t.tga"],
+    "parse-error": ["bad.dat", "-o", "out/b.tga"],
+    "usage": [],
+    "version": ["-version"],
+    "flag": ["ball.dat", "--tachyon-compat", "-o", "out/f.tga"],
+}
+
+
+@pytest.mark.parametrize("case", list(TACHYON_CASES))
+def test_tachyon_mode_same_bytes(sdir, scenes, case):
+    """Run under Tachyon's name (Sage's and VMD's way): the same bytes through the server."""
+    code = ("import sys; sys.argv[0] = 'tachyon'; from tachyon2mi.client import main; "
+            "raise SystemExit(main())")
+    results = {}
+    for mode in ("require", "off"):
+        out = scenes / "out"
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir()
+        env = dict(_env(sdir), **{client.ENV_MODE: mode})
+        p = subprocess.run([sys.executable, "-c", code, *TACHYON_CASES[case]], env=env, cwd=scenes,
+                           capture_output=True, timeout=300)
+        files = {f.name: f.read_bytes() for f in sorted(out.iterdir())}
+        results[mode] = (p.returncode, same(p.stdout), same(p.stderr), files)
+    print(f"\n{case}: {results['off'][:3]}")
+    assert results["require"] == results["off"]
+
+
+@pytest.mark.parametrize("argv,env", [
+    (["tachyon", "s.dat"], {}), (["/usr/bin/tachyon", "s.dat"], {}), (["TACHYON.EXE"], {}),
+    (["tachyon.exe", "x"], {}), (["tachyon2mi", "s.dat"], {}), (["tachyon-nox", "s.dat"], {}),
+    (["tachyon2mi", "--tachyon-compat", "s.dat"], {}), (["tachyon2mi"], {"TACHYON2MI_COMPAT": "1"}),
+    (["tachyon2mi"], {"TACHYON2MI_COMPAT": "0"}), (["tachyon2mi"], {"TACHYON2MI_COMPAT": " "}),
+])
+def test_client_knows_the_tachyon_mode_as_compat_does(argv, env):
+    from tachyon2mi import compat
+    assert client.tachyon_mode(argv, env) == compat.wanted(argv[0], argv[1:], env)
