@@ -28,8 +28,8 @@ PTH = "tachyon2mi-sage.pth"
 LAUNCHER = ("#!{python}\n"
             "# written by `tachyon2mi --install-sage`; `tachyon2mi --uninstall-sage` removes it\n"
             "import sys\n"
-            "from tachyon2mi.cli import console_main\n"
-            "sys.exit(console_main())\n")
+            "from tachyon2mi.client import main\n"     # through the render server (docs/server.md)
+            "sys.exit(main())\n")
 
 
 def paths(site: Optional[str] = None):

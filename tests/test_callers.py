@@ -46,7 +46,7 @@ def launcher(tmp_path, name="tachyon") -> Path:
     """An executable named ``name`` running this checkout's CLI, as an installed script."""
     p = tmp_path / name
     p.write_text(f"#!{sys.executable}\nimport sys\nsys.path.insert(0, {str(REPO)!r})\n"
-                 "from tachyon2mi.cli import console_main\nsys.exit(console_main())\n")
+                 "from tachyon2mi.client import main\nsys.exit(main())\n")
     p.chmod(0o755)
     return p
 
