@@ -1,8 +1,8 @@
 """The keyword tables of the Tachyon 0.99b6 scene language (spec §3).
 
 Kept apart from the parser so that the grammar can be read in one place: the statement
-keywords, the fixed field layout of the bulk primitives, and the texture-function
-parameter lists.
+keywords and which handler reads each (:data:`STATEMENTS`), the fixed field layout of the
+bulk primitives, and the texture-function parameter lists.
 """
 from __future__ import annotations
 
@@ -64,6 +64,31 @@ BULK: Dict[str, Layout] = {
                                 ("N0", _V), ("N1", _V), ("N2", _V),
                                 ("C0", _V), ("C1", _V), ("C2", _V))),
 }
+
+# Statement keyword -> (handler group, method) of tachyon2mi/readers; the parser builds its
+# dispatch table from this.  Groups: "file" (the parser itself: INCLUDE, MGFFILE),
+# "settings", "lights", "textures", "objects", "volumes".
+STATEMENTS: Dict[str, Tuple[str, str]] = {
+    "CAMERA": ("settings", "st_camera"), "SHADER_MODE": ("settings", "st_shader_mode"),
+    "BACKGROUND": ("settings", "st_background"),
+    "BACKGROUND_GRADIENT": ("settings", "st_background_gradient"), "FOG": ("settings", "st_fog"),
+    "LIGHT": ("lights", "st_light"), "SPOTLIGHT": ("lights", "st_spotlight"),
+    "DIRECTIONAL_LIGHT": ("lights", "st_directional_light"),
+    "SKY_LIGHT": ("lights", "st_sky_light"),
+    "TEXDEF": ("textures", "st_texdef"), "TEXALIAS": ("textures", "st_texalias"),
+    "IMAGEDEF": ("textures", "st_imagedef"),
+    "POLYCYLINDER": ("objects", "st_polycylinder"), "TPOLYFILE": ("objects", "st_tpolyfile"),
+    "VERTEXARRAY": ("objects", "st_vertexarray"),
+    "START_CLIPGROUP": ("objects", "st_clipgroup"),
+    "END_CLIPGROUP": ("objects", "st_end_clipgroup"),
+    **dict.fromkeys(BULK, ("objects", "st_bulk")),
+    "SCALARVOL": ("volumes", "st_scalarvol"), "SCAPE": ("volumes", "st_scape"),
+    "INCLUDE": ("file", "st_include"), "MGFFILE": ("file", "st_mgffile"),
+}
+
+# Bulk kinds read in column-wise runs first (tachyon2mi/readers/runs.py); VCSTRI's inline
+# body differs per triangle in practice, so it is always read one at a time.
+RUNS = tuple(k for k in BULK if k != "VCSTRI")
 
 # TEXFUNC n -> (takes an image name, vector fields after it) (spec §3.6).  Any other n
 # (0, 11, -1, ...) takes no parameters.
