@@ -8,6 +8,10 @@ parser decides whether a comment may stand there (only where a statement may sta
 Token positions are not stored: a million-sphere file has ten million tokens.  When a
 location is needed, :meth:`Source.locate` re-scans the text once, with the same rules, and
 caches the offsets of every token.
+
+Large ASCII files are first offered to :func:`tachyon2mi.bulkscan.scan`, which reads their
+bulk statements from the bytes; the token list then holds ``None`` inside each run of
+such statements after its first (``Source.bulk`` says where), see that module.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from typing import List, Optional
 
 import numpy as np
 
+from . import bulkscan
 from .errors import SourceLoc
 
 COMMENT = "#"
@@ -66,14 +71,24 @@ class Source:
     :meth:`release_tokens`; :meth:`locate` works from the text alone.
     """
 
-    def __init__(self, text: str, name: str, path: Optional[str] = None, index: int = 0):
+    def __init__(self, text: str, name: str, path: Optional[str] = None, index: int = 0,
+                 scan: bool = False, data: Optional[bytes] = None):
         self.text = text
         self.name = name
         self.path = path
         self.index = index
-        self._c_split = _needs_c_split(text)
         self._comments = _comment_spans(text)
-        self.tokens = self._split()
+        self.bulk: Optional[bulkscan.BulkIndex] = None
+        found = None
+        if scan and len(text) >= bulkscan.MIN_BYTES and text.isascii():
+            # the scan refuses control bytes outside comments, \x1c-\x1f included
+            found = bulkscan.scan(text, self._comments, data)
+        if found is not None:
+            self._c_split = False
+            self.tokens, self.bulk = found
+        else:
+            self._c_split = _needs_c_split(text)
+            self.tokens = self._split()
         self._offsets = None
 
     # ------------------------------------------------------------------ splitting
@@ -141,3 +156,4 @@ class Source:
         """Drop the token list once parsing is done (it is most of a big parse's memory);
         :meth:`locate` keeps working from the text."""
         self.tokens = None
+        self.bulk = None

@@ -274,3 +274,86 @@ def bulk_ints(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
             return out, k
         out[k] = v
     return out, -1
+
+
+# ---------------------------------------------------------------- short decimals, vectorised
+_U = np.uint64
+_ONES = _U(0x0101010101010101)
+_HIGHS = _U(0x8080808080808080)
+_ZEROS = _U(0x3030303030303030)
+_DOTS = _U(0x2E2E2E2E2E2E2E2E)
+_NINES_UP = _U(0x4646464646464646)          # + 0x46 per byte: a byte above '9' sets bit 7
+# BYTES[k]: the low k bytes of a word set (k = 0..8)
+_BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
+_POW10 = 10.0 ** np.arange(23)               # exact in float64 up to 10**22
+_LOW28 = _U((1 << 28) - 1)
+
+
+_BLOCK = 1 << 14              # elements per pass: the temporaries stay in the CPU's cache
+
+
+def short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """strtof of many short decimal tokens at once, without strtod.
+
+    ``words`` holds each token's first 8 bytes as a little-endian uint64 (bytes past the
+    token are ignored), ``lengths`` the token lengths (>= 1).  A token is *fast* when it
+    is at most 8 characters of the form ``[-]digits[.digits]`` (at least one digit, at
+    most one dot, no exponent, no '+').  Returns ``(values, ok)``: float64 holding the float32
+    values of the fast tokens, and ``ok`` False for every token left to
+    :func:`parse_float` — the other forms, and the rare values whose float64 rounding
+    lands exactly on a float32 midpoint (there rounding twice could differ from strtof's
+    single rounding).
+
+    Why this is exact: a fast token is ``M / 10**p`` with ``M < 10**8`` and ``p <= 8``
+    (the digits read as 8 with zeros appended); both are exact float64 numbers, so the
+    one IEEE division rounds the decimal correctly to float64 (the classic exact case of
+    decimal conversion), and float64 -> float32 then differs from rounding once only on a
+    float32 midpoint, which is sent back.
+    """
+    n = len(words)
+    if n <= _BLOCK:
+        return _short_decimals(words, lengths)
+    vals = np.empty(n)
+    ok = np.empty(n, bool)
+    for a in range(0, n, _BLOCK):
+        vals[a:a + _BLOCK], ok[a:a + _BLOCK] = _short_decimals(words[a:a + _BLOCK],
+                                                              lengths[a:a + _BLOCK])
+    return vals, ok
+
+
+def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    ok = lengths <= 8
+    Lc = np.minimum(lengths, 8)
+    v = words & _BYTES[Lc]
+    neg = (v & _U(0xFF)) == _U(45)
+    v >>= neg.astype(np.uint64) << _U(3)
+    Lc -= neg
+    # the dot: the lowest byte equal to '.', found with the zero-byte trick on v ^ '....'
+    x = v ^ _DOTS
+    z = x - _ONES
+    z &= ~x
+    z &= _HIGHS & _BYTES[Lc]
+    z &= -z                                            # the lowest flagged byte's bit 7
+    has_dot = z != 0
+    z >>= _U(7)                                        # 2**(8q), q the dot's byte (0: none)
+    # the dot's byte index: 2**(8q) * 0x0001020304050607 has q in its top byte
+    q = np.where(has_dot, ((z * _U(0x0001020304050607)) >> _U(56)).astype(np.int64), Lc)
+    keep = z - _U(1)                                   # bytes before the dot (none: all)
+    v = (v & keep) | ((v >> _U(8)) & ~keep)            # drop the dot byte
+    nd = Lc - has_dot                                  # digits left
+    ok &= nd >= 1
+    v |= _ZEROS & ~_BYTES[nd]                          # pad with '0' to 8 digits
+    ok &= (((v + _NINES_UP) | (v - _ZEROS)) & _HIGHS) == 0   # all eight are digits
+    # 8 ASCII digits -> integer (byte 0 is the most significant digit)
+    v -= _ZEROS
+    v = v * _U(10) + (v >> _U(8))
+    v = (((v & _U(0x000000FF000000FF)) * _U(100 + (1000000 << 32)))
+         + (((v >> _U(16)) & _U(0x000000FF000000FF)) * _U(1 + (10000 << 32)))) >> _U(32)
+    # digits before the dot: q; the value is (8-digit integer) / 10**(8 - q)
+    val = v.astype(np.float64)
+    val /= _POW10[8 - q]
+    np.negative(val, out=val, where=neg)
+    back = val.astype(np.float32).astype(np.float64)
+    # a float32 midpoint has at most 25 significant bits: low 28 of the float64 are 0
+    ok &= (back == val) | ((val.view(np.uint64) & _LOW28) != 0)
+    return back, ok

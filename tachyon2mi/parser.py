@@ -8,8 +8,10 @@ all of them read with one shared :class:`~tachyon2mi.readers.cursor.Cursor` and 
 one shared :class:`~tachyon2mi.readers.context.SceneContext`, which builds the model.
 
 Speed: the statements that occur by the million (SPHERE, FCYLINDER, TRI, STRI, PLANE,
-RING, BOX, CYLINDER) are first offered to :mod:`tachyon2mi.readers.runs`, which reads
-runs of them column-wise; what does not fit a run is read by the exact handler.
+RING, BOX, CYLINDER) are first offered to :mod:`tachyon2mi.readers.bulk` (segments that
+:mod:`tachyon2mi.bulkscan` read from the bytes, for statements with a texture name), then
+to :mod:`tachyon2mi.readers.runs`, which reads runs of them column-wise; what fits
+neither is read by the exact handler.
 
 ``Scene.features`` words: the primitive kinds present (sphere, fcylinder, cylinder,
 plane, ring, box, tri, stri, vcstri, polycylinder, vertexarray, scape, scalarvol, tpoly),
@@ -33,6 +35,7 @@ from typing import List, Optional
 from . import datafiles, grammar, model
 from .errors import SceneError, WarningSink, did_you_mean
 from .lexer import COMMENT, Source, decode
+from .readers.bulk import BulkReader
 from .readers.context import SceneContext
 from .readers.cursor import Cursor
 from .readers.lights import LightReader
@@ -48,7 +51,10 @@ MAX_INCLUDE_DEPTH = 64
 class _Parser:
     """One parse: the cursor, the context, the handler groups and the statement loop."""
 
-    HOT = dict.fromkeys(grammar.RUNS)      # kinds offered to the run reader first
+    HOT = dict.fromkeys(grammar.RUNS)      # kinds offered to the bulk and run readers first
+    # read bulk statements from the bytes (tachyon2mi/bulkscan.py); only with HOT, since
+    # a scanned source can only be read through the bulk reader
+    BULK_SCAN = True
 
     def __init__(self, sink: WarningSink, string_base: str = "."):
         self.cur = cur = Cursor(sink, string_base)
@@ -56,6 +62,8 @@ class _Parser:
         self.features = ctx.features
         tex = TextureReader(cur, ctx)
         self.runs = RunReader(cur, ctx, tex)
+        self.bulk = BulkReader(cur, ctx, tex)
+        self.scan = self.BULK_SCAN and bool(self.HOT)
         groups = dict(file=self, settings=SettingsReader(cur, ctx), lights=LightReader(cur, ctx),
                       textures=tex, objects=ObjectReader(cur, ctx, tex),
                       volumes=VolumeReader(cur, ctx, tex))
@@ -129,6 +137,7 @@ class _Parser:
         handlers = self.handlers
         hot = self.HOT
         run = self.runs.run
+        bulk = self.bulk.read if cur.src.bulk is not None else None
         while cur.i < len(toks):
             t = toks[cur.i]
             if t == COMMENT:
@@ -137,7 +146,10 @@ class _Parser:
             kw = t.upper()
             if kw in hot:
                 start = cur.i
-                cur.i = run(kw, start)
+                if bulk is not None:
+                    cur.i = bulk(start)
+                if cur.i == start:
+                    cur.i = run(kw, start)
                 if cur.i != start:
                     continue
             h = handlers.get(kw)
@@ -176,7 +188,7 @@ class _Parser:
         except OSError as e:
             cur.error(f"cannot read included file '{fname}': {e.strerror}", j)
         self.ctx.features.add("include")
-        src = self.ctx.open_source(text, path, path)
+        src = self.ctx.open_source(text, path, path, self.scan)
         self.include_stack.append(real)
         saved = cur.enter(src)
         self.statements(top=False)      # END_SCENE inside only ends the include (spec §2)
@@ -191,12 +203,14 @@ class _Parser:
 # ==================================================================== public API
 
 def _run(text: str, name: str, path: Optional[str], base_dir: str,
-         warn: Optional[WarningSink]) -> model.Scene:
+         warn: Optional[WarningSink], held: Optional[list] = None) -> model.Scene:
+    """``held``: ``[bytes of text]`` when the caller read a file; handed to the scan and
+    dropped as soon as the source is built (the bytes are most of a big file's memory)."""
     sink = warn if warn is not None else WarningSink()
     first = len(sink.items)
     p = _Parser(sink, base_dir)
     try:
-        src = p.ctx.open_source(text, name, path)
+        src = p.ctx.open_source(text, name, path, p.scan, held.pop() if held else None)
         if path:
             p.include_stack.append(os.path.realpath(path))
         p.parse_main(src)
@@ -242,5 +256,6 @@ def parse(path, *, warn: Optional[WarningSink] = None) -> model.Scene:
     except OSError as e:
         raise SceneError(f"cannot open scene file: {e.strerror}", file=path) from None
     text = decode(data)
-    del data                      # the bytes are not needed any more: lower peak memory
-    return _run(text, path, path, os.path.dirname(path) or ".", warn)
+    held = [data]                 # for the bulk scan; dropped once the source is built
+    del data
+    return _run(text, path, path, os.path.dirname(path) or ".", warn, held)

@@ -10,6 +10,8 @@ Layout, one responsibility per module:
   :mod:`.settings` (camera, shader mode, background, fog), :mod:`.lights`,
   :mod:`.textures` (texture bodies and names, images), :mod:`.objects` (primitives read
   one at a time), :mod:`.volumes` (SCALARVOL, SCAPE);
+* :mod:`.bulk` — segments of bulk statements that :mod:`tachyon2mi.bulkscan` read from
+  the file's bytes, handed to the context as arrays (speed only);
 * :mod:`.runs` — the column-wise reading of runs of bulk statements (speed only).
 
 Nothing here knows the renderer.

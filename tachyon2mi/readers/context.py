@@ -104,8 +104,11 @@ class SceneContext:
         self.scapes: List[model.Scape] = []
         self.volumes: List[model.ScalarVol] = []
 
-    def open_source(self, text: str, name: str, path) -> Source:
-        src = Source(text, name, path, index=len(self.sources))
+    def open_source(self, text: str, name: str, path, scan: bool = False,
+                    data=None) -> Source:
+        """A new source; ``scan``: let :mod:`tachyon2mi.bulkscan` read its bulk statements
+        (``data``: the text's bytes, when the caller has them)."""
+        src = Source(text, name, path, index=len(self.sources), scan=scan, data=data)
         self.sources.append(src)
         return src
 

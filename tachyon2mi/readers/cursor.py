@@ -156,24 +156,42 @@ class Cursor:
                        f"after {len(self.toks) - self.i}", len(self.toks) - 1)
         return n
 
+    def strings(self, k: int) -> List[str]:
+        """The next ``k`` tokens (fewer at the end of the file), cut before a scanned
+        segment's inside (:mod:`tachyon2mi.bulkscan`): a run of data that reaches one has
+        a bad token in that segment's first statement already, which the caller reports."""
+        run = self.toks[self.i:self.i + k]
+        if self.src.bulk is not None and None in run:
+            run = run[:run.index(None)]
+        return run
+
+    def cut_short(self, what: str, after: str):
+        """The error for a run that :meth:`strings` cut without a bad token (never seen:
+        it would mean a statement's data ran through a whole bulk statement)."""
+        self.error(f"expected {what} after {after}, found {self.found(self.i)}")
+
     def floats_run(self, k: int, after: str) -> np.ndarray:
         """``k`` float tokens from the cursor, converted in bulk."""
         if self.i + k > len(self.toks):
             self.i = len(self.toks)
             self.error(f"expected {k} numbers after {after}, found end of file")
-        run = self.toks[self.i:self.i + k]
+        run = self.strings(k)
         vals, bad = bulk_floats(run)
         if bad >= 0:
             self.bad_number(run[bad], after, self.i + bad)
+        if len(run) < k:
+            self.cut_short("numbers", after)
         self.i += k
         return vals
 
     def ints_run(self, k: int, after: str) -> np.ndarray:
-        run = self.toks[self.i:self.i + k]
-        if len(run) < k:
+        if self.i + k > len(self.toks):
             self.i = len(self.toks)
             self.error(f"expected {k} integers after {after}, found end of file")
+        run = self.strings(k)
         vals, bad = bulk_ints(run)
+        if bad < 0 and len(run) < k:
+            self.cut_short("integers", after)
         if bad >= 0:
             self.error(f"expected an integer after {after}, found {self.found(self.i + bad)}",
                        self.i + bad)

@@ -57,6 +57,8 @@ class RunReader(HandlerGroup):
         # the window grows while runs fill it, so alternating kinds stay cheap
         window = self.hot_window.get(kw, 16)
         want = r = min((len(toks) - i) // S, window)
+        if self.cur.src.bulk is not None:       # stop before a scanned segment
+            want = r = min(r, (self.cur.src.bulk.next_start(i + 1) - i) // S)
         if r == 0:
             return i
         end = i + S * r

@@ -251,10 +251,13 @@ class TextureReader(HandlerGroup):
         if self.cur.i + n > len(self.cur.toks):
             self.cur.error(f"IMAGEDEF '{name}' needs {n} hex colours, found end of file after "
                            f"{len(self.cur.toks) - self.cur.i}", len(self.cur.toks) - 1)
-        rgb, bad = datafiles.decode_hex_colors(self.cur.toks[self.cur.i:self.cur.i + n])
+        run = self.cur.strings(n)
+        rgb, bad = datafiles.decode_hex_colors(run)
         if bad >= 0:
             self.cur.error(f"expected a hex colour of 3, 6, 9 or 12 digits, found "
                            f"{self.cur.found(self.cur.i + bad)}", self.cur.i + bad)
+        if len(run) < n:
+            self.cur.cut_short("hex colours", "ENCODING HEX")
         self.cur.i += n
         self.ctx.features.add("imagedef")
         if name in self.ctx.image_names:

@@ -1,0 +1,346 @@
+"""Bulk statements found in a file's bytes, before any token string exists.
+
+Files written by VMD, Sage and the like are mostly SPHERE / FCYLINDER / TRI / STRI /
+CYLINDER / PLANE / RING / BOX statements whose texture is a name.  Splitting such a file
+into Python strings costs more than everything else in a parse (10⁷ strings for 10⁶
+spheres), so :func:`scan` looks at the bytes with numpy instead: token boundaries, the
+statement and field keywords (case-insensitively, as the parser compares them), the
+numbers (:func:`tachyon2mi.numbers.short_decimals`, with :func:`~tachyon2mi.numbers.parse_float`
+for every token it leaves), and the texture name of each statement.
+
+A *candidate* is a complete, well-formed statement of that shape: every keyword right,
+every number a finite float32, a name of at most 8 characters that is not ``TEXTURE``.
+Candidates that follow each other without a gap form a *segment*.  The token list the
+parser reads keeps every token as a string except the inside of each segment after its
+first statement (those slots hold ``None``): the parser reaches a segment only at a
+statement start and then takes the whole segment from the arrays here
+(:mod:`tachyon2mi.readers.bulk`).  No other statement can read into a segment — none
+has a production with a free word followed by a bulk statement's field keywords — and
+the first statement of each segment is real tokens, so a misplaced read ends in an
+ordinary syntax error there.  Anything that is not a candidate (a bad number, a
+misspelt keyword, an inline TEXTURE, a long name) stays ordinary tokens, and the
+statement readers report it at its file:line:col exactly as without this module.
+
+Only ASCII files without control characters other than C whitespace are scanned (the
+lexer's other rules then coincide with a byte test ``<= 32``).
+
+Owns: the byte-level tokenisation of bulk statements and their values.
+May not touch: parse state (texture names are kept as names; the parser resolves them),
+the model.
+"""
+from __future__ import annotations
+
+import bisect
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from . import grammar
+from .numbers import parse_float, short_decimals
+
+MIN_BYTES = 1 << 15          # smaller files: the plain split is as fast
+CHUNK = 1 << 18              # bytes per pass: the temporary arrays stay in the CPU's cache
+_OVERLAP = 32                # tokens carried to the next chunk (a statement has <= 26)
+_FOLD = np.uint64(0xDFDFDFDFDFDFDFDF)   # ASCII letters to upper case (digits: see _key)
+_BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
+KINDS = grammar.RUNS         # the bulk kinds a name-textured statement can be
+
+
+def _key(word: str) -> Tuple[int, int]:
+    """(folded first 8 bytes, 9th byte or 0) of a keyword, as tokens are folded below.
+    Folding maps '0'-'9' to 0x10-0x19: only control bytes share those, and files with
+    control bytes are not scanned."""
+    b = word.encode("ascii")
+    lo = int.from_bytes(b[:8].ljust(8, b"\0"), "little") & 0xDFDFDFDFDFDFDFDF
+    return lo, (b[8] & 0xDF) if len(b) > 8 else 0
+
+
+class _Kind:
+    """A bulk kind's keyword keys and layout, for the scan."""
+
+    def __init__(self, code: int, kw: str):
+        lay = grammar.BULK[kw]
+        self.code, self.kw, self.layout = code, kw, lay
+        self.stride = lay.texture_offset + 1          # keyword ... numbers, name
+        self.fields = [(o, len(f), _key(f)) for o, (f, _) in zip(lay.keyword_offsets,
+                                                                lay.fields)]
+        self.numbers = np.asarray(lay.offsets, np.int64)
+        self.first = ord(kw[0])
+        self.length = len(kw)
+        self.key = _key(kw)
+
+
+_KIND_LIST = [_Kind(c, kw) for c, kw in enumerate(KINDS)]
+# (length, folded first byte) -> kinds that start so (at most one per pair here)
+_BY_SHAPE: Dict[Tuple[int, int], _Kind] = {}
+for _k in _KIND_LIST:
+    assert (_k.length, _k.first) not in _BY_SHAPE
+    _BY_SHAPE[(_k.length, _k.first)] = _k
+_SHAPE_LUT = np.zeros(16 * 256, np.int16) - 1
+for (_n, _b), _k in _BY_SHAPE.items():
+    _SHAPE_LUT[_n * 256 + _b] = _k.code
+    _SHAPE_LUT[_n * 256 + (_b | 0x20)] = _k.code
+
+
+class BulkIndex:
+    """The candidates of one file, in file order.
+
+    ``pos`` token index of each candidate's keyword, ``kind`` its code in :data:`KINDS`,
+    ``row`` its row in ``values[kind]`` ((rows, width) float64 of float32 values),
+    ``name`` its texture name's index in ``names``; ``linked[k]`` says candidate k+1
+    starts where k ends (same segment).
+    """
+
+    def __init__(self, pos, kind, row, name, names, values, linked):
+        self.pos, self.kind, self.row, self.name = pos, kind, row, name
+        self.names: List[str] = names
+        self.values: List[np.ndarray] = values
+        self.stride = np.array([k.stride for k in _KIND_LIST], np.int64)
+        self.breaks = np.flatnonzero(~linked)          # last candidate of each segment
+        self.texture_map: Optional[np.ndarray] = None  # names -> texture index (parser's)
+        self.texture_map_version = -1
+
+    def entry(self, i: int) -> int:
+        """Candidate index whose keyword is token ``i``, or -1."""
+        p = int(np.searchsorted(self.pos, i))
+        return p if p < len(self.pos) and int(self.pos[p]) == i else -1
+
+    def segment_end(self, p: int) -> int:
+        """One past the last candidate of the segment holding candidate ``p``."""
+        b = int(np.searchsorted(self.breaks, p))
+        return int(self.breaks[b]) + 1 if b < len(self.breaks) else len(self.pos)
+
+    def next_start(self, i: int) -> int:
+        """Token index of the first candidate at or after token ``i`` (or a huge number)."""
+        p = int(np.searchsorted(self.pos, i))
+        return int(self.pos[p]) if p < len(self.pos) else 1 << 62
+
+
+_CONTROL = np.zeros(256, bool)          # bytes below 32 that are not C whitespace
+_CONTROL[list(range(9)) + list(range(14, 32))] = True
+
+
+def _tokens(a: np.ndarray, lo: int, hi: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Byte starts and ends of the tokens in a[lo:hi] (a[lo-1], a[hi] are space or edges)."""
+    sp = a[lo:hi] <= 32
+    d = np.flatnonzero(sp[1:] != sp[:-1])
+    d += 1 + lo
+    if len(sp) and not sp[0]:
+        starts = np.concatenate((np.array([lo], np.int64), d[1::2]))
+        ends = d[0::2]
+    else:
+        starts, ends = d[0::2], d[1::2]
+    if len(ends) < len(starts):
+        ends = np.concatenate((ends, np.array([hi], np.int64)))
+    return starts, ends
+
+
+class _Found:
+    """Candidates of one kind, gathered over the chunks."""
+
+    def __init__(self):
+        self.pos: List[np.ndarray] = []
+        self.vals: List[np.ndarray] = []
+        self.names: List[np.ndarray] = []
+        self.bspan: List[np.ndarray] = []     # (byte start of keyword, byte end of name)
+
+
+def _words(win: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    return win[starts].view("<u8").ravel()
+
+
+def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
+    """Candidates among tokens st/en (global token index of st[0]: ``base``) whose
+    keyword is before local index ``limit``."""
+    L = en - st
+    n = len(st)
+    shape = np.minimum(L[:limit], 15)
+    shape <<= 8
+    shape += a[st[:limit]]
+    codes = _SHAPE_LUT[shape]
+    cand = np.flatnonzero(codes >= 0)
+    if not len(cand):
+        return
+    ccodes = codes[cand]
+    kinds = np.unique(ccodes) if ccodes[0] != ccodes[-1] or not (ccodes == ccodes[0]).all() \
+        else ccodes[:1]
+    for code in kinds.tolist():
+        kind = _KIND_LIST[code]
+        S = kind.stride
+        c = cand if len(kinds) == 1 else cand[ccodes == code]
+        c = c[c + S <= n]
+        if not len(c):
+            continue
+        w = _words(win, st[c]) & _BYTES[min(kind.length, 8)] & _FOLD
+        ok = w == np.uint64(kind.key[0])
+        if kind.length > 8:
+            ok &= (a[st[c] + 8] & 0xDF) == kind.key[1]
+        c = c[ok]
+        for off, flen, (fk, _) in kind.fields:
+            t = c + off
+            ok = (L[t] == flen) & ((_words(win, st[t]) & _BYTES[flen] & _FOLD) == np.uint64(fk))
+            c = c[ok]
+        if not len(c):
+            continue
+        t = c + kind.layout.texture_offset                       # the name
+        ok = L[t] <= 8
+        c, t = c[ok], t[ok]
+        if not len(c):
+            continue
+        nt = (c[:, None] + kind.numbers[None, :]).ravel()
+        vals, good = short_decimals(_words(win, st[nt]), L[nt])
+        bad = np.flatnonzero(~good)
+        if len(bad):
+            for k in bad.tolist():
+                j = nt[k]
+                v = parse_float(text[st[j]:en[j]])
+                if v is None:
+                    good[k] = False
+                else:
+                    vals[k] = v
+                    good[k] = True
+            rows_ok = good.reshape(len(c), -1).all(axis=1)
+            vals = vals.reshape(len(c), -1)[rows_ok]
+            c, t = c[rows_ok], t[rows_ok]
+        else:
+            vals = vals.reshape(len(c), -1)
+        f = found[kind.code]
+        f.pos.append(c + base)
+        f.vals.append(vals)
+        f.names.append(_words(win, st[t]) & _BYTES[L[t]])
+        f.bspan.append(np.stack([st[c], en[t]], axis=1))
+
+
+def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
+         ) -> Optional[Tuple[List, BulkIndex]]:
+    """``(tokens, index)`` for an ASCII text, or None when it has no candidates or
+    cannot be scanned.  ``tokens`` is the lexer's token list with ``None`` inside
+    segments; ``comments`` the lexer's comment spans; ``data`` the text's bytes, if the
+    caller has them."""
+    if data is None or len(data) != len(text):
+        data = text.encode("ascii")
+    a = np.frombuffer(data, np.uint8)
+    if comments:                      # comment bodies are space for the token scan
+        a = a.copy()
+        for s, e in comments:
+            a[s + 1:e] = 32
+    n = len(a)
+    pad = np.zeros(n + 16, np.uint8)
+    pad[:n] = a
+    win = np.lib.stride_tricks.as_strided(pad, shape=(n + 8, 8), strides=(1, 1))
+    found = [_Found() for _ in _KIND_LIST]
+    base, lo, ntok = 0, 0, 0
+    while lo < n:
+        hi = min(lo + CHUNK, n)
+        while hi < n and a[hi] > 32:               # end the chunk on a space
+            step = a[hi:hi + 4096] <= 32
+            hi = hi + int(np.argmax(step)) if step.any() else hi + len(step)
+        if _CONTROL[a[lo:hi]].any():
+            return None
+        st, en = _tokens(a, lo, hi)
+        last = hi >= n
+        limit = len(st) if last else max(len(st) - _OVERLAP, 0)
+        _scan_chunk(a, win, text, st, en, base, limit, found)
+        if last:
+            ntok = base + len(st)
+            break
+        if limit == 0:                             # a chunk of fewer tokens than the overlap
+            limit = len(st)
+        base += limit
+        lo = int(st[limit]) if limit < len(st) else hi
+    del pad, win
+    return _assemble(text, comments, ntok, found)
+
+
+def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
+    pos, kind, row, keys, spans, values = [], [], [], [], [], []
+    for f, k in zip(found, _KIND_LIST):
+        if not f.pos:
+            values.append(np.zeros((0, k.layout.width)))
+            continue
+        p = np.concatenate(f.pos)
+        pos.append(p)
+        kind.append(np.full(len(p), k.code, np.uint8))
+        row.append(np.arange(len(p), dtype=np.int64))
+        keys.append(np.concatenate(f.names))
+        spans.append(np.concatenate(f.bspan))
+        values.append(np.concatenate(f.vals))
+    if not pos:
+        return None
+    if len(pos) == 1:                 # one kind: already in file order
+        pos, kind, row, keys, spans = pos[0], kind[0], row[0], keys[0], spans[0]
+    else:
+        pos, kind, row = np.concatenate(pos), np.concatenate(kind), np.concatenate(row)
+        keys, spans = np.concatenate(keys), np.concatenate(spans)
+        order = np.argsort(pos, kind="stable")
+        pos, kind, row, keys, spans = (pos[order], kind[order], row[order], keys[order],
+                                       spans[order])
+    uniq, name = _unique(keys)
+    names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii") for u in uniq.tolist()]
+    refused = [j for j, s in enumerate(names) if s.upper() == "TEXTURE" or s == "#"]
+    if refused:                       # an inline texture or a comment: not a candidate
+        keep = ~np.isin(name, refused)
+        pos, kind, row, name, spans = pos[keep], kind[keep], row[keep], name[keep], spans[keep]
+        if not len(pos):
+            return None
+    stride = np.array([k.stride for k in _KIND_LIST], np.int64)[kind]
+    linked = np.zeros(len(pos), bool)
+    linked[:-1] = pos[:-1] + stride[:-1] == pos[1:]
+    index = BulkIndex(pos, kind, row, name.astype(np.int32), names, values, linked)
+    tokens = _token_list(text, comments, ntok, pos, stride, spans, linked)
+    if tokens is None:
+        return None
+    return tokens, index
+
+
+def _unique(keys: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """np.unique(keys, return_inverse=True), fast when a sample holds every distinct key
+    (a file uses a few texture names many times)."""
+    uniq = np.unique(keys[:: max(len(keys) // 4096, 1)])
+    inv = np.searchsorted(uniq, keys)
+    inv[inv == len(uniq)] = 0
+    if (uniq[inv] == keys).all():
+        return uniq, inv
+    return np.unique(keys, return_inverse=True)
+
+
+def _token_list(text, comments, ntok, pos, stride, spans, linked) -> Optional[List]:
+    """All tokens as strings, except the inside of each segment after its first statement."""
+    toks: List = [None] * ntok
+    first = np.ones(len(pos), bool)
+    first[1:] = ~linked[:-1]                 # a segment's first candidate
+    lastc = ~linked                          # a segment's last candidate
+    seg_first = np.flatnonzero(first)
+    seg_last = np.flatnonzero(lastc)
+    multi = seg_last > seg_first             # one-statement segments stay tokens
+    a_tok = (pos[seg_first] + stride[seg_first])[multi]      # hole: tokens [a_tok, b_tok)
+    b_tok = (pos[seg_last] + stride[seg_last])[multi]
+    a_byte = spans[(seg_first + 1)[multi], 0]
+    b_byte = spans[seg_last[multi], 1]
+    prev_tok, prev_byte = 0, 0
+    cs = [s for s, _ in comments]
+    for ta, tb, ba, bb in zip(a_tok.tolist(), b_tok.tolist(), a_byte.tolist(), b_byte.tolist()):
+        piece = _split(text, prev_byte, ba, comments, cs)
+        if len(piece) != ta - prev_tok:
+            return None                      # defensive: the scan and the lexer disagree
+        toks[prev_tok:ta] = piece
+        prev_tok, prev_byte = tb, bb
+    piece = _split(text, prev_byte, len(text), comments, cs)
+    if len(piece) != ntok - prev_tok:
+        return None
+    toks[prev_tok:] = piece
+    return toks
+
+
+def _split(text: str, lo: int, hi: int, comments: List[tuple], cs: List[int]) -> List[str]:
+    """The lexer's tokens of text[lo:hi]: a whitespace split, each comment one '#'."""
+    k = bisect.bisect_left(cs, lo)
+    out: List[str] = []
+    while k < len(comments) and comments[k][0] < hi:
+        s, e = comments[k]
+        out.extend(text[lo:s].split())
+        out.append("#")
+        lo = e
+        k += 1
+    out.extend(text[lo:hi].split())
+    return out

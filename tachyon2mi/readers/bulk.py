@@ -1,0 +1,69 @@
+"""Segments of bulk statements found by :mod:`tachyon2mi.bulkscan`, taken as arrays.
+
+When the statement loop reaches a token that starts a scanned candidate, :meth:`read`
+takes the whole segment at once: its values go to the context's bulk collections by
+kind, in file order, with the statements' token indices; its texture names are resolved
+against the names defined so far, and an undefined name warns once, at its first use, as
+:meth:`~.textures.TextureReader.lookup_texture` does for a statement read alone.  The
+result is the one the statement readers give for the same statements
+(tests/test_bulk_scan.py).
+
+Owns: the hand-over from the scan's arrays to the context.
+May not touch: tokens (a segment's tokens are not strings), texture bodies, other
+statements.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..bulkscan import KINDS, BulkIndex
+from .context import HandlerGroup
+
+
+class BulkReader(HandlerGroup):
+    """:meth:`read` takes the segment starting at a token, if there is one."""
+
+    def __init__(self, cur, ctx, tex):
+        super().__init__(cur, ctx)
+        self.tex = tex
+
+    def read(self, i: int) -> int:
+        """Token index after the segment starting at token ``i`` (``i`` if none does)."""
+        idx = self.cur.src.bulk
+        if idx is None:
+            return i
+        p = idx.entry(i)
+        if p < 0:
+            return i
+        q = idx.segment_end(p)
+        tex = self._textures(idx, p, q)
+        kinds = idx.kind[p:q]
+        pos = idx.pos[p:q]
+        rows = idx.row[p:q]
+        src, clip = self.cur.src.index, self.ctx.clip
+        one = bool(kinds[0] == kinds[-1]) and bool((kinds == kinds[0]).all())
+        for code in ([int(kinds[0])] if one else np.unique(kinds).tolist()):
+            sel = slice(None) if one else np.flatnonzero(kinds == code)
+            r = rows[sel]
+            vals = idx.values[code][int(r[0]):int(r[-1]) + 1]
+            self.ctx.bulk[KINDS[code]].add_run(vals, tex[sel], pos[sel], src, clip)
+        last = q - 1
+        return int(idx.pos[last] + idx.stride[idx.kind[last]])
+
+    def _textures(self, idx: BulkIndex, p: int, q: int) -> np.ndarray:
+        """Texture index of candidates p..q-1 from their names; undefined names warn."""
+        names = self.ctx.texnames
+        if idx.texture_map_version != len(names):      # TEXDEF / TEXALIAS only add names
+            idx.texture_map = np.array([names.get(n, -1) for n in idx.names], np.int64)
+            idx.texture_map_version = len(names)
+        codes = idx.name[p:q]
+        tex = idx.texture_map[codes]
+        unknown = np.flatnonzero(tex < 0)
+        if len(unknown):
+            ucodes, first = np.unique(codes[unknown], return_index=True)
+            for k in np.argsort(first, kind="stable").tolist():
+                j = int(unknown[first[k]]) + p                 # candidate of the first use
+                name_tok = int(idx.pos[j] + idx.stride[idx.kind[j]] - 1)
+                self.tex.lookup_texture(idx.names[int(ucodes[k])], name_tok)
+            tex = np.where(tex < 0, 0, tex)
+        return tex

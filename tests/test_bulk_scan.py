@@ -1,0 +1,254 @@
+"""The byte-level bulk scan (tachyon2mi/bulkscan.py) against the statement readers.
+
+Every scene here is parsed twice — with the scan (also for small texts) and with the
+plain token split — and the two models must be the same to the bit: values, texture
+indices, token locations, warnings and their order, features; and a scene with an
+error must fail with the same message at the same file:line:col either way.
+"""
+import random
+import struct
+
+import numpy as np
+import pytest
+
+from tachyon2mi import bulkscan, parser
+from tachyon2mi.errors import SceneError
+from tachyon2mi.numbers import parse_float, short_decimals
+
+HEAD = """BEGIN_SCENE RESOLUTION 64 64
+CAMERA ZOOM 1 ASPECTRATIO 1 ANTIALIASING 0 RAYDEPTH 4
+  CENTER 0 0 -5 VIEWDIR 0 0 1 UPDIR 0 1 0 END_CAMERA
+LIGHT CENTER 1 2 -3 RAD 0.1 COLOR 1 1 1
+TEXDEF red AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 0 0 TEXFUNC 0
+TEXDEF b2 AMBIENT 0.2 DIFFUSE 0.7 SPECULAR 0 OPACITY 1 COLOR 0 0 1 TEXFUNC 0
+TEXALIAS alias red
+"""
+
+# numbers that are hard for a fast path: float32 midpoints, ties, long forms, signs,
+# exponents, hex, subnormals
+HARD = ["1.0000000596046448", "16777217", "16777219", "33554433", "8388609.5", "0.50000006",
+        "-0", "-0.", "+.5", "5.", ".5", "0.000001", "1e-45", "1.4e-45", "3.4028235e38",
+        "-2.64114e-06", "0x1p-3", "0X1.8P1", "00000001", "7.0064923e-46", "0.1", "-0.3",
+        "9999999.", "1.17549435e-38", "0.40249999999999997", "123456789", "+1", "-.25"]
+
+SPACES = [" ", "  ", "\t", "\n", " \n  ", "\r\n", "\v", "\f", " \t "]
+
+
+def _num(rng):
+    r = rng.random()
+    if r < 0.15:
+        return rng.choice(HARD)
+    if r < 0.6:
+        return f"{rng.uniform(-9, 9):.{rng.randint(0, 6)}f}"
+    if r < 0.8:
+        return f"{rng.uniform(-1, 1):.{rng.randint(1, 5)}f}"
+    if r < 0.9:
+        return f"{rng.uniform(-100, 100):g}"
+    return str(rng.randint(-999, 999))
+
+
+FIELDS = {
+    "SPHERE": [("CENTER", 3), ("RAD", 1)],
+    "FCYLINDER": [("BASE", 3), ("APEX", 3), ("RAD", 1)],
+    "CYLINDER": [("CENTER", 3), ("AXIS", 3), ("RAD", 1)],
+    "PLANE": [("CENTER", 3), ("NORMAL", 3)],
+    "RING": [("CENTER", 3), ("NORMAL", 3), ("INNER", 1), ("OUTER", 1)],
+    "BOX": [("MIN", 3), ("MAX", 3)],
+    "TRI": [("V0", 3), ("V1", 3), ("V2", 3)],
+    "STRI": [("V0", 3), ("V1", 3), ("V2", 3), ("N0", 3), ("N1", 3), ("N2", 3)],
+}
+BODY = "TEXTURE AMBIENT 0.1 DIFFUSE 0.6 SPECULAR 0 OPACITY 1 COLOR 0.5 0.5 0.5 TEXFUNC 0"
+
+
+def _case(rng, w):
+    r = rng.random()
+    return w if r < 0.6 else (w.lower() if r < 0.8 else w.capitalize())
+
+
+def _statement(rng, kind, bad=None):
+    """Tokens of one statement; ``bad``: index of a token to spoil, or None."""
+    toks = [_case(rng, kind)]
+    for kw, n in FIELDS[kind]:
+        toks.append(_case(rng, kw))
+        for _ in range(n):
+            v = _num(rng)
+            if kw == "AXIS" and rng.random() < 0.5:
+                v = "1"
+            toks.append(v)
+    r = rng.random()
+    toks.append(rng.choice(["red", "b2", "alias", "undefined1", "undef2", "SPHERE"])
+                if r < 0.9 else BODY)
+    if bad is not None:
+        k = bad % len(toks)
+        toks[k] = rng.choice(["1.2.3", "nan", "1e40", "CENTRE", "#", "x" * 300, "-", "e5",
+                              "0x", "1,5", "tex#"])
+    return toks
+
+
+def _scene(rng, n, bad_at=None, kinds=None, extras=True):
+    out = [HEAD]
+    kinds = kinds or list(FIELDS)
+    for k in range(n):
+        if extras and rng.random() < 0.02:
+            out.append(rng.choice([
+                "# a comment line, with SPHERE CENTER 0 0 0 RAD 1 red inside\n",
+                "POLYCYLINDER POINTS 2 0 0 0 1 1 1 RAD 0.1 red\n",
+                "VCSTRI V0 0 0 0 V1 1 0 0 V2 0 1 0 N0 0 0 1 N1 0 0 1 N2 0 0 1 "
+                "C0 1 0 0 C1 0 1 0 C2 0 0 1 TEXTURE AMBIENT 0 DIFFUSE 1 SPECULAR 0 "
+                "OPACITY 1 VCST\n",
+                "START_CLIPGROUP NUMPLANES 1 0 0 1 0.5\n", "END_CLIPGROUP\n",
+                "TEXDEF late AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 "
+                "COLOR 0 1 0 TEXFUNC 0\n",
+            ]))
+        toks = _statement(rng, rng.choice(kinds), rng.randint(0, 40) if k == bad_at else None)
+        if toks[-1] == "red" and rng.random() < 0.05:
+            toks[-1] = "late"
+        out.append("".join(t + rng.choice(SPACES) for t in toks))
+        out.append("\n" if rng.random() < 0.7 else rng.choice(SPACES))
+    out.append("END_SCENE\n")
+    return "".join(out)
+
+
+def _parse(text, scan, monkeypatch):
+    with monkeypatch.context() as m:
+        m.setattr(parser._Parser, "BULK_SCAN", scan)
+        m.setattr(bulkscan, "MIN_BYTES", 0)
+        try:
+            return parser.parse_string(text, name="bulk.dat")
+        except SceneError as e:
+            return e
+
+
+def _model(scene):
+    g = scene.geometry
+    out = {}
+    for kind in ("spheres", "cylinders", "infinite_cylinders", "planes", "rings", "boxes",
+                 "triangles"):
+        obj = getattr(g, kind)
+        for f in obj.__dataclass_fields__:
+            v = getattr(obj, f)
+            if f == "loc":
+                out[f"{kind}.loc.token"] = v.token
+                out[f"{kind}.loc.source"] = v.source
+            else:
+                out[f"{kind}.{f}"] = v
+    return out
+
+
+def _same(fast, slow):
+    if isinstance(slow, SceneError):
+        assert isinstance(fast, SceneError), f"slow path failed, bulk did not: {slow}"
+        assert fast.format() == slow.format()
+        return
+    assert not isinstance(fast, SceneError), f"bulk path failed, slow did not: {fast}"
+    a, b = _model(fast), _model(slow)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype, k
+        assert a[k].shape == b[k].shape, k
+        assert a[k].tobytes() == b[k].tobytes(), k     # bit for bit, -0.0 included
+    assert fast.textures == slow.textures
+    assert [str(w) for w in fast.warnings] == [str(w) for w in slow.warnings]
+    assert fast.features == slow.features
+    assert fast.object_count() == slow.object_count()
+
+
+def _scanned(text):
+    from tachyon2mi.lexer import _comment_spans
+    r = bulkscan.scan(text, _comment_spans(text))
+    return 0 if r is None else len(r[1].pos)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_bulk_equals_statement_readers(seed, monkeypatch):
+    rng = random.Random(seed)
+    text = _scene(rng, 400)
+    assert _scanned(text) > 200          # the scan did read most of it
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_errors_mid_bulk_are_reported_where_the_readers_report_them(seed, monkeypatch):
+    rng = random.Random(1000 + seed)
+    n = 300
+    text = _scene(rng, n, bad_at=rng.randint(50, n - 1), extras=seed % 2 == 0)
+    slow = _parse(text, False, monkeypatch)
+    fast = _parse(text, True, monkeypatch)
+    _same(fast, slow)
+
+
+@pytest.mark.parametrize("kind", list(FIELDS))
+def test_one_kind_runs_with_every_number_hard(kind, monkeypatch):
+    rng = random.Random(kind)
+    lines = [HEAD]
+    for k in range(300):
+        toks = _statement(rng, kind)
+        toks[-1] = "red"
+        lines.append(" ".join(rng.choice(HARD) if t[0] in "0123456789+-." else t
+                              for t in toks) + "\n")
+    text = "".join(lines) + "END_SCENE\n"
+    assert _scanned(text) == 300
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+@pytest.mark.parametrize("tail", [
+    "VERTEXARRAY NUMVERTS 30 COORDS " + "0 " * 20,          # its data runs into spheres
+    "IMAGEDEF im FORMAT RGB24 RESOLUTION 30 1 1 ENCODING HEX " + "FFFFFF " * 10,
+    "INCLUDE",                                                  # file name: the keyword
+    "FCYLINDER BASE 0 0 0 APEX 1 1 1 RAD 1",                    # texture name: the keyword
+    "TEXDEF",                                                   # TEXDEF SPHERE CENTER ...
+    "POLYCYLINDER POINTS 40 " + "1 2 3 " * 5,
+])
+def test_statements_that_run_into_a_bulk_segment(tail, monkeypatch):
+    spheres = "".join(f"SPHERE CENTER {k} 0 0 RAD 0.5 red\n" for k in range(60))
+    text = HEAD + tail + "\n" + spheres + "END_SCENE\n"
+    assert _scanned(text) >= 59
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_texture_names_spelt_like_keywords(monkeypatch):
+    body = "AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 1 0 TEXFUNC 0\n"
+    text = (HEAD + f"TEXDEF SPHERE {body}TEXDEF CENTER {body}"
+            + "".join(f"SPHERE CENTER {k} 0 0 RAD 0.5 {'SPHERE' if k % 3 else 'CENTER'}\n"
+                      for k in range(90)) + "END_SCENE\n")
+    fast = _parse(text, True, monkeypatch)
+    _same(fast, _parse(text, False, monkeypatch))
+    assert len(fast.geometry.spheres) == 90
+
+
+def test_undefined_names_warn_once_at_their_first_use(monkeypatch):
+    text = HEAD + "".join(f"SPHERE CENTER {k} 0 0 RAD 0.5 {('nope', 'red', 'gone')[k % 3]}\n"
+                          for k in range(99)) + "END_SCENE\n"
+    fast = _parse(text, True, monkeypatch)
+    _same(fast, _parse(text, False, monkeypatch))
+    ws = [str(w) for w in fast.warnings]
+    assert len(ws) == 2 and "bulk.dat:8:29:" in ws[0] and "'nope'" in ws[0]
+    assert "bulk.dat:10:29:" in ws[1] and "'gone'" in ws[1]
+
+
+def test_short_decimals_match_strtof():
+    rng = random.Random(3)
+    toks = []
+    for _ in range(200_000):
+        r = rng.random()
+        if r < 0.4:
+            t = f"{rng.uniform(-1, 1):.{rng.randint(0, 6)}f}"
+        elif r < 0.7:
+            t = "".join(rng.choice("0123456789.+-eE") for _ in range(rng.randint(1, 9)))
+        elif r < 0.9:
+            t = (rng.choice(["", "-", "+"]) + str(rng.randint(0, 10 ** rng.randint(0, 8)))
+                 + rng.choice(["", "."]) + str(rng.randint(0, 999))[: rng.randint(0, 3)])
+        else:
+            t = rng.choice(HARD)
+        toks.append(t)
+    lengths = np.array([len(t) for t in toks], np.int64)
+    words = np.frombuffer(b"".join(t.encode().ljust(8, b"\0")[:8] for t in toks), "<u8")
+    vals, ok = short_decimals(words, lengths)
+    assert ok.sum() > 60_000
+    for k in np.flatnonzero(ok).tolist():
+        ref = parse_float(toks[k])
+        assert ref is not None, toks[k]
+        assert struct.pack("<d", ref) == struct.pack("<d", vals[k]), toks[k]
+    # a midpoint is never decided by the fast path (16777217 = 2**24 + 1)
+    v, o = short_decimals(np.frombuffer(b"16777217", "<u8"), np.array([8]))
+    assert not o[0]
