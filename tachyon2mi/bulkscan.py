@@ -145,8 +145,22 @@ class _Found:
         self.bspan: List[np.ndarray] = []     # (byte start of keyword, byte end of name)
 
 
-def _words(win: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    return win[starts].view("<u8").ravel()
+class _Window:
+    """The 8 bytes from each token start as one little-endian uint64, without copying the
+    file: rows of a strided view, and the last few starts (fewer than 8 bytes left) padded
+    with zeros one by one."""
+
+    def __init__(self, a: np.ndarray):
+        self.a, self.n = a, len(a)
+        self.rows = np.lib.stride_tricks.as_strided(a, shape=(self.n - 7, 8), strides=(1, 1))
+
+    def __call__(self, starts: np.ndarray) -> np.ndarray:
+        late = starts > self.n - 8
+        w = self.rows[np.minimum(starts, self.n - 8)].view("<u8").ravel()
+        for k in np.flatnonzero(late).tolist():
+            s = int(starts[k])
+            w[k] = int.from_bytes(self.a[s:].tobytes(), "little")
+        return w
 
 
 def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
@@ -171,14 +185,14 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
         c = c[c + S <= n]
         if not len(c):
             continue
-        w = _words(win, st[c]) & _BYTES[min(kind.length, 8)] & _FOLD
+        w = win(st[c]) & _BYTES[min(kind.length, 8)] & _FOLD
         ok = w == np.uint64(kind.key[0])
         if kind.length > 8:
             ok &= (a[st[c] + 8] & 0xDF) == kind.key[1]
         c = c[ok]
         for off, flen, (fk, _) in kind.fields:
             t = c + off
-            ok = (L[t] == flen) & ((_words(win, st[t]) & _BYTES[flen] & _FOLD) == np.uint64(fk))
+            ok = (L[t] == flen) & ((win(st[t]) & _BYTES[flen] & _FOLD) == np.uint64(fk))
             c = c[ok]
         if not len(c):
             continue
@@ -188,7 +202,7 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
         if not len(c):
             continue
         nt = (c[:, None] + kind.numbers[None, :]).ravel()
-        vals, good = short_decimals(_words(win, st[nt]), L[nt])
+        vals, good = short_decimals(win(st[nt]), L[nt])
         bad = np.flatnonzero(~good)
         if len(bad):
             for k in bad.tolist():
@@ -207,7 +221,7 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
         f = found[kind.code]
         f.pos.append(c + base)
         f.vals.append(vals)
-        f.names.append(_words(win, st[t]) & _BYTES[L[t]])
+        f.names.append(win(st[t]) & _BYTES[L[t]])
         f.bspan.append(np.stack([st[c], en[t]], axis=1))
 
 
@@ -220,14 +234,13 @@ def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
     if data is None or len(data) != len(text):
         data = text.encode("ascii")
     a = np.frombuffer(data, np.uint8)
-    if comments:                      # comment bodies are space for the token scan
-        a = a.copy()
-        for s, e in comments:
-            a[s + 1:e] = 32
     n = len(a)
-    pad = np.zeros(n + 16, np.uint8)
-    pad[:n] = a
-    win = np.lib.stride_tricks.as_strided(pad, shape=(n + 8, 8), strides=(1, 1))
+    if n < 8:
+        return None
+    win = _Window(a)
+    # comment bodies are not tokens: their words are dropped after the boundary search
+    c_lo = np.array([s for s, _ in comments], np.int64)
+    c_hi = np.array([e for _, e in comments], np.int64)
     found = [_Found() for _ in _KIND_LIST]
     base, lo, ntok = 0, 0, 0
     while lo < n:
@@ -238,6 +251,11 @@ def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
         if _CONTROL[a[lo:hi]].any():
             return None
         st, en = _tokens(a, lo, hi)
+        if len(c_lo):
+            k = np.searchsorted(c_lo, st, "right") - 1
+            inside = (k >= 0) & (st > c_lo[np.maximum(k, 0)]) & (st < c_hi[np.maximum(k, 0)])
+            if inside.any():
+                st, en = st[~inside], en[~inside]
         last = hi >= n
         limit = len(st) if last else max(len(st) - _OVERLAP, 0)
         _scan_chunk(a, win, text, st, en, base, limit, found)
@@ -248,7 +266,7 @@ def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
             limit = len(st)
         base += limit
         lo = int(st[limit]) if limit < len(st) else hi
-    del pad, win
+    del win
     return _assemble(text, comments, ntok, found)
 
 

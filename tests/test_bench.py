@@ -62,3 +62,15 @@ def test_minimal_part_reports_switches(tmp_path):
         assert r[f"{v}_mae"] == 0.0, v           # these forced features change no pixel
     # the plane behind the camera shows only in the mirror sphere's backward reflections
     assert r["+plane_mae"] < 1.0
+
+
+def test_parse_part_reports_mb_s_and_the_cpu(tmp_path):
+    from tachyon2mi.bench import parse_bench
+    head = parse_bench.cpu_header()
+    assert "-wide float32" in head or "SIMD width unknown" in head
+    rows = parse_bench.run(n=3000, repeat=1, out=tmp_path)
+    big = rows[0]
+    assert big["objects"] == 3000 + 2          # the spheres and the two point lights
+    assert big["mb_s"] > 0 and big["mb_cpu_s"] > 0 and big["rss_mb"] > 0
+    assert abs(big["arrays_mb"] - 3000 * (4 * 8 + 4 + 4 + 4 + 8) / 1e6) < 1e-9
+    assert (tmp_path / "parse.csv").exists()

@@ -9,7 +9,9 @@ Parts (``--parts``, comma-separated; default all):
 * ``scaling``  parse time, render_s and peak memory against the primitive count (:mod:`.scaling`);
 * ``minimal``  features used / compiled per scene and the cost of one feature forced on
   (:mod:`.minimal`);
-* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`).
+* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`);
+* ``parse``    parse MB/s and peak memory of the 10⁶-sphere file and balls.dat, fresh
+  processes, tachyon-nox's parse time beside it (:mod:`.parse_bench`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -32,7 +34,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse")
 
 
 def _res(s: str):
@@ -71,6 +73,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--frames-res", type=_res, default=None)
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
+    p.add_argument("--parse-n", type=int, default=1_000_000,
+                   help="spheres in the 'parse' part's generated file (default 10^6)")
     return p
 
 
@@ -170,6 +174,13 @@ def main(argv=None) -> int:
                          ("from disk cache", "kernels_disk", "{}")]))
             C.write_table(rows, a.out, "camera_path")
         section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
+    if "parse" in parts:
+        from . import parse_bench
+        print(f"== parse ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = parse_bench.run(a.parse_n, 1, a.repeat, a.out)
+        section(f"Parsing ({parse_bench.cpu_header()}; median of {a.repeat} fresh processes; "
+                f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, parse_bench.COLS))
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))

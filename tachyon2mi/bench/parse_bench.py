@@ -3,7 +3,9 @@
 Generates the random-sphere scene (``scenes/gen_spheres.py``) in a temporary folder,
 parses it in a fresh Python process (so the peak RSS is the parser's own), does the same
 for the example ``balls.dat``, and runs ``tachyon-nox`` on the generated file for a
-comparison of its parse time and peak memory.
+comparison of its parse time and peak memory.  :func:`run` is the ``parse`` part of
+``python -m tachyon2mi.bench``: a table of MB/s per file whose header names the CPU
+model and its SIMD width (:func:`cpu_header`).
 """
 from __future__ import annotations
 
@@ -31,7 +33,17 @@ s = parse(sys.argv[1])
 r1 = resource.getrusage(resource.RUSAGE_SELF)
 t2 = time.perf_counter()
 cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+import dataclasses, numpy as np
+arrays = 0
+for f in dataclasses.fields(s.geometry):
+    part = getattr(s.geometry, f.name)
+    if dataclasses.is_dataclass(part):
+        for g in dataclasses.fields(part):
+            v = getattr(part, g.name)
+            vs = [getattr(v, h.name) for h in dataclasses.fields(v)] if dataclasses.is_dataclass(v) else [v]
+            arrays += sum(x.nbytes for x in vs if isinstance(x, np.ndarray))
 print(json.dumps(dict(import_s=t1 - t0, parse_s=t2 - t1, cpu_s=cpu, objects=s.object_count(),
+                      arrays_mb=arrays / 1e6,
                       rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
 """
 
@@ -76,11 +88,81 @@ def tachyon(path: Path) -> dict:
                 objects=int(n.group(1)) if n else None, rss_mb=d["rss_mb"])
 
 
+def cpu_header() -> str:
+    """The CPU model and its widest float32 SIMD, e.g. ``AMD EPYC, AVX2 (8-wide float32)``."""
+    model, flags = "unknown CPU", set()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                key, _, val = line.partition(":")
+                key = key.strip()
+                if key == "model name" and model == "unknown CPU":
+                    model = val.strip()
+                elif key == "flags" and not flags:
+                    flags = set(val.split())
+    except OSError:
+        pass
+    if "avx512f" in flags:
+        simd = "AVX-512 (16-wide float32)"
+    elif "avx2" in flags:
+        simd = "AVX2 (8-wide float32)"
+    elif flags:
+        simd = "SSE (4-wide float32)"
+    else:
+        simd = "SIMD width unknown"
+    return f"{model}, {simd}, {os.cpu_count()} logical CPUs"
+
+
+COLS = [("file", "file", "{}"), ("MB", "mb", "{:.1f}"), ("objects", "objects", "{}"),
+        ("parse s", "parse_s", "{:.3f}"), ("MB/s", "mb_s", "{:.0f}"),
+        ("CPU s", "cpu_s", "{:.3f}"), ("MB/s of CPU", "mb_cpu_s", "{:.0f}"),
+        ("peak RSS MB", "rss_mb", "{:.0f}"), ("arrays MB", "arrays_mb", "{:.0f}"),
+        ("tachyon-nox parse s", "tachyon_parse_s", "{}"),
+        ("tachyon-nox peak RSS MB", "tachyon_rss_mb", "{}")]
+
+
+def _row(path: Path, runs: list, ref: dict) -> dict:
+    med = lambda k: sorted(r[k] for r in runs)[len(runs) // 2]      # noqa: E731
+    mb = path.stat().st_size / 1e6
+    parse_s, cpu_s = med("parse_s"), med("cpu_s")
+    return dict(file=path.name, mb=mb, objects=runs[0]["objects"], parse_s=parse_s,
+                mb_s=mb / parse_s, cpu_s=cpu_s, mb_cpu_s=mb / cpu_s, rss_mb=med("rss_mb"),
+                arrays_mb=runs[0]["arrays_mb"], tachyon_parse_s=ref.get("parse_s") or "-",
+                tachyon_rss_mb=round(ref["rss_mb"]) if ref.get("rss_mb") else "-")
+
+
+def run(n: int = 1_000_000, seed: int = 1, repeat: int = 3, out=None) -> list:
+    """Rows of :data:`COLS`: the generated n-sphere file and balls.dat, each parsed
+    ``repeat`` times in fresh processes (medians), tachyon-nox once on the big file."""
+    sys.path.insert(0, str(REPO / "scenes"))
+    import gen_spheres                                  # noqa: E402
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        big = Path(d) / f"spheres_{n}.dat"
+        with open(big, "w") as fh:
+            gen_spheres.write(fh, n, seed)
+        rows.append(_row(big, [parse_in_child(big) for _ in range(repeat)], tachyon(big)))
+    if BALLS.exists():
+        rows.append(_row(BALLS, [parse_in_child(BALLS) for _ in range(repeat)], {}))
+    if out is not None:
+        from .common import write_table
+        write_table(rows, out, "parse")
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="parser speed and memory")
     ap.add_argument("--n", type=int, default=1_000_000)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--table", action="store_true",
+                    help="only the bench table (MB/s, medians of --repeat fresh processes)")
+    ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
+    if a.table:
+        from .common import markdown
+        print(f"Parsing ({cpu_header()}; median of {a.repeat} fresh processes)\n")
+        print(markdown(run(a.n, a.seed, a.repeat), COLS))
+        return 0
     sys.path.insert(0, str(REPO / "scenes"))
     import gen_spheres                                  # noqa: E402
     with tempfile.TemporaryDirectory() as d:
