@@ -39,7 +39,7 @@ from . import grammar
 from .numbers import parse_float, short_decimals
 
 MIN_BYTES = 1 << 15          # smaller files: the plain split is as fast
-CHUNK = 1 << 18              # bytes per pass: the temporary arrays stay in the CPU's cache
+CHUNK = 1 << 19              # bytes per pass: the temporary arrays stay in the CPU's cache
 _OVERLAP = 32                # tokens carried to the next chunk (a statement has <= 26)
 _FOLD = np.uint64(0xDFDFDFDFDFDFDFDF)   # ASCII letters to upper case (digits: see _key)
 _BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
@@ -120,6 +120,15 @@ _CONTROL = np.zeros(256, bool)          # bytes below 32 that are not C whitespa
 _CONTROL[list(range(9)) + list(range(14, 32))] = True
 
 
+def _control(c: np.ndarray) -> bool:
+    """Does c hold a control byte that is not C whitespace?  Usually settled by counting:
+    the bytes <= 32 are all spaces and newlines."""
+    low = np.count_nonzero(c <= 32)
+    if low == np.count_nonzero(c == 32) + np.count_nonzero(c == 10):
+        return False
+    return bool(_CONTROL[c].any())
+
+
 def _tokens(a: np.ndarray, lo: int, hi: int) -> Tuple[np.ndarray, np.ndarray]:
     """Byte starts and ends of the tokens in a[lo:hi] (a[lo-1], a[hi] are space or edges)."""
     sp = a[lo:hi] <= 32
@@ -155,11 +164,13 @@ class _Window:
         self.rows = np.lib.stride_tricks.as_strided(a, shape=(self.n - 7, 8), strides=(1, 1))
 
     def __call__(self, starts: np.ndarray) -> np.ndarray:
-        late = starts > self.n - 8
-        w = self.rows[np.minimum(starts, self.n - 8)].view("<u8").ravel()
-        for k in np.flatnonzero(late).tolist():
-            s = int(starts[k])
-            w[k] = int.from_bytes(self.a[s:].tobytes(), "little")
+        """Words at ``starts`` (increasing, as token indices give them)."""
+        lim = self.n - 8
+        if not len(starts) or starts[-1] <= lim:
+            return self.rows[starts].view("<u8").ravel()
+        w = self.rows[np.minimum(starts, lim)].view("<u8").ravel()
+        for k in np.flatnonzero(starts > lim).tolist():
+            w[k] = int.from_bytes(self.a[int(starts[k]):].tobytes(), "little")
         return w
 
 
@@ -225,12 +236,13 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
         f.bspan.append(np.stack([st[c], en[t]], axis=1))
 
 
-def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
+def scan(text: str, comments: List[tuple], held: Optional[list] = None
          ) -> Optional[Tuple[List, BulkIndex]]:
     """``(tokens, index)`` for an ASCII text, or None when it has no candidates or
     cannot be scanned.  ``tokens`` is the lexer's token list with ``None`` inside
-    segments; ``comments`` the lexer's comment spans; ``data`` the text's bytes, if the
-    caller has them."""
+    segments; ``comments`` the lexer's comment spans; ``held``: ``[the text's bytes]``
+    if the caller has them, emptied here so that they are freed after the scan."""
+    data = held.pop() if held else None
     if data is None or len(data) != len(text):
         data = text.encode("ascii")
     a = np.frombuffer(data, np.uint8)
@@ -248,7 +260,7 @@ def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
         while hi < n and a[hi] > 32:               # end the chunk on a space
             step = a[hi:hi + 4096] <= 32
             hi = hi + int(np.argmax(step)) if step.any() else hi + len(step)
-        if _CONTROL[a[lo:hi]].any():
+        if _control(a[lo:hi]):
             return None
         st, en = _tokens(a, lo, hi)
         if len(c_lo):
@@ -266,8 +278,22 @@ def scan(text: str, comments: List[tuple], data: Optional[bytes] = None
             limit = len(st)
         base += limit
         lo = int(st[limit]) if limit < len(st) else hi
-    del win
+    del win, a, data                 # the bytes are not needed for assembling
     return _assemble(text, comments, ntok, found)
+
+
+def _join(parts: List[np.ndarray]) -> np.ndarray:
+    """np.concatenate(parts), emptying ``parts`` as it copies (peak: the result and one
+    part, not twice the data)."""
+    n = sum(len(p) for p in parts)
+    out = np.empty((n,) + parts[0].shape[1:], parts[0].dtype)
+    k = 0
+    parts.reverse()
+    while parts:
+        p = parts.pop()
+        out[k:k + len(p)] = p
+        k += len(p)
+    return out
 
 
 def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
@@ -276,13 +302,13 @@ def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
         if not f.pos:
             values.append(np.zeros((0, k.layout.width)))
             continue
-        p = np.concatenate(f.pos)
+        p = _join(f.pos)
         pos.append(p)
         kind.append(np.full(len(p), k.code, np.uint8))
         row.append(np.arange(len(p), dtype=np.int64))
-        keys.append(np.concatenate(f.names))
-        spans.append(np.concatenate(f.bspan))
-        values.append(np.concatenate(f.vals))
+        keys.append(_join(f.names))
+        spans.append(_join(f.bspan))
+        values.append(_join(f.vals))
     if not pos:
         return None
     if len(pos) == 1:                 # one kind: already in file order

@@ -72,7 +72,7 @@ class Source:
     """
 
     def __init__(self, text: str, name: str, path: Optional[str] = None, index: int = 0,
-                 scan: bool = False, data: Optional[bytes] = None):
+                 scan: bool = False, held: Optional[list] = None):
         self.text = text
         self.name = name
         self.path = path
@@ -82,13 +82,16 @@ class Source:
         found = None
         if scan and len(text) >= bulkscan.MIN_BYTES and text.isascii():
             # the scan refuses control bytes outside comments, \x1c-\x1f included
-            found = bulkscan.scan(text, self._comments, data)
+            found = bulkscan.scan(text, self._comments, held)
+        if held:
+            held.clear()               # the bytes are not kept
         if found is not None:
             self._c_split = False
             self.tokens, self.bulk = found
         else:
             self._c_split = _needs_c_split(text)
             self.tokens = self._split()
+        self.token_count = len(self.tokens)        # kept when the tokens are released
         self._offsets = None
 
     # ------------------------------------------------------------------ splitting

@@ -210,14 +210,13 @@ def _run(text: str, name: str, path: Optional[str], base_dir: str,
     first = len(sink.items)
     p = _Parser(sink, base_dir)
     try:
-        src = p.ctx.open_source(text, name, path, p.scan, held.pop() if held else None)
+        src = p.ctx.open_source(text, name, path, p.scan, held)
         if path:
             p.include_stack.append(os.path.realpath(path))
         p.parse_main(src)
-        scene = p.ctx.scene(path or name, lambda: sink.items[first:])
-        for s in p.ctx.sources:
+        for s in p.ctx.sources:         # before assembling: the tokens are the most memory
             s.release_tokens()
-        return scene
+        return p.ctx.scene(path or name, lambda: sink.items[first:])
     except SceneError:
         raise
     except RecursionError:

@@ -105,10 +105,10 @@ class SceneContext:
         self.volumes: List[model.ScalarVol] = []
 
     def open_source(self, text: str, name: str, path, scan: bool = False,
-                    data=None) -> Source:
+                    held=None) -> Source:
         """A new source; ``scan``: let :mod:`tachyon2mi.bulkscan` read its bulk statements
-        (``data``: the text's bytes, when the caller has them)."""
-        src = Source(text, name, path, index=len(self.sources), scan=scan, data=data)
+        (``held``: ``[the text's bytes]`` when the caller has them; emptied)."""
+        src = Source(text, name, path, index=len(self.sources), scan=scan, held=held)
         self.sources.append(src)
         return src
 
@@ -170,7 +170,7 @@ class SceneContext:
             k = int(zero[0])
             src = self.sources[int(icyl.loc.source[k])]
             # at the last AXIS number (CYLINDER CENTER x y z AXIS a b c: token 8)
-            tok = min(int(icyl.loc.token[k]) + 8, len(src.tokens) - 1)
+            tok = min(int(icyl.loc.token[k]) + 8, src.token_count - 1)
             raise SceneError("CYLINDER AXIS is zero: the cylinder has no direction",
                              src.locate(tok))
         flat = np.flatnonzero((cylinders.base == cylinders.apex).all(axis=1))
