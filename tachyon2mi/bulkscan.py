@@ -38,7 +38,9 @@ import numpy as np
 from . import grammar
 from .numbers import parse_float, short_decimals
 
-MIN_BYTES = 1 << 15          # smaller files: the plain split is as fast
+MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are as fast
+MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
+GIVE_UP = 1                  # chunks without a candidate at the start: not a bulk file
 CHUNK = 1 << 19              # bytes per pass: the temporary arrays stay in the CPU's cache
 _OVERLAP = 32                # tokens carried to the next chunk (a statement has <= 26)
 _FOLD = np.uint64(0xDFDFDFDFDFDFDFDF)   # ASCII letters to upper case (digits: see _key)
@@ -254,7 +256,7 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
     c_lo = np.array([s for s, _ in comments], np.int64)
     c_hi = np.array([e for _, e in comments], np.int64)
     found = [_Found() for _ in _KIND_LIST]
-    base, lo, ntok = 0, 0, 0
+    base, lo, ntok, chunks = 0, 0, 0, 0
     while lo < n:
         hi = min(lo + CHUNK, n)
         while hi < n and a[hi] > 32:               # end the chunk on a space
@@ -271,6 +273,9 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
         last = hi >= n
         limit = len(st) if last else max(len(st) - _OVERLAP, 0)
         _scan_chunk(a, win, text, st, en, base, limit, found)
+        chunks += 1
+        if chunks == GIVE_UP and not any(f.pos for f in found):
+            return None
         if last:
             ntok = base + len(st)
             break
@@ -330,6 +335,14 @@ def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
     stride = np.array([k.stride for k in _KIND_LIST], np.int64)[kind]
     linked = np.zeros(len(pos), bool)
     linked[:-1] = pos[:-1] + stride[:-1] == pos[1:]
+    seg = np.zeros(len(pos), np.int64)
+    np.cumsum(~linked[:-1], out=seg[1:])               # segment number of each candidate
+    keep = np.bincount(seg)[seg] >= MIN_SEGMENT
+    if not keep.all():                                 # whole segments go: links stay right
+        pos, kind, row, name, spans, stride, linked = (
+            x[keep] for x in (pos, kind, row, name, spans, stride, linked))
+        if not len(pos):
+            return None
     index = BulkIndex(pos, kind, row, name.astype(np.int32), names, values, linked)
     tokens = _token_list(text, comments, ntok, pos, stride, spans, linked)
     if tokens is None:

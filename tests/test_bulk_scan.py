@@ -65,7 +65,10 @@ def _case(rng, w):
     return w if r < 0.6 else (w.lower() if r < 0.8 else w.capitalize())
 
 
-def _statement(rng, kind, bad=None):
+NAMES = ["red", "b2", "alias", "undefined1", "undef2", "SPHERE"]
+
+
+def _statement(rng, kind, bad=None, names=NAMES):
     """Tokens of one statement; ``bad``: index of a token to spoil, or None."""
     toks = [_case(rng, kind)]
     for kw, n in FIELDS[kind]:
@@ -76,8 +79,7 @@ def _statement(rng, kind, bad=None):
                 v = "1"
             toks.append(v)
     r = rng.random()
-    toks.append(rng.choice(["red", "b2", "alias", "undefined1", "undef2", "SPHERE"])
-                if r < 0.9 else BODY)
+    toks.append(rng.choice(names) if r < 0.9 else BODY)
     if bad is not None:
         k = bad % len(toks)
         toks[k] = rng.choice(["1.2.3", "nan", "1e40", "CENTRE", "#", "x" * 300, "-", "e5",
@@ -85,7 +87,7 @@ def _statement(rng, kind, bad=None):
     return toks
 
 
-def _scene(rng, n, bad_at=None, kinds=None, extras=True):
+def _scene(rng, n, bad_at=None, kinds=None, extras=True, names=NAMES):
     out = [HEAD]
     kinds = kinds or list(FIELDS)
     for k in range(n):
@@ -100,7 +102,8 @@ def _scene(rng, n, bad_at=None, kinds=None, extras=True):
                 "TEXDEF late AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 "
                 "COLOR 0 1 0 TEXFUNC 0\n",
             ]))
-        toks = _statement(rng, rng.choice(kinds), rng.randint(0, 40) if k == bad_at else None)
+        toks = _statement(rng, rng.choice(kinds), rng.randint(0, 40) if k == bad_at else None,
+                          names)
         if toks[-1] == "red" and rng.random() < 0.05:
             toks[-1] = "late"
         out.append("".join(t + rng.choice(SPACES) for t in toks))
@@ -109,10 +112,11 @@ def _scene(rng, n, bad_at=None, kinds=None, extras=True):
     return "".join(out)
 
 
-def _parse(text, scan, monkeypatch):
+def _parse(text, scan, monkeypatch, min_segment=1):
     with monkeypatch.context() as m:
         m.setattr(parser._Parser, "BULK_SCAN", scan)
         m.setattr(bulkscan, "MIN_BYTES", 0)
+        m.setattr(bulkscan, "MIN_SEGMENT", min_segment)
         try:
             return parser.parse_string(text, name="bulk.dat")
         except SceneError as e:
@@ -153,18 +157,33 @@ def _same(fast, slow):
     assert fast.object_count() == slow.object_count()
 
 
-def _scanned(text):
+def _scanned(text, min_segment=1):
     from tachyon2mi.lexer import _comment_spans
-    r = bulkscan.scan(text, _comment_spans(text))
+    old = bulkscan.MIN_SEGMENT
+    bulkscan.MIN_SEGMENT = min_segment
+    try:
+        r = bulkscan.scan(text, _comment_spans(text))
+    finally:
+        bulkscan.MIN_SEGMENT = old
     return 0 if r is None else len(r[1].pos)
 
 
 @pytest.mark.parametrize("seed", range(12))
-def test_bulk_equals_statement_readers(seed, monkeypatch):
+@pytest.mark.parametrize("min_segment", [1, 4])
+def test_bulk_equals_statement_readers(seed, min_segment, monkeypatch):
     rng = random.Random(seed)
     text = _scene(rng, 400)
-    assert _scanned(text) > 200          # the scan did read most of it
-    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+    assert _scanned(text, min_segment) > 100          # the scan did read much of it
+    _same(_parse(text, True, monkeypatch, min_segment), _parse(text, False, monkeypatch))
+
+
+def test_long_segments_with_the_default_minimum(monkeypatch):
+    rng = random.Random(99)
+    text = _scene(rng, 3000, extras=False, names=["red", "b2", "alias", "undef2"])
+    text = text.replace(BODY, "red")          # names of at most 8 characters only
+    assert _scanned(text, bulkscan.MIN_SEGMENT) > 2500
+    _same(_parse(text, True, monkeypatch, bulkscan.MIN_SEGMENT),
+          _parse(text, False, monkeypatch))
 
 
 @pytest.mark.parametrize("seed", range(40))
