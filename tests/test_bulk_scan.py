@@ -271,3 +271,32 @@ def test_short_decimals_match_strtof():
     # a midpoint is never decided by the fast path (16777217 = 2**24 + 1)
     v, o = short_decimals(np.frombuffer(b"16777217", "<u8"), np.array([8]))
     assert not o[0]
+
+
+@pytest.mark.parametrize("chunk", [512, 2048, 1 << 14])
+def test_chunk_boundaries_and_comments_across_them(chunk, monkeypatch):
+    """Small chunks put statement, comment and overlap boundaries everywhere."""
+    rng = random.Random(chunk)
+    lines = [HEAD]
+    for k in range(1500):
+        if rng.random() < 0.05:
+            lines.append("# " + "SPHERE CENTER 1 2 3 RAD 4 red " * rng.randint(0, 30) + "\n")
+        toks = _statement(rng, rng.choice(["SPHERE", "FCYLINDER", "TRI"]),
+                          names=["red", "b2", "undef2"])
+        toks[-1] = toks[-1] if toks[-1] != BODY else "b2"
+        lines.append("".join(t + rng.choice(SPACES) for t in toks))
+    text = "".join(lines) + "END_SCENE\n"
+    monkeypatch.setattr(bulkscan, "CHUNK", chunk)
+    monkeypatch.setattr(bulkscan, "GIVE_UP", 1 << 30)   # the header fills a small chunk
+    assert _scanned(text) > 1000
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_control_bytes_leave_the_file_to_the_plain_split(monkeypatch):
+    """A control byte is part of a token for C (not whitespace): the scan, which splits
+    on bytes <= 32, refuses such a file, and both ways agree."""
+    spheres = "".join(f"SPHERE CENTER {k} 0 0 RAD 0.5 red\n" for k in range(100))
+    for ctrl in ("\x01", "\x1c", "\x1f"):
+        text = HEAD + spheres + f"SPHERE CENTER 1 2 3 RAD 1 re{ctrl}d\n" + spheres + "END_SCENE\n"
+        assert _scanned(text) == 0
+        _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
