@@ -2,11 +2,12 @@
 
 Files written by VMD, Sage and the like are mostly SPHERE / FCYLINDER / TRI / STRI /
 CYLINDER / PLANE / RING / BOX statements whose texture is a name.  Splitting such a file
-into Python strings costs more than everything else in a parse (10⁷ strings for 10⁶
+into Python strings costs more than everything else in a parse (8·10⁶ strings for 10⁶
 spheres), so :func:`scan` looks at the bytes with numpy instead: token boundaries, the
 statement and field keywords (case-insensitively, as the parser compares them), the
-numbers (:func:`tachyon2mi.numbers.short_decimals`, with :func:`~tachyon2mi.numbers.parse_float`
-for every token it leaves), and the texture name of each statement.
+numbers (:func:`tachyon2mi.numbers.short_decimals`; the tokens it leaves go through
+:func:`~tachyon2mi.numbers.bulk_floats`, the statement readers' own bulk conversion), and
+the texture name of each statement.
 
 A *candidate* is a complete, well-formed statement of that shape: every keyword right,
 every number a finite float32, a name of at most 8 characters that is not ``TEXTURE``.
@@ -36,7 +37,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from . import grammar
-from .numbers import parse_float, short_decimals
+from .numbers import bulk_floats, parse_float, short_decimals
 
 MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are as fast
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
@@ -176,6 +177,23 @@ class _Window:
         return w
 
 
+def _other_numbers(text, starts, ends, where, vals, good) -> None:
+    """The tokens :func:`short_decimals` left (longer numbers, exponents, midpoints, bad
+    ones): all at once through :func:`bulk_floats` when they are all numbers, else one by
+    one; ``vals``/``good`` at ``where`` are updated."""
+    toks = [text[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
+    v, first_bad = bulk_floats(toks)
+    if first_bad < 0:
+        vals[where] = v
+        good[where] = True
+        return
+    for k, tok in zip(where.tolist(), toks):
+        x = parse_float(tok)
+        good[k] = x is not None
+        if x is not None:
+            vals[k] = x
+
+
 def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
     """Candidates among tokens st/en (global token index of st[0]: ``base``) whose
     keyword is before local index ``limit``."""
@@ -218,14 +236,7 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
         vals, good = short_decimals(win(st[nt]), L[nt])
         bad = np.flatnonzero(~good)
         if len(bad):
-            for k in bad.tolist():
-                j = nt[k]
-                v = parse_float(text[st[j]:en[j]])
-                if v is None:
-                    good[k] = False
-                else:
-                    vals[k] = v
-                    good[k] = True
+            _other_numbers(text, st[nt[bad]], en[nt[bad]], bad, vals, good)
             rows_ok = good.reshape(len(c), -1).all(axis=1)
             vals = vals.reshape(len(c), -1)[rows_ok]
             c, t = c[rows_ok], t[rows_ok]
