@@ -16,6 +16,11 @@ without antialiasing, ``within`` ≥ 99 % and ``mae`` ≤ 0.5/255 over the whole
 and over the foreground, and foreground counts within 1 % (or 2 pixels) of Tachyon's;
 with antialiasing, ``mae`` ≤ 1.25 × the floor's mae + 0.5/255, whole and foreground.
 
+``--all`` checks every Tachyon example scene and every file of the project's corpus
+(:func:`all_scenes`); ``--write-docs PAGE`` writes the table into that page's generated
+section (:mod:`tachyon2mi.docs_tables`): ``python -m tachyon2mi.conformance --all
+--write-docs docs/accuracy.md`` regenerates docs/accuracy.md's table.
+
 Renderer failures are results, not tracebacks: Tachyon exits 0 after a parse error
 (spec §11), so its messages and the missing output file are what count.  A scene
 Tachyon itself cannot render is reported as ``reference-error`` and does not fail
@@ -43,7 +48,21 @@ import numpy as np
 
 from . import imageio
 
-__all__ = ["compare", "bounds_ok", "check_scene", "main", "Bounds"]
+__all__ = ["compare", "bounds_ok", "check_scene", "main", "Bounds", "all_scenes"]
+
+EXAMPLES = "/usr/share/doc/tachyon/examples/scenes"          # Debian's tachyon-doc
+CORPUS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                      "shared", "corpus")                       # ../shared/corpus of the checkout
+
+
+def all_scenes(examples: str = EXAMPLES, corpus: str = CORPUS) -> List[str]:
+    """Every Tachyon example scene, then every corpus file, each folder sorted by name
+    (a folder that is absent adds nothing)."""
+    out = []
+    for folder in (examples, corpus):
+        if os.path.isdir(folder):
+            out += sorted(os.path.join(folder, n) for n in os.listdir(folder) if n.endswith(".dat"))
+    return out
 
 
 # --------------------------------------------------------------------------- metrics
@@ -487,7 +506,11 @@ def summary_line(row: dict) -> str:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m tachyon2mi.conformance",
                                 description="Compare tachyon2mi renders with Tachyon's, pixel by pixel.")
-    p.add_argument("scenes", nargs="+", metavar="SCENE")
+    p.add_argument("scenes", nargs="*", metavar="SCENE")
+    p.add_argument("--all", action="store_true",
+                   help="every Tachyon example scene and every corpus file (after any SCENEs)")
+    p.add_argument("--corpus", default=CORPUS, metavar="DIR",
+                   help="the corpus folder --all reads (default: ../shared/corpus of the checkout)")
     p.add_argument("--tachyon", default="tachyon-nox", help="the reference renderer (default: tachyon-nox)")
     p.add_argument("--out", default="conformance-out", help="folder for <scene>_cmp.png strips")
     p.add_argument("--res", nargs=2, type=int, metavar=("W", "H"), help="-res W H for both renderers")
@@ -499,11 +522,35 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per render (default 1800)")
     p.add_argument("--json", metavar="FILE", help="write all figures as JSON")
     p.add_argument("--markdown", metavar="FILE", help="write all figures as a markdown table")
+    p.add_argument("--write-docs", metavar="PAGE",
+                   help="write the table into PAGE's generated section (e.g. docs/accuracy.md)")
     return p
 
 
+DOCS_SECTION = "python -m tachyon2mi.conformance --all"
+
+
+def write_docs(page: str, argv: Sequence[str], rows: List[dict], counts: dict) -> None:
+    """The table into ``page``'s section :data:`DOCS_SECTION` (the command that regenerates it;
+    the header names the exact command line that ran)."""
+    from . import docs_tables
+    summary = ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+    command = "python -m tachyon2mi.conformance " + " ".join(shlex.quote(a) for a in argv)
+    text = (docs_tables.header(command, f"{len(rows)} scenes: {summary}.")
+            + markdown_table(rows))
+    docs_tables.write_section(page, DOCS_SECTION, text)
+    print(f"wrote the table into {page}")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     a = _parser().parse_args(argv)
+    if a.all:
+        a.scenes = list(a.scenes) + all_scenes(corpus=a.corpus)
+    if not a.scenes:
+        _parser().error("no scene: give SCENE files or --all")
+    if a.write_docs and not a.all:
+        _parser().error("--write-docs writes the table of every scene: use it with --all")
     opt = Options(tachyon=a.tachyon, out=a.out, res=tuple(a.res) if a.res else None,
                   args=shlex.split(a.args), ours_args=shlex.split(a.ours_args),
                   ours_cmd=shlex.split(a.ours_cmd) if a.ours_cmd else None,
@@ -530,6 +577,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if a.markdown:
         with open(a.markdown, "w") as fh:
             fh.write(markdown_table(rows))
+    if a.write_docs and not interrupted:       # a partial table would drop scenes from the page
+        write_docs(a.write_docs, argv, rows, counts)
     if interrupted:
         return 130
     return 1 if counts["fail"] or counts["error"] else 0

@@ -18,6 +18,13 @@ installed; without it the data is still written and the run says so), and
 ``DIR/report.md`` collects the markdown tables.  The load average is printed with each
 part: other processes on the machine skew the times.
 
+Every run first prints the machine: the CPU model, its SIMD width (AVX2: 8 float32 lanes,
+AVX-512: 16) and the target and vector width Dr.Jit's LLVM backend compiles for.  With
+``--write-docs PAGE`` each part's table also goes into that page's generated section named
+``python -m tachyon2mi.bench --parts PART`` (:mod:`tachyon2mi.docs_tables`), headed by the
+exact command line and the machine: ``python -m tachyon2mi.bench --parts scenes --corpus
+--repeat 3 --write-docs docs/performance.md`` regenerates docs/performance.md's scene table.
+
 Quick run: ``python -m tachyon2mi.bench --parts scenes --scenes fog,2balls --repeat 1``.
 Why a render compiles kernels again: ``python -m tachyon2mi.bench.kernels A.dat B.dat ...``.
 """
@@ -25,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 import sys
 import time
@@ -51,7 +59,8 @@ def parser() -> argparse.ArgumentParser:
                    help="comma-separated scene names or paths for 'scenes' and 'minimal' "
                         "(default: every Tachyon example)")
     p.add_argument("--exclude", default="", help="comma-separated scene names to leave out")
-    p.add_argument("--corpus", action="store_true", help="add the scenes of ../shared/corpus")
+    p.add_argument("--corpus", nargs="?", const=str(C.CORPUS), default=None, metavar="DIR",
+                   help=f"add the scenes of a corpus folder (default {C.CORPUS})")
     p.add_argument("--out", type=Path, default=None, help="folder for CSV/JSON/PNG and report.md")
     p.add_argument("--repeat", type=int, default=3, help="median of N (default 3)")
     p.add_argument("--res", type=_res, default=None, help="-res WxH for the 'scenes' part (default: the scene's)")
@@ -71,7 +80,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--frames-res", type=_res, default=None)
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
+    p.add_argument("--write-docs", type=Path, default=None, metavar="PAGE",
+                   help="write each part's table into PAGE's generated section (e.g. docs/performance.md)")
     return p
+
+
+def docs_section(part: str) -> str:
+    """The name of a part's generated section: the command that regenerates it."""
+    return f"python -m tachyon2mi.bench --parts {part}"
 
 
 def _scene_list(a) -> list:
@@ -85,12 +101,13 @@ def _scene_list(a) -> list:
     else:
         out = C.example_scenes()
     if a.corpus:
-        out += C.corpus_scenes()
+        out += sorted(Path(a.corpus).glob("*.dat"))
     skip = {s.strip() for s in a.exclude.split(",") if s.strip()}
     return [p for p in out if p.stem not in skip]
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     a = parser().parse_args(argv)
     parts = [s.strip() for s in a.parts.split(",") if s.strip()]
     bad = [s for s in parts if s not in PARTS]
@@ -104,13 +121,20 @@ def main(argv=None) -> int:
         a.out.mkdir(parents=True, exist_ok=True)
         if C.pyplot() is None:
             print("bench: " + C.NO_MPL)
+    command = "python -m tachyon2mi.bench " + " ".join(shlex.quote(x) for x in argv)
+    print(f"== {command}\n== {C.machine_line()}", flush=True)
     report = [f"# tachyon2mi benchmark\n\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-              f"{C.load()}, repeat {a.repeat}\n"]
+              f"{C.machine_line()}, {C.load()}, repeat {a.repeat}\n"]
 
-    def section(title, body):
+    def section(title, body, part):
         text = f"\n## {title}\n\n({C.load()})\n\n{body}\n"
         print(text, flush=True)
         report.append(text)
+        if a.write_docs:
+            from .. import docs_tables
+            docs_tables.write_section(a.write_docs, docs_section(part), docs_tables.header(
+                command, f"{C.drjit_target()}. {title}.") + body)
+            print(f"wrote the {part} table into {a.write_docs}", flush=True)
 
     # whole-process timings should see the package as an install leaves it: with bytecode
     # (an editable install under PYTHONDONTWRITEBYTECODE=1 would recompile ~30 modules,
@@ -125,7 +149,7 @@ def main(argv=None) -> int:
         rows = scenes.run(_scene_list(a), a.repeat, a.res, a.out, a.timeout)
         section(f"Per scene ({'res ' + 'x'.join(map(str, a.res)) if a.res else 'scene resolution'}, "
                 f"median of {a.repeat}, {time.perf_counter() - t:.0f} s)",
-                C.markdown(rows, scenes.COLS))
+                C.markdown(rows, scenes.COLS), "scenes")
     if "accuracy" in parts:
         from . import accuracy
         print(f"== accuracy ({C.load()})", flush=True)
@@ -134,7 +158,7 @@ def main(argv=None) -> int:
         rows = accuracy.run([p for p in paths if p], a.accuracy_res, a.ref_aa, a.out, 1,
                             a.max_samples, a.timeout)
         section(f"Speed against accuracy ({'x'.join(map(str, a.accuracy_res))}; reference: tachyon-nox "
-                f"-aasamples {a.ref_aa}; {time.perf_counter() - t:.0f} s)", C.markdown(rows, accuracy.COLS))
+                f"-aasamples {a.ref_aa}; {time.perf_counter() - t:.0f} s)", C.markdown(rows, accuracy.COLS), "accuracy")
     if "scaling" in parts:
         from . import scaling
         print(f"== scaling ({C.load()})", flush=True)
@@ -142,7 +166,7 @@ def main(argv=None) -> int:
         rows = scaling.run([k.strip() for k in a.kinds.split(",") if k.strip()], int(a.max_n),
                            a.scaling_res, a.out, max(a.timeout, 900))
         section(f"Scaling ({'x'.join(map(str, a.scaling_res))}, 1 spp, one fresh process each; "
-                f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, scaling.COLS))
+                f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, scaling.COLS), "scaling")
     if "minimal" in parts:
         from . import minimal
         print(f"== minimal ({C.load()})", flush=True)
@@ -150,7 +174,7 @@ def main(argv=None) -> int:
         rows = minimal.run(_scene_list(a), a.repeat, a.minimal_res, a.out, a.timeout, a.minimal_max_spp)
         section(f"Minimal models ({'x'.join(map(str, a.minimal_res))}, scene spp"
                 f"{f' capped at {a.minimal_max_spp}' if a.minimal_max_spp else ''}, median of {a.repeat}; "
-                f"{time.perf_counter() - t:.0f} s)", C.markdown(minimal.table_rows(rows), minimal.COLS))
+                f"{time.perf_counter() - t:.0f} s)", C.markdown(minimal.table_rows(rows), minimal.COLS), "minimal")
     if "frames" in parts:
         from . import frames
         print(f"== frames ({C.load()})", flush=True)
@@ -169,7 +193,8 @@ def main(argv=None) -> int:
                          ("from memory cache", "kernels_memory", "{}"),
                          ("from disk cache", "kernels_disk", "{}")]))
             C.write_table(rows, a.out, "camera_path")
-        section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
+        section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body,
+                "frames")
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))

@@ -97,6 +97,7 @@ def _charts(rows, out):
         ax.set_ylabel("mae vs converged Tachyon reference (1/255)")
         ax.set_title(scene)
         ax.legend(fontsize=7)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.03, 1, 1))
+        C.chart_note(fig, C.machine_line())
         fig.savefig(out / f"accuracy_{scene}.png", dpi=110)
         plt.close(fig)

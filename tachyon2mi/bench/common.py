@@ -3,11 +3,13 @@ CSV/JSON output and (optional) matplotlib charts."""
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import os
 import re
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -20,6 +22,39 @@ REPO = Path(__file__).resolve().parents[2]
 EXAMPLES = Path("/usr/share/doc/tachyon/examples/scenes")
 CORPUS = REPO.parent / "shared" / "corpus"
 TACHYON = "tachyon-nox"
+
+
+def drjit_target() -> str:
+    """Dr.Jit's LLVM backend on this machine: its target CPU and vector width (lanes), read in
+    a child process from drjit-core's C API (drjit 1.5 does not wrap it in Python)."""
+    code = ("import ctypes, os\n"
+            "from tachyon2mi import llvm\n"
+            "llvm.ensure_llvm()\n"
+            "import drjit as dr, mitsuba as mi\n"
+            "mi.set_variant('llvm_ad_rgb')\n"
+            "lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), 'libdrjit-core.so'))\n"
+            "w, c = lib._Z21jit_llvm_vector_widthv, lib._Z19jit_llvm_target_cpuv\n"
+            "w.restype, c.restype = ctypes.c_uint32, ctypes.c_char_p\n"
+            "print(c().decode(), w())\n")
+    try:
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                           env=conf._package_env())
+        cpu, width = p.stdout.split()[-2:]
+        return f"Dr.Jit LLVM target {cpu}, {width} lanes"
+    except (OSError, ValueError, subprocess.TimeoutExpired):
+        return "Dr.Jit LLVM target unknown"
+
+
+@functools.lru_cache(maxsize=None)
+def machine_line() -> str:
+    """The CPU model, its SIMD width and Dr.Jit's target, for a bench header and its charts."""
+    from .. import docs_tables
+    return f"{docs_tables.machine().describe()}; {drjit_target()}"
+
+
+def chart_note(fig, text: str) -> None:
+    """Name the machine at the foot of a chart (its timings depend on it)."""
+    fig.text(0.005, 0.005, text, fontsize=6, color="0.35", ha="left", va="bottom")
 
 
 def load() -> str:

@@ -118,7 +118,8 @@ def _chart(rows, out):
     ax.set_xlabel("frame")
     ax.set_ylabel("seconds")
     ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    C.chart_note(fig, C.machine_line())
     fig.savefig(out / "frames.png", dpi=110)
     plt.close(fig)
 

@@ -222,6 +222,7 @@ def _chart(rows, out):
     ax.set_xticklabels([r["scene"] for r in rs], rotation=70, fontsize=7)
     ax.set_ylabel("render_s cost of one forced feature, %")
     ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    C.chart_note(fig, C.machine_line())
     fig.savefig(out / "minimal.png", dpi=110)
     plt.close(fig)

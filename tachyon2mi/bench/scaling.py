@@ -135,6 +135,7 @@ def _charts(rows, out):
         ax.set_xlabel("primitives")
         ax.set_ylabel(label)
     axes[0].legend(fontsize=6)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    C.chart_note(fig, C.machine_line())
     fig.savefig(out / "scaling.png", dpi=110)
     plt.close(fig)

@@ -78,6 +78,7 @@ def _chart(rows, out):
     ax.set_xticklabels([r["scene"] for r in rs], rotation=70, fontsize=7)
     ax.set_ylabel("time ratio (ours / tachyon-nox, 2 threads)")
     ax.legend()
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    C.chart_note(fig, C.machine_line())
     fig.savefig(out / "scenes.png", dpi=110)
     plt.close(fig)

@@ -15,7 +15,9 @@ text and compared with :func:`tachyon2mi.conformance.compare`:
 
 The script prints one markdown row per case: what happens and the measured error
 (``within`` = share of pixels with every channel within 2/255, ``mae`` in 1/255).
-``--no-cases`` prints only the first table.  The tests in
+``--no-cases`` prints only the first table; ``--write-docs PAGE`` also writes both tables
+into PAGE's generated section (:mod:`tachyon2mi.docs_tables`):
+``python -m tachyon2mi.bench.stability --write-docs docs/stability.md``.  The tests in
 ``tests/test_precision.py`` and ``tests/test_stability.py`` use the helpers here.
 """
 from __future__ import annotations
@@ -227,12 +229,17 @@ def read_example(name: str) -> str:
         return fh.read()
 
 
+def precision_case(name: str, d: float) -> str:
+    """The row name of scene ``name`` moved by ``d`` (0: at its own origin)."""
+    return f"{name} +{d:.0e}" if d else f"{name} (origin)"
+
+
 def precision_row(name: str, d: float, res=PRECISION_RES) -> dict:
     text = read_example(name)
     if d:
         text = translate(text, d)
     row = compare_text(text, res)
-    row.update(case=f"{name} +{d:.0e}" if d else f"{name} (origin)", scene=name, offset=d)
+    row.update(case=precision_case(name, d), scene=name, offset=d)
     return row
 
 
@@ -457,28 +464,44 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--scenes", nargs="*", default=PRECISION_SCENES)
     p.add_argument("--offsets", type=float, nargs="*", default=[0.0] + OFFSETS)
     p.add_argument("--no-cases", action="store_true", help="only the far-from-origin table")
+    p.add_argument("--write-docs", metavar="PAGE", help="write the tables into PAGE's generated section")
+    argv = list(sys.argv[1:] if argv is None else argv)
     a = p.parse_args(argv)
     if tachyon_exe() is None:
         print("tachyon-nox not found: nothing to compare with", file=sys.stderr)
         return 2
-    print("| case | within % | mae /255 | fg within % | fg mae /255 | within 4/255 % | max err | ours s |")
-    print("|---|---|---|---|---|---|---|---|")
+    lines = []
+
+    def out(line: str = "") -> None:
+        print(line, flush=True)
+        lines.append(line)
+
+    out("| case | within % | mae /255 | fg within % | fg mae /255 | within 4/255 % | max err | ours s |")
+    out("|---|---|---|---|---|---|---|---|")
     for name in a.scenes:
         for d in a.offsets:
             r = precision_row(name, d, tuple(a.res))
             if "within" not in r:
-                print(f"| {r['case']} | {_fmt(r)} |||||||", flush=True)
+                out(f"| {r['case']} | {_fmt(r)} |||||||")
                 continue
-            print(f"| {r['case']} | {100 * r['within']:.2f} | {r['mae']:.3f} | {100 * r['fg_within']:.2f} | "
-                  f"{r['fg_mae']:.3f} | {100 * r['within4']:.2f} | {r['max_err']} | {r['ours_s']:.1f} |",
-                  flush=True)
+            out(f"| {r['case']} | {100 * r['within']:.2f} | {r['mae']:.3f} | {100 * r['fg_within']:.2f} | "
+                f"{r['fg_mae']:.3f} | {100 * r['within4']:.2f} | {r['max_err']} | {r['ours_s']:.1f} |")
     if not a.no_cases:
-        print()
-        print("| case | what happens | measured (vs tachyon-nox) |")
-        print("|---|---|---|")
+        out()
+        out("| case | what happens | measured (vs tachyon-nox) |")
+        out("|---|---|---|")
         for name in CASES:
-            print(case_line(run_case(name)), flush=True)
+            out(case_line(run_case(name)))
+    if a.write_docs:
+        from .. import docs_tables
+        command = "python -m tachyon2mi.bench.stability " + " ".join(argv)
+        docs_tables.write_section(a.write_docs, DOCS_SECTION, docs_tables.header(
+            command, f"{'x'.join(map(str, a.res))} for the far-from-origin rows.") + "\n".join(lines))
+        print(f"wrote the tables into {a.write_docs}")
     return 0
+
+
+DOCS_SECTION = "python -m tachyon2mi.bench.stability"
 
 
 if __name__ == "__main__":
