@@ -7,7 +7,9 @@ truncates, it does not round: q = trunc(v·255) (16-bit: trunc(v·65535)), clamp
 
 Every writer here is our own (struct + zlib + numpy) so that output is bit-exact and
 needs no imaging library; only EXR goes through ``mitsuba.Bitmap``, imported lazily so
-that this module stays importable (and fast) without Mitsuba.
+that this module stays importable (and fast) without Mitsuba.  Of the readers, PNG,
+JPEG and EXR go through ``mitsuba.Bitmap`` (libpng and friends), the rest are our own
+few lines (docs/design.md, "Hand-written where a kept library exists").
 
 Images are float numpy arrays (H, W, 3), linear, row 0 = the top of the picture; uint8 /
 uint16 arrays are taken as samples that are already quantised (written unchanged).
@@ -367,66 +369,20 @@ def read_ppm(path, with_maxval: bool = False):
     return (img, maxval) if with_maxval else img
 
 
-def _unfilter_png(raw: bytes, h: int, stride: int, bpp: int) -> np.ndarray:
-    """Undo PNG's per-row filters (None, Sub, Up, Average, Paeth)."""
-    rows = np.frombuffer(raw, dtype=np.uint8).reshape(h, stride + 1)
-    out = np.zeros((h, stride), dtype=np.uint8)
-    prev = np.zeros(stride, dtype=np.int32)
-    for y in range(h):
-        kind, line = rows[y, 0], rows[y, 1:].astype(np.int32)
-        if kind == 0:
-            cur = line
-        elif kind == 1:
-            cur = np.cumsum(line.reshape(-1, bpp), axis=0).reshape(-1) & 255
-        elif kind == 2:
-            cur = (line + prev) & 255
-        elif kind in (3, 4):
-            cur = np.zeros(stride, dtype=np.int32)
-            for x in range(0, stride, bpp):   # sequential by nature; fine for test images
-                a = cur[x - bpp:x] if x else np.zeros(bpp, np.int32)
-                b = prev[x:x + bpp]
-                if kind == 3:
-                    pred = (a + b) >> 1
-                else:
-                    c = prev[x - bpp:x] if x else np.zeros(bpp, np.int32)
-                    p = a + b - c
-                    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                    pred = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
-                cur[x:x + bpp] = (line[x:x + bpp] + pred) & 255
-        else:
-            raise ValueError(f"bad PNG filter type {kind}")
-        out[y] = cur
-        prev = cur
-    return out
-
-
 def read_png(path) -> np.ndarray:
-    """Read a non-interlaced 8/16-bit grey/RGB/RGBA PNG: (H, W, C) uint8/uint16, row 0 = top."""
+    """Read a PNG through ``mitsuba.Bitmap`` (libpng: every bit depth, colour type, filter and
+    interlacing): (H, W, C) uint8/uint16 as stored, row 0 = top; palettes come back as RGB(A).
+    Imports Mitsuba, so only the render path and the tests read PNGs (the conformance tool
+    reads PPM); raises ValueError for a file that is not a readable PNG."""
     with open(path, "rb") as fh:
-        data = fh.read()
-    if data[:8] != b"\x89PNG\r\n\x1a\n":
-        raise ValueError(f"{path}: not a PNG file")
-    pos, idat, head = 8, [], None
-    while pos < len(data):
-        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
-        body = data[pos + 8:pos + 8 + n]
-        if kind == b"IHDR":
-            head = struct.unpack(">IIBBBBB", body)
-        elif kind == b"IDAT":
-            idat.append(body)
-        elif kind == b"IEND":
-            break
-        pos += 12 + n
-    if head is None:
-        raise ValueError(f"{path}: PNG without IHDR")
-    w, h, depth, ctype, _, _, interlace = head
-    chans = {0: 1, 2: 3, 4: 2, 6: 4}.get(ctype)
-    if chans is None or depth not in (8, 16) or interlace:
-        raise ValueError(f"{path}: unsupported PNG (colour type {ctype}, depth {depth}, interlace {interlace})")
-    bpp = chans * depth // 8
-    flat = _unfilter_png(zlib.decompress(b"".join(idat)), h, w * bpp, bpp)
-    img = flat.view(">u2").astype(np.uint16) if depth == 16 else flat
-    return img.reshape(h, w, chans)
+        if fh.read(8) != b"\x89PNG\r\n\x1a\n":
+            raise ValueError(f"{path}: not a PNG file")
+    try:
+        img = _read_via_mitsuba(path)
+    except RuntimeError as e:            # Mitsuba's own message: the last line says what failed
+        lines = str(e).strip().splitlines()
+        raise ValueError(f"{path}: {lines[-1] if lines else 'unreadable PNG'}") from None
+    return img.reshape(img.shape[0], img.shape[1], -1)
 
 
 def _read_tga(path) -> np.ndarray:
@@ -488,7 +444,7 @@ def _read_via_mitsuba(path) -> np.ndarray:
     import mitsuba as mi
     if mi.variant() is None:
         mi.set_variant("scalar_rgb")
-    return np.array(mi.Bitmap(path))
+    return np.array(mi.Bitmap(os.fspath(path)))
 
 
 _READERS = {".ppm": read_ppm, ".pgm": read_ppm, ".pnm": read_ppm, ".png": read_png,

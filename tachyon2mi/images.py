@@ -89,11 +89,13 @@ def _load_tga(path: str) -> np.ndarray:
 
 
 def _load_png(path: str) -> np.ndarray:
-    """PNG, row 0 = top.  Our own reader first; Mitsuba for palette/interlaced files."""
+    """PNG, row 0 = top, through :func:`tachyon2mi.imageio.read_png` (libpng via Mitsuba)."""
     try:
         img = read_png(path)
-    except ValueError:
-        return _load_with_mitsuba(path)
+    except ImportError:
+        raise _Unreadable("reading PNG images needs mitsuba") from None
+    except ValueError as e:
+        raise _Unreadable(str(e)) from None
     return _rgb8(img, 65535 if img.dtype == np.uint16 else 255)
 
 

@@ -129,13 +129,20 @@ def test_exr_keeps_linear_floats_and_alpha(tmp_path, mi):
     assert np.array_equal(got[..., 3], alpha.astype(np.float32))
 
 
-def test_read_png_undoes_libpng_filters(tmp_path, mi):
-    # libpng picks adaptive filters (Sub/Up/Average/Paeth) for a smooth image.
+def test_read_png_shapes_and_errors(tmp_path, mi):
+    # read_png is libpng through mitsuba.Bitmap: grey keeps one channel, errors are ValueErrors.
     y, x = np.mgrid[0:40, 0:50]
-    arr = np.stack([(x * 5) % 256, (y * 3 + x) % 256, (x * y) % 256], axis=2).astype(np.uint8)
-    p = str(tmp_path / "lib.png")
-    mi.Bitmap(arr).write(p)
-    assert np.array_equal(io.read_png(p), arr)
+    grey = ((x * 5 + y) % 256).astype(np.uint8)
+    p = str(tmp_path / "grey.png")
+    mi.Bitmap(grey[..., None]).write(p)
+    got = io.read_png(p)
+    assert got.shape == (40, 50, 1) and np.array_equal(got[..., 0], grey)
+    (tmp_path / "fake.png").write_bytes(b"P6 1 1 255 abc")
+    with pytest.raises(ValueError, match="not a PNG"):
+        io.read_png(tmp_path / "fake.png")
+    (tmp_path / "cut.png").write_bytes(open(p, "rb").read()[:60])
+    with pytest.raises(ValueError):
+        io.read_png(tmp_path / "cut.png")
 
 
 @pytest.mark.skipif(TACHYON is None, reason="tachyon-nox is not installed")
