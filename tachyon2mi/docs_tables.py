@@ -234,10 +234,109 @@ def part_names(table_text: str) -> List[str]:
     return re.findall(r"^\| `([^`]+)` \|", table_text, re.MULTILINE)
 
 
+def table_rows(section_text: Optional[str]) -> List[Dict[str, str]]:
+    """The rows of the first markdown table in a section, as header -> cell dicts."""
+    rows: List[Dict[str, str]] = []
+    head: Optional[List[str]] = None
+    for line in (section_text or "").splitlines():
+        if not line.startswith("|"):
+            if head:
+                break
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if head is None:
+            head = cells
+        elif not set("".join(cells)) <= set("-: "):
+            rows.append(dict(zip(head, cells)))
+    return rows
+
+
+def _num(cell: str) -> Optional[float]:
+    try:
+        return float(cell)
+    except (TypeError, ValueError):
+        return None
+
+
+CONFORMANCE_SECTION = "python -m tachyon2mi.conformance --all"        # conformance.DOCS_SECTION
+BENCH_SCENES_SECTION = "python -m tachyon2mi.bench --parts scenes"    # bench docs_section("scenes")
+ACCURACY_SUMMARY = "python -m tachyon2mi.docs_tables (summary of docs/accuracy.md)"
+SPEED_SUMMARY = "python -m tachyon2mi.docs_tables (summary of docs/performance.md)"
+
+# scene groups of the summary, by name prefix (the corpus names say where a file comes from)
+GROUPS = (("vmd_", "VMD exports"), ("sage_", "Sage output"), ("tbb_", "Intel TBB copies"),
+          ("", "Tachyon's examples"))
+
+
+def _group(scene: str) -> str:
+    return next(label for prefix, label in GROUPS if scene.startswith(prefix))
+
+
+def accuracy_summary(accuracy_page: Path) -> str:
+    """One row per scene group of docs/accuracy.md's conformance table: how many pass, and the
+    worst figures over the scenes without antialiasing (exact comparisons) and with it."""
+    section = read_section(accuracy_page, CONFORMANCE_SECTION)
+    rows = table_rows(section)
+    if not rows:
+        return f"(docs/accuracy.md has no table yet: run `{CONFORMANCE_SECTION} --write-docs docs/accuracy.md`)\n"
+    first = section.splitlines()[0] if section else ""
+    machine_note = first[first.find(" on ") + 4:first.find(" (")] if " on " in first else "?"
+    out = ["| scenes | count | pass | Tachyon cannot render | no AA: worst foreground within ≤ 2/255 | "
+           "no AA: largest mae /255 | AA: largest mae / Tachyon's own noise |", "|---|---|---|---|---|---|---|"]
+    for _, label in GROUPS[::-1][:1] + GROUPS[:-1]:
+        rs = [r for r in rows if _group(r["scene"]) == label]
+        if not rs:
+            continue
+        exact = [r for r in rs if r.get("floor mae") in ("–", "", None) and _num(r.get("fg within %"))]
+        noisy = [r for r in rs if _num(r.get("floor mae")) and _num(r.get("mae /255")) is not None]
+        worst_in = min((_num(r["fg within %"]) for r in exact), default=None)
+        worst_mae = max((_num(r["mae /255"]) for r in exact), default=None)
+        worst_ratio = max((_num(r["mae /255"]) / _num(r["floor mae"]) for r in noisy), default=None)
+        cell = lambda v, f: "–" if v is None else f.format(v)
+        out.append(f"| {label} | {len(rs)} | {sum(r['status'] == 'pass' for r in rs)} | "
+                   f"{sum(r['status'] == 'reference-error' for r in rs)} | {cell(worst_in, '{:.2f} %')} | "
+                   f"{cell(worst_mae, '{:.3f}')} | {cell(worst_ratio, '{:.2f}')} |")
+    return "\n".join(out) + f"\n\nDerived from the table in [docs/accuracy.md](docs/accuracy.md) ({machine_note}).\n"
+
+
+SPEED_SCENES = ("balls", "dna", "lattice", "teapot", "island", "vmd_gammps_DPP", "vmd_cubevis_vmdscene")
+
+
+def speed_summary(performance_page: Path) -> str:
+    """A few scenes of docs/performance.md's per-scene table and the medians over all of them."""
+    section = read_section(performance_page, BENCH_SCENES_SECTION)
+    rows = [r for r in table_rows(section) if _num(r.get("Tachyon s"))]
+    if not rows:
+        return (f"(docs/performance.md has no scene table yet: run `{BENCH_SCENES_SECTION} --corpus "
+                f"--repeat 3 --write-docs docs/performance.md`)\n")
+    first = section.splitlines()[0]
+    machine_note = first[first.find(" on ") + 4:first.find(" (")] if " on " in first else "?"
+    cols = ("Tachyon s", "ours s", "ours render_s", "render_s / Tachyon")
+    out = ["| scene | tachyon-nox process s | tachyon2mi process s | tachyon2mi render_s | render_s / tachyon-nox |",
+           "|---|---|---|---|---|"]
+    for r in rows:
+        if r["scene"] in SPEED_SCENES:
+            out.append(f"| {r['scene']} | " + " | ".join(r.get(c, "–") for c in cols) + " |")
+
+    def med(col):
+        xs = sorted(v for v in (_num(r.get(col)) for r in rows) if v is not None)
+        if not xs:
+            return "–"
+        n = len(xs)
+        return f"{(xs[n // 2] if n % 2 else (xs[n // 2 - 1] + xs[n // 2]) / 2):.3g}"
+    out.append(f"| median of all {len(rows)} | " + " | ".join(med(c) for c in cols) + " |")
+    return ("\n".join(out) + f"\n\nDerived from the table in [docs/performance.md](docs/performance.md) "
+            f"({machine_note}).\n")
+
+
 def code_sections() -> List[Tuple[Path, str, str]]:
-    """(page, section name, text) of every section made from the code alone."""
+    """(page, section name, text) of every section made from the code, or derived from another
+    page's generated table."""
+    docs = REPO / "docs"
     return [(REPO / "README.md", OPTIONS_SECTION, options_table()),
-            (REPO / "docs" / "performance.md", PARTS_SECTION, parts_table())]
+            (docs / "performance.md", PARTS_SECTION, parts_table()),
+            (REPO / "README.md", ACCURACY_SUMMARY, accuracy_summary(docs / "accuracy.md")),
+            (REPO / "README.md", SPEED_SUMMARY, speed_summary(docs / "performance.md"))]
 
 
 def stale_sections() -> List[str]:
