@@ -272,6 +272,10 @@ def _group(scene: str) -> str:
     return next(label for prefix, label in GROUPS if scene.startswith(prefix))
 
 
+def _aa_cell(row: Dict[str, str], bound: float) -> str:
+    return f"{row['scene']} {row['mae /255']} ({bound:.3f})"
+
+
 def accuracy_summary(accuracy_page: Path) -> str:
     """One row per scene group of docs/accuracy.md's conformance table: how many pass, and the
     worst figures over the scenes without antialiasing (exact comparisons) and with it."""
@@ -281,21 +285,27 @@ def accuracy_summary(accuracy_page: Path) -> str:
         return f"(docs/accuracy.md has no table yet: run `{CONFORMANCE_SECTION} --write-docs docs/accuracy.md`)\n"
     first = section.splitlines()[0] if section else ""
     machine_note = first[first.find(" on ") + 4:first.find(" (")] if " on " in first else "?"
-    out = ["| scenes | count | pass | Tachyon cannot render | no AA: worst foreground within ≤ 2/255 | "
-           "no AA: largest mae /255 | AA: largest mae / Tachyon's own noise |", "|---|---|---|---|---|---|---|"]
-    for _, label in GROUPS[::-1][:1] + GROUPS[:-1]:
+    out = ["| scenes | count | pass | Tachyon cannot render | without AA: worst foreground within 2/255 | "
+           "without AA: largest mae /255 | with AA, nearest its bound: mae /255 (bound) |",
+           "|---|---|---|---|---|---|---|"]
+    for label in [GROUPS[-1][1]] + [g for _, g in GROUPS[:-1]]:
         rs = [r for r in rows if _group(r["scene"]) == label]
         if not rs:
             continue
-        exact = [r for r in rs if r.get("floor mae") in ("–", "", None) and _num(r.get("fg within %"))]
-        noisy = [r for r in rs if _num(r.get("floor mae")) and _num(r.get("mae /255")) is not None]
+        exact = [r for r in rs if _num(r.get("floor mae")) is None and _num(r.get("fg within %")) is not None]
+        noisy = [r for r in rs if _num(r.get("floor mae")) is not None and _num(r.get("mae /255")) is not None]
         worst_in = min((_num(r["fg within %"]) for r in exact), default=None)
         worst_mae = max((_num(r["mae /255"]) for r in exact), default=None)
-        worst_ratio = max((_num(r["mae /255"]) / _num(r["floor mae"]) for r in noisy), default=None)
-        cell = lambda v, f: "–" if v is None else f.format(v)
+        bound = lambda r: 1.25 * _num(r["floor mae"]) + 0.5        # conformance.Bounds
+        aa = max(noisy, key=lambda r: _num(r["mae /255"]) / bound(r), default=None)
         out.append(f"| {label} | {len(rs)} | {sum(r['status'] == 'pass' for r in rs)} | "
-                   f"{sum(r['status'] == 'reference-error' for r in rs)} | {cell(worst_in, '{:.2f} %')} | "
-                   f"{cell(worst_mae, '{:.3f}')} | {cell(worst_ratio, '{:.2f}')} |")
+                   f"{sum(r['status'] == 'reference-error' for r in rs)} | "
+                   f"{'–' if worst_in is None else f'{worst_in:.2f} %'} | "
+                   f"{'–' if worst_mae is None else f'{worst_mae:.3f}'} | "
+                   f"{'–' if aa is None else _aa_cell(aa, bound(aa))} |")
+    missed = [f"`{r['scene']}` ({r['status']})" for r in rows if r["status"] != "pass"]
+    if missed:
+        out.append("\nNot passing: " + ", ".join(missed) + "; [docs/accuracy.md](docs/accuracy.md) says why.")
     return "\n".join(out) + f"\n\nDerived from the table in [docs/accuracy.md](docs/accuracy.md) ({machine_note}).\n"
 
 
