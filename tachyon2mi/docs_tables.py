@@ -13,10 +13,16 @@ when it has none), atomically; :func:`read_section` returns it, for the tests in
 page sees how to refresh it.  Measured sections start with :func:`header`, which names the
 CPU model and the SIMD width its timings depend on (:func:`machine`).
 
-``python -m tachyon2mi.docs_tables`` regenerates the sections that come from the code
-alone (the option table in README.md from :data:`tachyon2mi.cli.OPTIONS`, the part list of
-docs/performance.md from :data:`tachyon2mi.bench.__main__.PARTS`); ``--check`` only reports which
-of them are stale (exit status 1).  This module imports nothing heavy: no numpy, no Mitsuba.
+``python -m tachyon2mi.docs_tables`` regenerates the sections that need no measuring: the option
+table in README.md (from :data:`tachyon2mi.cli.OPTIONS`), the part list of docs/performance.md
+(from :data:`tachyon2mi.bench.__main__.PARTS`), and README.md's two summaries, derived from the
+measured tables of docs/accuracy.md and docs/performance.md (so a new measurement is summarised
+by running this after it); ``--check`` only reports which of them are stale (exit status 1).
+This module imports nothing heavy: no numpy, no Mitsuba.
+
+Other measuring commands reuse :func:`write_section` and :func:`header`: a ``--write-docs PAGE``
+option that writes ``header(command_line) + table`` under the name of the command that
+regenerates it (``python -m tachyon2mi.bench --parts PART`` for a bench part).
 """
 from __future__ import annotations
 
@@ -268,6 +274,13 @@ GROUPS = (("vmd_", "VMD exports"), ("sage_", "Sage output"), ("tbb_", "Intel TBB
           ("", "Tachyon's examples"))
 
 
+def _measured_on(section: Optional[str]) -> str:
+    """"CPU ..., load average ..." from the first line of a measured section (see :func:`header`)."""
+    first = (section or "").splitlines()[0] if section else ""
+    m = re.search(r" on (.+?) \((load average [\d. ]+?) when written", first)
+    return f"{m.group(1)}; {m.group(2)}" if m else "machine not stated"
+
+
 def _group(scene: str) -> str:
     return next(label for prefix, label in GROUPS if scene.startswith(prefix))
 
@@ -283,8 +296,7 @@ def accuracy_summary(accuracy_page: Path) -> str:
     rows = table_rows(section)
     if not rows:
         return f"(docs/accuracy.md has no table yet: run `{CONFORMANCE_SECTION} --write-docs docs/accuracy.md`)\n"
-    first = section.splitlines()[0] if section else ""
-    machine_note = first[first.find(" on ") + 4:first.find(" (")] if " on " in first else "?"
+    machine_note = _measured_on(section)
     out = ["| scenes | count | pass | Tachyon cannot render | without AA: worst foreground within 2/255 | "
            "without AA: largest mae /255 | with AA, nearest its bound: mae /255 (bound) |",
            "|---|---|---|---|---|---|---|"]
@@ -319,8 +331,7 @@ def speed_summary(performance_page: Path) -> str:
     if not rows:
         return (f"(docs/performance.md has no scene table yet: run `{BENCH_SCENES_SECTION} --corpus "
                 f"--repeat 3 --write-docs docs/performance.md`)\n")
-    first = section.splitlines()[0]
-    machine_note = first[first.find(" on ") + 4:first.find(" (")] if " on " in first else "?"
+    machine_note = _measured_on(section)
     cols = ("Tachyon s", "ours s", "ours render_s", "render_s / Tachyon")
     out = ["| scene | tachyon-nox process s | tachyon2mi process s | tachyon2mi render_s | render_s / tachyon-nox |",
            "|---|---|---|---|---|"]

@@ -126,11 +126,13 @@ def main(argv=None) -> int:
     report = [f"# tachyon2mi benchmark\n\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
               f"{C.machine_line()}, {C.load()}, repeat {a.repeat}\n"]
 
-    def section(title, body, part):
+    def section(title, body, part=None):
+        """Print a part's table, add it to report.md, and with --write-docs to the page
+        (under the part's section name; a part that passes no name is not written)."""
         text = f"\n## {title}\n\n({C.load()})\n\n{body}\n"
         print(text, flush=True)
         report.append(text)
-        if a.write_docs:
+        if a.write_docs and part:
             from .. import docs_tables
             docs_tables.write_section(a.write_docs, docs_section(part), docs_tables.header(
                 command, f"{C.drjit_target()}. {title}.") + body)
