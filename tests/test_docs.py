@@ -240,3 +240,20 @@ def test_a_new_option_or_part_makes_the_tables_stale(monkeypatch):
     stale = dt.stale_sections()
     assert any(dt.OPTIONS_SECTION in s for s in stale) and any(dt.PARTS_SECTION in s for s in stale)
     assert "--frobnicate" in dt.option_names(dt.options_table())
+
+
+def test_readme_python_example_runs(tmp_path):
+    """The README's one complete example, run as written (in a scratch folder): it recovers the
+    texture colour of scenes/two_spheres.dat."""
+    pytest.importorskip("mitsuba")
+    import subprocess
+    import sys
+    code = re.search(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), re.S).group(1)
+    code = code.replace('"scenes/two_spheres.dat"', repr(str(REPO_ROOT / "scenes" / "two_spheres.dat")))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT)] + [os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rgb = [float(x) for x in re.findall(r"[-\d.]+(?:e[-+]?\d+)?", p.stdout.split("color", 1)[1])][:3]
+    assert max(abs(a - b) for a, b in zip(rgb, (0.9, 0.15, 0.1))) < 0.01, p.stdout
+    assert (tmp_path / "fitted.png").is_file()
