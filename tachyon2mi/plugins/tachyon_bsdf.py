@@ -215,7 +215,11 @@ class TachyonBSDF(mi.BSDF):
 
     def row(self, tex: mi.UInt32, active=True):
         """The texture parameters of row ``tex`` (a dict of gathered arrays)."""
-        self.sync()
+        # Dr.Jit traces a symbolic BSDF call for every live instance of the domain, so a
+        # render of another scene (a native one) reaches here inside its recording, where
+        # assembling would evaluate; this instance's values do not matter to that render
+        if not dr.flag(dr.JitFlag.SymbolicScope):
+            self.sync()
         g = lambda a: gather(mi.Float, a, tex, active)
         c = mi.Color3f(gather(mi.Float, self.color, tex * 3 + 0, active),
                        gather(mi.Float, self.color, tex * 3 + 1, active),
