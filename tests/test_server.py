@@ -293,7 +293,7 @@ def test_interrupt_leaves_no_partial_file(sdir, scenes, mode, sig):
     p.stderr.close()
     err = b"".join(err).decode()
     if sig == "SIGINT" and rc == 1:
-        # Seen about once in ten runs, in the server's workers: the KeyboardInterrupt lands
+        # Seen once in a worker (SIGINT 1.5 s after the start): the KeyboardInterrupt lands
         # while Mitsuba initialises an extension module, which turns it into an ImportError
         # that cli.main reports as a missing module (an in-process run is exposed alike);
         # the cancellation itself holds (no file, below).  Left for cli.main to recognise.
