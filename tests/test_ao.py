@@ -288,7 +288,7 @@ def test_evaluate_respects_the_gate_directly():
     N = mi.Vector3f(0, 0, -1) + dr.zeros(mi.Vector3f, n)
     gate = mi.Bool(np.array([True, False, True, False, False, True]))
     rng = mi.PCG32(size=n, initstate=mi.UInt64(1), initseq=dr.arange(mi.UInt64, n))
-    out = term.evaluate(integ, comp.scene, p, N, N, dr.full(mi.UInt32, 0xFFFFFFFF, n),
+    out = term.evaluate(integ.shadows, comp.scene, p, N, N, dr.full(mi.UInt32, 0xFFFFFFFF, n),
                         dr.zeros(mi.Vector3f, n), rng, gate)
     np.testing.assert_allclose(np.array(out[0]), [1, 0, 1, 0, 0, 1], atol=1e-6)
 

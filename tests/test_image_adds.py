@@ -1,4 +1,4 @@
-"""How a level adds its colours to the image (integrator ``_add_mode_for``): without atomics
+"""How a level adds its colours to the image (``Wavefront.add_mode_for``): without atomics
 or per-thread copies where no two lanes of a level can meet one pixel, with Dr.Jit's default
 mode where they can. The ladder: the mode each case gets; the image is the same bit for bit
 whichever mode renders a scene that qualifies; and, lane by lane, no level of a qualifying
@@ -38,15 +38,15 @@ def _modes():
 def _render(ts, mode=None):
     """The image, with the integrator's choice or with ``mode`` forced."""
     integ = ts.compiled.integrator
-    cls = type(integ)
+    cls = type(integ.wavefront)
     if mode is None:
         return ts.numpy(ts.render())
-    orig = cls._add_mode_for
-    cls._add_mode_for = lambda self, spp: mode
+    orig = cls.add_mode_for
+    cls.add_mode_for = lambda self, spp: mode
     try:
         return ts.numpy(ts.render())
     finally:
-        cls._add_mode_for = orig
+        cls.add_mode_for = orig
 
 
 def test_conflict_free_adds_only_where_no_two_lanes_meet_a_pixel():
@@ -57,7 +57,7 @@ def test_conflict_free_adds_only_where_no_two_lanes_meet_a_pixel():
     for what, (ts, want) in cases.items():
         M = _modes()
         ts.render()
-        assert ts.compiled.integrator._add_mode == getattr(M, want), what
+        assert ts.compiled.integrator.wavefront.add_mode == getattr(M, want), what
 
 
 def test_the_conflict_free_mode_gives_the_same_image_bit_for_bit():
@@ -71,18 +71,18 @@ def test_the_conflict_free_mode_gives_the_same_image_bit_for_bit():
 def _pixels_per_level(ts):
     """Each level's pixel indices, one per lane, as the level adds them."""
     integ = ts.compiled.integrator
-    cls = type(integ)
-    orig = cls.level
+    cls = type(integ.level)
+    orig = cls.__call__
     seen = []
 
-    def level(self, *a, **k):
-        seen.append(np.array(a[-1]))
-        return orig(self, *a, **k)
-    cls.level = level
+    def level(self, scene, rays, *a, **k):
+        seen.append(np.array(rays[-1]))          # (the ray state's last field: the pixel)
+        return orig(self, scene, rays, *a, **k)
+    cls.__call__ = level
     try:
         ts.render()
     finally:
-        cls.level = orig
+        cls.__call__ = orig
     return seen
 
 

@@ -19,8 +19,8 @@ def _verdicts():
     """The integrator's memo of probe verdicts (importable once a variant is set)."""
     from tachyon2mi.render import select_variant
     select_variant("llvm_ad_rgb")
-    from tachyon2mi.plugins import tachyon_integrator
-    return tachyon_integrator._CORE_VERDICTS
+    from tachyon2mi.plugins.engine import core_gate
+    return core_gate.CORE_VERDICTS
 
 
 def _lattice(n=5, lights=6, extra="", res=128):
@@ -64,19 +64,19 @@ def _images(text, force=True):
     ts = load_string(text, spheres="proxies")
     integ = ts.compiled.integrator
     auto = ts.numpy(ts.render())
-    verdict = integ._core_pays
+    verdict = integ.core_gate.pays
     out = {}
     for on in (True, False):
-        integ._core_pays = on
+        integ.core_gate.pays = on
         out[on] = ts.numpy(ts.render())
-    integ._core_pays = verdict
+    integ.core_gate.pays = verdict
     return ts, auto, out
 
 
 # ---------------------------------------------------------------- the core's geometry
 def test_polytopes_lie_strictly_inside_their_solids():
     ts = load_string(_lattice(n=3, extra="SPHERE CENTER 3 0 0 RAD 0.4 ball\n"))
-    core = ts.compiled.integrator.core
+    core = ts.compiled.integrator.core_gate.core
     assert core is not None
     P = core.positions.astype(np.float64)
     ns, nt = len(core.sphere_radius), len(core.tube_radius)
@@ -104,7 +104,7 @@ SPHERE CENTER 0.25 0.7 0.25 RAD 0.1 ball
 LIGHT CENTER 0.25 0.72 0.25 RAD 0.001 COLOR 0.2 0.2 0.2
 """
     ts = load_string(_lattice(n=3, extra=extra))
-    core = ts.compiled.integrator.core
+    core = ts.compiled.integrator.core_gate.core
     # the lattice's 27 spheres and 54 sticks; not the transparent sphere, the clipped one,
     # the one holding a light, the open stick, nor the stick sealed at one end only
     assert len(core.sphere_radius) == 27 and len(core.tube_radius) == 54
@@ -123,7 +123,7 @@ TEXDEF glass AMBIENT 0.1 DIFFUSE 0.5 SPECULAR 0 OPACITY 0.5 COLOR 0.2 0.9 0.3 TE
 SPHERE CENTER 0 0 0 RAD 1 glass
 END_SCENE
 """
-    assert load_string(text).compiled.integrator.core is None
+    assert load_string(text).compiled.integrator.core_gate.core is None
 
 
 # ---------------------------------------------------------------- the image
@@ -131,8 +131,8 @@ def test_the_core_leaves_the_lattice_image_alone_and_the_probe_turns_it_on():
     _verdicts().clear()
     ts, auto, img = _images(_lattice())
     integ = ts.compiled.integrator
-    assert integ._core_pays is True
-    blocked, tested = integ.core_probe
+    assert integ.core_gate.pays is True
+    blocked, tested = integ.core_gate.probe
     assert tested > 1000 and blocked > 0.5 * tested
     assert auto.std() > 0.05
     assert np.array_equal(img[True], img[False]) and np.array_equal(auto, img[False])
@@ -154,7 +154,7 @@ END_SCENE
 """
     _verdicts().clear()
     ts, auto, img = _images(text)
-    assert ts.compiled.integrator._core_pays is False
+    assert ts.compiled.integrator.core_gate.pays is False
     assert np.array_equal(img[True], img[False]) and np.array_equal(auto, img[False])
 
 
@@ -190,7 +190,7 @@ END_SCENE
 
 def test_the_core_leaves_edge_cases_alone():
     ts, auto, img = _images(EDGE)
-    assert ts.compiled.integrator.core is not None
+    assert ts.compiled.integrator.core_gate.core is not None
     assert np.array_equal(img[True], img[False]) and np.array_equal(auto, img[False])
 
 
@@ -201,7 +201,7 @@ def test_an_open_tube_let_into_the_core_changes_the_image(monkeypatch):
     ts0, _, img0 = _images(text)
     monkeypatch.setattr(SC, "_sealed", lambda tb, ta, tl, trad, sc, sr, s_ok, t_ok: t_ok.copy())
     ts1, _, img1 = _images(text)
-    r0, r1 = ts0.compiled.integrator.core.tube_radius, ts1.compiled.integrator.core.tube_radius
+    r0, r1 = ts0.compiled.integrator.core_gate.core.tube_radius, ts1.compiled.integrator.core_gate.core.tube_radius
     assert not np.any(np.isclose(r0, 0.1)) and np.any(np.isclose(r1, 0.1))     # the open tube
     assert np.array_equal(img1[False], img0[False])
     assert int(np.count_nonzero(np.any(img1[True] != img1[False], axis=2))) > 0
@@ -211,28 +211,28 @@ def test_an_open_tube_let_into_the_core_changes_the_image(monkeypatch):
 def test_a_texture_made_transparent_switches_the_core_off():
     ts, _, _ = _images(_lattice())
     integ = ts.compiled.integrator
-    assert integ._core_pays is True
+    assert integ.core_gate.pays is True
     ts.params["texture.stick.opacity"] = 0.5
     ts.params.update()
     img = ts.numpy(ts.render())
-    assert integ._core_now is False
-    integ._core_pays = None                 # even a fresh verdict may not bring it back
-    assert np.array_equal(ts.numpy(ts.render()), img) and integ._core_now is False
+    assert integ.core_gate.now is False
+    integ.core_gate.pays = None                 # even a fresh verdict may not bring it back
+    assert np.array_equal(ts.numpy(ts.render()), img) and integ.core_gate.now is False
 
 
 def test_a_light_moved_into_a_sphere_switches_the_core_off():
     ts, _, _ = _images(_lattice())
     integ = ts.compiled.integrator
     ts.render()
-    assert integ._core_now is True
+    assert integ.core_gate.now is True
     ts.params["light.0.position"] = [0.125, 0.125, 0.125]     # a sphere's centre (world)
     ts.params.update()
     img = ts.numpy(ts.render())
-    assert integ._core_now is False
+    assert integ.core_gate.now is False
     ts.params["light.0.position"] = [0.7, 0.125, 0.125]
     ts.params.update()
     ts.render()
-    assert integ._core_now is True
+    assert integ.core_gate.now is True
     assert img.std() > 0.01
 
 
@@ -240,10 +240,10 @@ def test_frames_of_one_structure_share_the_verdict():
     _verdicts().clear()
     a = load_string(_lattice())
     a.render()
-    assert a.compiled.integrator._core_pays is True and hasattr(a.compiled.integrator, "core_probe")
+    assert a.compiled.integrator.core_gate.pays is True and a.compiled.integrator.core_gate.probe is not None
     b = load_string(_lattice().replace("CENTER 0.1875 0.17 0.1875", "CENTER 0.19 0.171 0.1875"))
     b.render()
-    assert b.compiled.integrator._core_pays is True and not hasattr(b.compiled.integrator, "core_probe")
+    assert b.compiled.integrator.core_gate.pays is True and b.compiled.integrator.core_gate.probe is None
 
 
 INSIDE = """BEGIN_SCENE
@@ -275,5 +275,5 @@ END_SCENE
 ])
 def test_the_core_leaves_points_inside_solids_alone(proj, cam, lights, n_core):
     ts, auto, img = _images(INSIDE.format(proj=proj, cam=cam, lights=lights))
-    assert len(ts.compiled.integrator.core.sphere_radius) == n_core
+    assert len(ts.compiled.integrator.core_gate.core.sphere_radius) == n_core
     assert np.array_equal(img[True], img[False]) and np.array_equal(auto, img[False])

@@ -1,5 +1,5 @@
 """Shadow and mirror rays that leave an opaque sphere outward start at the edge of its
-proxy's reach (TachyonIntegrator._reach_exit, _shadow_jump, closest_hit): the skipped
+proxy's reach (reach_exit, ShadowQuery.jump, ClosestHit: plugins/engine): the skipped
 segment is covered by the sphere's inner list (tested analytically) and, for shadows, by the
 plane test. The image must be the one the plain loops give (each cover, dropped on purpose,
 changed 69–128 pixels here): a small sphere close in front of a big one, lit from the front (its whole

@@ -1,4 +1,4 @@
-"""The sphere grid (compile/sphere_grid.py; integrator ``_grid_closest``/``_grid_shadow``):
+"""The sphere grid (compile/sphere_grid.py; ``plugins/engine/grid_walk.py``):
 scenes of spheres alone find them by walking a uniform grid instead of Embree's proxies.
 The ladder: the grid lists every sphere in every cell it touches; the walk finds the very
 sphere a brute-force float64 search finds, ray by ray, for camera-like, inner and grazing
@@ -142,7 +142,7 @@ def test_the_walk_finds_the_sphere_brute_force_finds(kind):
     O = mi.Point3f(*[mi.Float(o32[:, k]) for k in range(3)])
     D = mi.Vector3f(*[mi.Float(d32[:, k]) for k in range(3)])
     none = dr.full(mi.UInt32, 0xFFFFFFFF, n)
-    t, kind_, tex, clip, aux = integ._grid_closest(O, D, none, dr.zeros(mi.Bool, n), dr.full(mi.Bool, True, n))
+    t, kind_, tex, clip, aux = integ.sphere_grid.closest(O, D, none, dr.zeros(mi.Bool, n), dr.full(mi.Bool, True, n))
     t, aux = np.array(t), np.array(aux)
     bt, bk, all_t = _brute(o32.astype(np.float64), d32.astype(np.float64), cl.astype(np.float32).astype(np.float64),
                            r.astype(np.float32).astype(np.float64))
@@ -158,7 +158,7 @@ def test_the_walk_finds_the_sphere_brute_force_finds(kind):
     assert np.allclose(t[clear & hit], bt[clear & hit], rtol=1e-5, atol=1e-4)
     # and the shadow walk: blocked before a point 0.7 along the ray iff brute force has a root
     L = mi.Float(np.full(n, 0.7, np.float32))
-    blocked, atten = integ._grid_shadow(O, D, L, none, dr.zeros(mi.Bool, n), dr.full(mi.Bool, True, n), True)
+    blocked, atten = integ.sphere_grid.shadow(O, D, L, none, dr.zeros(mi.Bool, n), dr.full(mi.Bool, True, n), True)
     bb = np.isfinite(_brute(o32.astype(np.float64), d32.astype(np.float64), cl.astype(np.float32).astype(np.float64),
                             r.astype(np.float32).astype(np.float64), tmax=0.7)[0])
     near_end = np.any(np.abs(all_t - 0.7) < 1e-4, axis=1)

@@ -287,7 +287,7 @@ def test_search_segments_end_at_their_maxt():
     from tachyon2mi.render import select_variant
     select_variant("llvm_ad_rgb")
     import mitsuba as mi
-    from tachyon2mi.plugins.tachyon_integrator import _segment
+    from tachyon2mi.plugins.engine.common import segment as _segment
     m = mi.Mesh("m", 3, 1)
     p = mi.traverse(m)
     p["vertex_positions"] = mi.Float([-1, -1, 3, 1, -1, 3, 0, 1, 3])

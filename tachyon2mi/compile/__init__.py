@@ -71,7 +71,7 @@ def _texture_image(tex: model.Texture, images: dict, warn):
 
 
 def _lights(scene: model.Scene, origin):
-    from ..plugins.tachyon_integrator import LightSpec
+    from ..plugins.engine.common import LightSpec
     out = []
     for l in scene.lights:
         if isinstance(l, model.DirectionalLight):
@@ -238,7 +238,7 @@ def _neighbour_tables(tables, g, built, table, warn, grid: bool = False) -> None
 
 
 def _analytic(scene: model.Scene, origin):
-    from ..plugins.tachyon_integrator import InfCylSpec, PlaneSpec
+    from ..plugins.engine.common import InfCylSpec, PlaneSpec
     g = scene.geometry
     planes, icyls = [], []
     for i in range(len(g.planes)):

@@ -30,7 +30,7 @@ octahedron, 8 faces instead of 20, stops fewer rays: lattice.dat renders 3–5 %
 
 Whether the core pays depends on the scene: a shadow ray it does not stop costs one more
 (empty) traversal. The integrator decides at its first render with a probe (see
-``TachyonIntegrator._core_pays``); measured with the core always on (in-process A/B, same
+``plugins/engine/core_gate.py``); measured with the core always on (in-process A/B, same
 period): lattice −19 to −23 % of the render (75 % of its shadow rays are blocked), balls
 +1–5 %, 820spheres, dna and the VMD exports within ±3 %.
 """

@@ -80,15 +80,16 @@ class AmbientOcclusionTerm:
         s, c = dr.sincos(dr.two_pi * u2)
         return mi.Vector3f(r * c, r * s, z), 2.0 * z
 
-    def evaluate(self, integ, scene, p, N, Ng, self_sph, out, rng, gate):
+    def evaluate(self, shadows, scene, p, N, Ng, self_sph, out, rng, gate, lane=0):
         """AO colour for each lane (zero where ``gate`` is false); see the module docstring.
 
-        ``integ`` is the :class:`TachyonIntegrator` (its ``shadow`` traces the rays), ``rng``
-        an ``mi.PCG32`` with one stream per lane (advanced in place)."""
+        ``shadows`` is the integrator's shadow query (its ``trace`` traces the rays), ``rng``
+        an ``mi.PCG32`` with one stream per lane (advanced in place), or None: one seeded
+        here (``lane``: the camera ray's number under a scalar variant)."""
         n = dr.width(p)
         S = self.samples
         if rng is None:
-            rng = backend.rng(n, mi.UInt64(0x853C49E6748FEC1B), getattr(integ, "_lane", 0) if backend.scalar() else 0)
+            rng = backend.rng(n, mi.UInt64(0x853C49E6748FEC1B), lane if backend.scalar() else 0)
         frame = mi.Frame3f(mi.Vector3f(N))
         # opaque: one compiled kernel serves every sample count
         S = dr.opaque(mi.UInt32, S)
@@ -97,7 +98,7 @@ class AmbientOcclusionTerm:
 
         def trace(local, weight, active):
             wd = frame.to_world(local)
-            vis, filt = integ.shadow(scene, p, Ng, wd, mi.Float(dr.inf), self_sph, dr.dot(out, wd) > 0, active)
+            vis, filt = shadows.trace(scene, p, Ng, wd, mi.Float(dr.inf), self_sph, dr.dot(out, wd) > 0, active)
             return dr.select(vis, weight * filt, 0.0)
 
         if self.stratified:
