@@ -22,7 +22,8 @@ from . import backend
 from .engine.analytic import Analytic
 from .engine.backdrop import Backdrop
 from .engine.closest_hit import ClosestHit
-from .engine.common import InfCylSpec, LightSpec, PlaneSpec, opaque3, opaque_float  # noqa: F401 (compile/ imports the specs here)
+# (the specs the compiler hands over, importable from here as before)
+from .engine.common import InfCylSpec, LightSpec, PlaneSpec, opaque3, opaque_float
 from .engine.core_gate import ShadowCoreGate
 from .engine.grid_walk import SphereGridWalk, grid_frame
 from .engine.level import WavefrontLevel
@@ -142,12 +143,11 @@ class TachyonIntegrator(mi.CppADIntegrator):
         self.closest = ClosestHit(tables, prims, clipping, neighbours, self.sphere_grid, analytic,
                                   light_sphere_geo, self.volumes)
         self.geometry = SurfaceGeometry(tables, analytic, settings)
-        self.lights_room = Lights(lights, settings, None)
-        self.lights_room.ao = self._ao
-        self.core_gate = ShadowCoreGate(cam, self.lights_room)
+        self.core_gate = ShadowCoreGate(cam)
         self.shadows = ShadowQuery(tables, bsdf, settings, prims, clipping, analytic, neighbours,
                                    self.sphere_grid, self.volumes, self.core_gate)
-        self.lights_room.shadows = self.shadows
+        self.lights_room = Lights(lights, settings, self.shadows)
+        self.lights_room.ao = self._ao
         self.backdrop = Backdrop(settings, self.origin)
         self.level = WavefrontLevel(closest=self.closest, geometry=self.geometry, lights=self.lights_room,
                                     backdrop=self.backdrop, bsdf=bsdf, tables=tables, settings=settings,
@@ -155,7 +155,8 @@ class TachyonIntegrator(mi.CppADIntegrator):
                                     origin=self.origin, weight_cutoff=self._weight_cutoff)
         self.wavefront = Wavefront(level=self.level, cam=cam, raydepth=self.raydepth,
                                    trans_budget=trans_budget, bsdf=bsdf, backdrop=self.backdrop,
-                                   core_gate=self.core_gate, grid=self.grid, volumes=self.volumes)
+                                   lights=self.lights_room, core_gate=self.core_gate, grid=self.grid,
+                                   volumes=self.volumes)
         self.scalar = ScalarPath(level=self.level, cam=cam, raydepth=self.raydepth, trans_budget=trans_budget)
         # the differentiable values (the API changes them in place)
         self.light_color = self.lights_room.color
@@ -166,7 +167,7 @@ class TachyonIntegrator(mi.CppADIntegrator):
 
     def set_core(self, core, core_scene):
         """Attach the shadow core (:mod:`tachyon2mi.compile.shadow_core`)."""
-        self.core_gate.attach(core, core_scene)
+        self.core_gate.attach(core, core_scene, self.lights_room.point_positions())
 
     # ------------------------------------------------------------ whole image
     def render_image(self, scene, seed=0, spp=None, sample_offset=0):

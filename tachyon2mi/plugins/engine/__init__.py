@@ -21,7 +21,9 @@ collaborators it needs (composition: no room reaches back into the integrator).
 ``scalar_path``     the scalar-variant render, depth first through the same level
 ==================  =======================================================================
 
-Dependencies run one way: common ← primitives ← analytic, neighbours, grid_walk ←
-closest_hit, shadows ← lights ← level ← wavefront, scalar_path. Nothing here derives from
-a variant's classes, so only the integrator module is reloaded when the variant changes.
+The objects refer one way, with no cycle: primitives ← analytic, neighbours, grid_walk ←
+closest_hit, shadows (which reads core_gate's per-render flag) ← lights ← level ←
+wavefront, scalar_path; the scheduler asks core_gate, with the lights, whether the core is
+used this render. Nothing here derives from a variant's classes, so only the integrator
+module is reloaded when the variant changes.
 """

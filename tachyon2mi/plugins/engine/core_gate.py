@@ -27,9 +27,8 @@ CORE_VERDICTS = {}         # (width, height, lights, core faces) -> the probe's 
 
 
 class ShadowCoreGate:
-    def __init__(self, cam, lights):
+    def __init__(self, cam):
         self.cam = cam
-        self.lights = lights                    # the Lights room (light_at, positions)
         self.core = None                        # compile.shadow_core.ShadowCore, or None
         self.scene = None                       # its Embree scene (mi.Scene)
         self.reach = None
@@ -38,29 +37,30 @@ class ShadowCoreGate:
         self.probe = None                       # (blocked, tested) of this structure's probe
         self._lights_at_attach = []
 
-    def attach(self, core, core_scene):
-        """Attach the shadow core (:mod:`tachyon2mi.compile.shadow_core`)."""
+    def attach(self, core, core_scene, light_positions):
+        """Attach the shadow core (:mod:`tachyon2mi.compile.shadow_core`), made for the point
+        lights at ``light_positions``."""
         self.core, self.scene = core, core_scene
         self.reach = dr.opaque(mi.Float, 2.0 * float(core.extent))
         self.pays = None
-        self._lights_at_attach = self.lights.point_positions()
+        self._lights_at_attach = light_positions
 
-    def usable(self, opac) -> bool:
+    def usable(self, opac, lights) -> bool:
         """Whether this render's shadow rays may start with the core's any-hit query: where
         the first render's probe found it pays, and only while its solids are opaque
         (``opac``: the opacity column now) and no light sits inside one (the API can change
-        either)."""
+        either). ``lights``: the :class:`~.lights.Lights` room."""
         core = self.core
-        if core is None or self.scene is None or not self.lights.specs:
+        if core is None or self.scene is None or not lights.specs:
             return False
         if self.pays is None:
             # frames of one structure (a VMD movie, a -camfile path) share the first one's
             # verdict: a verdict that flipped between frames would compile the render's
             # kernels again (the verdict decides speed only, never the image)
-            key = (self.cam.width, self.cam.height, len(self.lights.specs), len(core.faces))
+            key = (self.cam.width, self.cam.height, len(lights.specs), len(core.faces))
             verdict = CORE_VERDICTS.get(key)
             if verdict is None:
-                verdict = self._probe()
+                verdict = self._probe(lights)
                 if len(CORE_VERDICTS) > 64:
                     CORE_VERDICTS.clear()
                 CORE_VERDICTS[key] = verdict
@@ -69,14 +69,14 @@ class ShadowCoreGate:
             return False
         if not np.all(opac[core.textures] >= OPAQUE):
             return False
-        now = self.lights.point_positions()
+        now = lights.point_positions()
         if any(not np.array_equal(a, b) for a, b in zip(now, self._lights_at_attach)):
             from ...compile.shadow_core import light_inside
             if any(light_inside(q, core) for q in now):
                 return False
         return True
 
-    def _probe(self) -> bool:
+    def _probe(self, lights) -> bool:
         """Does the core pay? A shadow ray it does not stop costs one more (empty) traversal,
         so it pays where most shadow rays are blocked (lattice.dat: 75 % of them). Estimated
         on ~4096 camera rays into the core itself, each first hit lit by every light, through
@@ -95,8 +95,8 @@ class ShadowCoreGate:
         # every light's shadow ray in one kernel, counted per lane, summed once
         tested = dr.zeros(mi.UInt32, dr.width(d))
         blocked = dr.zeros(mi.UInt32, dr.width(d))
-        for i in range(len(self.lights.specs)):
-            _, L, dist, _ = self.lights.light_at(i, x)
+        for i in range(len(lights.specs)):
+            _, L, dist, _ = lights.light_at(i, x)
             lit = hit & (dr.dot(n, L) > 0)
             b = lit & self.scene.ray_test(segment(x, L, dist * (1.0 - 1e-5)), lit)
             tested += dr.select(lit, 1, 0)

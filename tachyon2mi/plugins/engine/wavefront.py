@@ -66,13 +66,14 @@ class ImageAdds:
 
 
 class Wavefront:
-    def __init__(self, *, level, cam, raydepth, trans_budget, bsdf, backdrop, core_gate, grid, volumes):
+    def __init__(self, *, level, cam, raydepth, trans_budget, bsdf, backdrop, lights, core_gate, grid, volumes):
         self.level = level
         self.cam = cam
         self.raydepth = raydepth
         self.trans_budget = trans_budget
         self.bsdf = bsdf
         self.backdrop = backdrop
+        self.lights = lights
         self.core_gate = core_gate
         self.grid = grid                        # the sphere grid's dict, or None
         self.volumes = volumes
@@ -168,7 +169,7 @@ class Wavefront:
         spec, opac = self.texture_columns()
         self.branches = self.branches_used(spec, opac)
         self.add_mode = self.add_mode_for(spp)
-        self.core_gate.now = self.core_gate.usable(opac)
+        self.core_gate.now = self.core_gate.usable(opac, self.lights)
         if self.grid is not None:
             # every sphere opaque now (the API may change that): shadow rays only ask whether
             # some sphere has a root before the light, without reading textures
