@@ -8,8 +8,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "tachyon2mi"
 MAX_MODULE, MAX_CLASS = 800, 500
-# the parser is being split on its own branch; remove it here once that has landed
-EXEMPT = {"parser.py"}
+EXEMPT: set = set()          # none: every module and class keeps to the rule
 
 
 def _sources():
