@@ -162,6 +162,8 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--srgb",), "srgb", G_OUTPUT, "apply the sRGB curve (Tachyon writes linear values)"),
     Opt(("--alpha",), "alpha", G_OUTPUT, "write an alpha channel (PNG, EXR)"),
     Opt(("-nosave",), "nosave", G_OUTPUT, "render but write no file"),
+    Opt(("--resume",), "resume", G_OUTPUT, "skip the scenes whose output image exists (images are "
+        "renamed into place when complete, so an interrupted batch goes on where it stopped)"),
     Opt(("-cropoutput",), "cropoutput", G_OUTPUT, "write only a W x H window at X, Y", 4, _int(0),
         metavar="W H X Y"),
     Opt(("-cropoutputauto",), "cropoutputauto", G_OUTPUT, "crop the output automatically"),
@@ -176,6 +178,11 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--max-memory",), "max_memory", G_RENDER,
         "memory limit, e.g. 4G (default 80%% of available); bigger requests are refused", 1,
         _size, metavar="SIZE"),
+    Opt(("--workers",), "workers", G_RENDER, "render the frames of a batch on N local worker "
+        "processes (Dask; pip install 'tachyon2mi[cluster]')", 1, _int(1), metavar="N"),
+    Opt(("--scheduler",), "scheduler", G_RENDER, "render the frames on the Dask cluster at ADDRESS "
+        "(e.g. tcp://host:8786); its workers must see the scenes and -o on a shared file system",
+        1, metavar="ADDRESS"),
     Opt(("--progress",), "progress", G_RENDER, "show progress", const="on"),
     Opt(("--no-progress",), "progress", G_RENDER, "never show progress", const="off"),
     Opt(("--volume",), "volume", G_RENDER, "SCALARVOL model: tachyon (exact) or physical", 1,
@@ -633,6 +640,30 @@ def _check_writable(scene: str, out: str, target: str) -> None:
         raise SceneError("cannot write: it is a folder", file=out)
 
 
+def _check_batch_flags(args: Args) -> None:
+    """--workers, --scheduler and --resume: the combinations that cannot work."""
+    if args.get("workers") and args.get("scheduler"):
+        raise UsageError("--workers starts a local cluster, --scheduler uses one: give one of them")
+    if (args.get("workers") or args.get("scheduler")) and args.get("camfile"):
+        raise UsageError("-camfile views render in one process; --workers/--scheduler take one "
+                         "scene file per frame")
+    if (args.get("workers") or args.get("scheduler")) and args.get("check"):
+        raise UsageError("--check renders nothing: --workers/--scheduler do not apply")
+    if args.get("resume") and (args.get("nosave") or args.get("camfile")):
+        raise UsageError("--resume skips scenes whose image exists: not with "
+                         + ("-nosave" if args.get("nosave") else "-camfile"))
+
+
+def _resume(scenes: List[str], outs: List[str]) -> Tuple[List[str], List[str], int]:
+    """--resume: the scenes whose image does not exist yet (an image is renamed into place
+    once complete, so one that exists is whole), their outputs, and how many were skipped.
+    Temporaries left by a killed writer for the frames still to render are removed."""
+    from .cluster.client import remove_temporaries
+    keep = [(s, o) for s, o in zip(scenes, outs) if not os.path.exists(o)]
+    remove_temporaries([o for _, o in keep])
+    return [s for s, _ in keep], [o for _, o in keep], len(outs) - len(keep)
+
+
 def _run(args: Args) -> int:
     if args.get("help"):
         print(help_text())
@@ -645,6 +676,7 @@ def _run(args: Args) -> int:
             raise UsageError(msg)
     if not args.scenes:
         raise UsageError("no scene file given")
+    _check_batch_flags(args)
     ov = overrides_from(args)
     opts = render_options_from(args)
     spec = output_spec_from(args)
@@ -673,6 +705,19 @@ def _run(args: Args) -> int:
             if spec.alpha and not fmt.alpha:
                 raise UsageError(f"--alpha: {fmt.name} has no alpha channel (use PNG or EXR)")
             _check_writable(path, out, str(args.get("output") or ""))
+    skipped = 0
+    if args.get("resume"):
+        args.scenes, outs, skipped = _resume(args.scenes, outs)
+        if not args.scenes:
+            _err(f"{PROG}: --resume: all {skipped} images exist; nothing to render")
+            return EXIT_OK
+    if args.get("workers") or args.get("scheduler"):
+        from .cluster import run_batch
+        return run_batch(args.scenes, outs, spec, ov, opts, workers=args.get("workers"),
+                         scheduler=args.get("scheduler"), stats=bool(args.get("stats")),
+                         verbose=verbose, skipped=skipped)
+    if skipped:
+        _err(f"{PROG}: --resume: {skipped} of {skipped + len(outs)} frames skipped (their images exist)")
     # A batch keeps going after a bad frame: the error is printed, the other frames are
     # still rendered and written, and the exit status is 1.
     status = EXIT_OK
