@@ -347,3 +347,21 @@ def test_slurm_example_end_to_end_with_a_stand_in_sbatch(capsys, tmp_path):
     assert len(list((tmp_path / "bin").glob("*.pid"))) == 1    # one job was submitted
     assert run(capsys, *frames, "-o", f"{tmp_path}/serial/", "-V")[0] == 0
     assert images(tmp_path / "movie") == images(tmp_path / "serial")
+
+
+# --------------------------------------------------------------------------- the bench part
+
+
+def test_bench_model_and_generated_section(tmp_path):
+    from tachyon2mi.bench import cluster as bc
+    # T = t0 + c + max(ceil(n/W) f, n s): worker-bound, then scheduler-bound
+    assert bc.predict(200, 8, 0.5, 2.0, 10.0, 0.001) == pytest.approx(10 + 2 + 25 * 0.5)
+    assert bc.predict(200, 512, 0.5, 2.0, 10.0, 0.01) == pytest.approx(10 + 2 + 2.0)
+    assert re.search(r"\((AVX-512, 16|AVX2, 8|SSE, 4)-wide float32\), \d+ CPUs", bc.cpu_line())
+    doc = tmp_path / "cluster.md"
+    doc.write_text("# Title\n\ntext\n")
+    bc.write_doc("table one", doc)
+    bc.write_doc("table two", doc)
+    text = doc.read_text()
+    assert text.startswith("# Title\n\ntext\n\n## Measured\n\n")
+    assert text.count(bc.BEGIN) == 1 and "table two" in text and "table one" not in text

@@ -9,7 +9,9 @@ Parts (``--parts``, comma-separated; default all):
 * ``scaling``  parse time, render_s and peak memory against the primitive count (:mod:`.scaling`);
 * ``minimal``  features used / compiled per scene and the cost of one feature forced on
   (:mod:`.minimal`);
-* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`).
+* ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`);
+* ``cluster``  a 200-frame batch serial, on ``--workers 2`` and as tachyon-nox processes, and
+  the scaling it predicts; its table goes into docs/cluster.md (:mod:`.cluster`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -32,7 +34,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "cluster")
 
 
 def _res(s: str):
@@ -70,6 +72,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frames-src", type=Path, default=C.CORPUS / "vmd_gammps_DPP.dat")
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--frames-res", type=_res, default=None)
+    p.add_argument("--cluster-frames", type=int, default=200, help="frames of the 'cluster' part (200)")
+    p.add_argument("--cluster-workers", type=int, default=2, help="local workers of the 'cluster' part (2)")
+    p.add_argument("--no-doc", action="store_true", help="'cluster': do not write docs/cluster.md")
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
     return p
 
@@ -170,6 +175,15 @@ def main(argv=None) -> int:
                          ("from disk cache", "kernels_disk", "{}")]))
             C.write_table(rows, a.out, "camera_path")
         section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
+    if "cluster" in parts:
+        from . import cluster
+        print(f"== cluster ({C.load()})", flush=True)
+        t = time.perf_counter()
+        res = cluster.run(a.frames_src, a.cluster_frames, a.cluster_workers, a.out)
+        body = cluster.markdown(res, a.frames_src)
+        if not a.no_doc:
+            cluster.write_doc(body)
+        section(f"Batch of {a.cluster_frames} frames on a cluster ({time.perf_counter() - t:.0f} s)", body)
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))
