@@ -21,7 +21,6 @@ once.  Frames are 16x12 pixels.
 from __future__ import annotations
 
 import io
-import logging
 import os
 import re
 import sys
@@ -48,16 +47,12 @@ distributed = pytest.importorskip("distributed", reason="dask.distributed is not
 def cluster(tmp_path_factory):
     """A 2-process local cluster whose workers die (os._exit) on ``victim.0001.dat`` once
     and on ``doomed.dat`` every time (the test hook of tachyon2mi/cluster/worker.py)."""
-    import dask
     marks = tmp_path_factory.mktemp("marks")
     old = os.environ.get(DIE_HOOK)
     # set while the cluster lives: the nannies start the replacement workers with it too
     os.environ[DIE_HOOK] = f"victim.0001.dat:{marks / 'victim'},doomed.dat:"
     try:
-        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-            lc = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                          dashboard_address=None, memory_limit=0,
-                                          silence_logs=logging.ERROR)
+        lc = cc.local_cluster(2)              # as --workers 2 makes it
         lc.marks = marks
         yield lc
         lc.close()
@@ -238,17 +233,6 @@ def test_a_worker_killed_mid_frame_loses_nothing(capsys, tmp_path, cluster):
     assert rc == 0 and images(tmp_path / "serial") == got
 
 
-def test_a_frame_that_kills_every_worker_is_reported(capsys, tmp_path, cluster):
-    (tmp_path / "doomed.dat").write_text(TINY)
-    rc, _, err = run(capsys, tmp_path / "doomed.dat", "-o", f"{tmp_path}/out/",
-                     "--scheduler", cluster.scheduler_address)
-    assert rc == 1
-    assert f"{tmp_path / 'doomed.dat'}: error: the worker rendering it died, twice" in err
-    assert "0 of 1 frames rendered, 1 failed" in err
-    assert not list((tmp_path / "out").iterdir())
-    cluster.wait_for_workers(2, timeout=60)       # the nannies restart them
-
-
 def test_resume_renders_only_the_missing_frames(capsys, tmp_path, cluster):
     frames = make_frames(tmp_path, 4)
     out = tmp_path / "out"
@@ -265,6 +249,20 @@ def test_resume_renders_only_the_missing_frames(capsys, tmp_path, cluster):
     assert (out / "tiny.0000.png").stat().st_mtime == 1_000_000        # not rewritten
     rc, _, err = run(capsys, *argv, "--resume")
     assert rc == 0 and "all 4 images exist; nothing to render" in err
+
+
+def test_a_frame_that_kills_every_worker_is_reported(capsys, tmp_path, cluster):
+    # the last test on the module's cluster: Dask's nanny may not restart a worker that
+    # died on its first task after a restart
+    frames = make_frames(tmp_path, 2)
+    (tmp_path / "doomed.dat").write_text(TINY)
+    rc, _, err = run(capsys, tmp_path / "doomed.dat", *frames, "-o", f"{tmp_path}/out/",
+                     "--scheduler", cluster.scheduler_address)
+    assert rc == 1
+    assert f"{tmp_path / 'doomed.dat'}: error: the worker rendering it died, 2 times" in err
+    assert "2 of 3 frames rendered, 1 failed" in err and "ERROR" not in err
+    # frames queued behind it on the dying workers are not blamed
+    assert sorted(images(tmp_path / "out")) == ["tiny.0000.png", "tiny.0001.png"]
 
 
 def test_serial_batch_resumes_too(capsys, tmp_path):

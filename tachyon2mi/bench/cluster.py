@@ -69,12 +69,9 @@ def _noop(i):
 def scheduler_overhead(workers: int = 2, tasks: int = 2000) -> dict:
     """Seconds per task of submitting and collecting no-op tasks on a local cluster, and
     the round trip of one task."""
-    import dask
-    import logging
     import distributed
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-        lc = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                      dashboard_address=None, memory_limit=0, silence_logs=logging.ERROR)
+    from ..cluster.client import local_cluster
+    lc = local_cluster(workers)
     try:
         with distributed.Client(lc) as client:
             client.submit(_noop, -1, pure=False).result()          # warm

@@ -15,7 +15,11 @@
 * A task raising is retried once (``retries=1``); a task whose worker died is
   rescheduled by Dask on another worker, once on a local cluster
   (``distributed.scheduler.allowed-failures`` = 1; an existing scheduler keeps its own
-  setting, Dask's default is 3), and then reported as failed.
+  setting, Dask's default is 3).  Dask counts a death against every task the worker
+  held, queued or running; a frame it gives up on that was not running on two of the
+  dead workers (the workers log each start, :data:`.worker.STARTED`) is submitted once
+  more, so only a frame that kills its workers is reported as failed.  A local cluster
+  hands a worker one frame at a time (``worker-saturation`` 1.0) where Dask queues.
 * Images are written by the workers under a temporary name and renamed; temporaries
   left by a worker killed while writing are removed at the end of the batch.
 """
@@ -85,21 +89,44 @@ def _import_distributed():
         return None
 
 
-def _error_text(job: FrameJob, exc: BaseException) -> str:
-    """A frame whose task raised twice, or whose worker died twice: one line."""
+def _error_text(job: FrameJob, exc: BaseException, starts: int = 0) -> str:
+    """A frame whose task raised twice, or whose workers died: one line."""
     name = type(exc).__name__
     if name == "KilledWorker":
-        return f"{job.scene}: error: the worker rendering it died, twice (not retried again)"
+        return (f"{job.scene}: error: the worker rendering it died, {starts} times "
+                "(not retried again)")
     if isinstance(exc, OSError):
         where = exc.filename or job.scene
         return f"{where}: error: {exc.strerror or exc}"
     return f"{job.scene}: error: {name}: {exc} (failed twice)"
 
 
+def _starts(client, job: FrameJob) -> int:
+    """How many times ``job`` started on a worker (the workers' STARTED events)."""
+    from .worker import STARTED
+    mark = f"{job.batch}:{job.index}"
+    try:
+        return sum(1 for _, msg in client.get_events(STARTED) if msg == mark)
+    except Exception:           # an old scheduler without events: trust Dask's count
+        return 2
+
+
+def local_cluster(workers: int):
+    """The ``--workers`` cluster: ``workers`` processes of one Dask thread, no Dask memory
+    limit, a death retried once, one frame handed to a worker at a time."""
+    import dask
+    import distributed
+    import logging
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        # CRITICAL: the scheduler's own report of a killed task is ours to print
+        return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, memory_limit=0,
+                                        silence_logs=logging.CRITICAL)
+
+
 def _open(distributed, workers: Optional[int], scheduler: Optional[str], threads: Optional[int]):
     """(client, cluster or None, Dr.Jit threads per worker or None)."""
-    import dask
-    import logging
     if scheduler:
         try:
             client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
@@ -108,10 +135,7 @@ def _open(distributed, workers: Optional[int], scheduler: Optional[str], threads
             raise SceneError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
         return client, None, threads
     per_worker = threads or max(1, (os.cpu_count() or 1) // workers)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, memory_limit=0,
-                                           silence_logs=logging.ERROR)
+    cluster = local_cluster(workers)
     return distributed.Client(cluster), cluster, per_worker
 
 
@@ -130,7 +154,8 @@ def run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, wor
         return 1
     cwd = os.getcwd()
     output = Output(spec.fmt, spec.bits, spec.post, spec.gamma, spec.srgb, spec.alpha, spec.save)
-    jobs = [FrameJob(k, os.path.abspath(s), os.path.abspath(o), output, ov, opts, cwd, stats)
+    token = uuid.uuid4().hex[:8]
+    jobs = [FrameJob(k, os.path.abspath(s), os.path.abspath(o), output, ov, opts, cwd, stats, token)
             for k, (s, o) in enumerate(zip(scenes, outs))]
     t0 = time.perf_counter()
     client, cluster, threads = _open(distributed, workers, scheduler, opts.threads)
@@ -144,15 +169,21 @@ def run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, wor
     futures = []
     n_workers = workers
     try:
-        token = uuid.uuid4().hex[:8]
         by_key = {}
-        for pos, job in enumerate(order_frames(jobs)):
-            key = f"tachyon2mi-frame-{token}-{job.index}"
-            futures.append(client.submit(render_frame, job, key=key, pure=False, retries=1,
-                                         priority=-pos))
+        resubmitted = set()
+
+        def submit(job, pos, tag=""):
+            key = f"tachyon2mi-frame-{token}-{job.index}{tag}"
+            fut = client.submit(render_frame, job, key=key, pure=False, retries=1, priority=-pos)
             by_key[key] = job
+            futures.append(fut)
+            return fut
+
+        for pos, job in enumerate(order_frames(jobs)):
+            submit(job, pos)
         done = 0
-        for fut in distributed.as_completed(futures):
+        pending = distributed.as_completed(list(futures))
+        for fut in pending:
             job = by_key[fut.key]
             if fut.status == "finished":
                 res = fut.result()
@@ -161,7 +192,15 @@ def run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, wor
                     exc = fut.exception()
                 except BaseException as e:       # cancelled
                     exc = e
-                res = FrameResult(job.index, job.scene, job.out, error=_error_text(job, exc))
+                killed = type(exc).__name__ == "KilledWorker"
+                starts = _starts(client, job) if killed else 0
+                if killed and job.index not in resubmitted and starts < 2:
+                    # charged for deaths of workers it was only queued on: once more
+                    resubmitted.add(job.index)
+                    fut.release()
+                    pending.add(submit(job, -1, "-again"))
+                    continue
+                res = FrameResult(job.index, job.scene, job.out, error=_error_text(job, exc, starts))
             fut.release()
             done += 1
             results.append(res)

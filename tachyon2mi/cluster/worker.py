@@ -58,6 +58,13 @@ class FrameJob:
     options: RenderOptions
     cwd: str
     stats: bool = False
+    batch: str = ""                      # the batch's token, for the STARTED events
+
+
+# Each frame logs "BATCH:INDEX" under this topic when it starts on a worker, so the client
+# can tell a frame that was rendering when its worker died from one merely queued there
+# (Dask counts a death against both).
+STARTED = "tachyon2mi-frame-started"
 
 
 @dataclass(frozen=True)
@@ -133,7 +140,16 @@ def render_frame(job: FrameJob) -> FrameResult:
         return _render(job)
 
 
+def _announce(job: FrameJob) -> None:
+    try:
+        from distributed import get_worker
+        get_worker().log_event(STARTED, f"{job.batch}:{job.index}")
+    except (ImportError, ValueError):          # not on a Dask worker
+        pass
+
+
 def _render(job: FrameJob) -> FrameResult:
+    _announce(job)
     from .. import memory
     from ..imageio import write_image
     from ..overrides import frames
