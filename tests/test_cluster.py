@@ -48,19 +48,16 @@ def cluster(tmp_path_factory):
     """A 2-process local cluster whose workers die (os._exit) on ``victim.0001.dat`` once
     and on ``doomed.dat`` every time (the test hook of tachyon2mi/cluster/worker.py)."""
     marks = tmp_path_factory.mktemp("marks")
-    old = os.environ.get(DIE_HOOK)
-    # set while the cluster lives: the nannies start the replacement workers with it too
-    os.environ[DIE_HOOK] = f"victim.0001.dat:{marks / 'victim'},doomed.dat:"
-    try:
+    with cc.environ_kept():
+        # set while the cluster lives: the nannies start the replacement workers with it too
+        os.environ[DIE_HOOK] = f"victim.0001.dat:{marks / 'victim'},doomed.dat:"
         lc = cc.local_cluster(2)              # as --workers 2 makes it
         lc.marks = marks
-        yield lc
-        lc.close()
-    finally:
-        if old is None:
-            os.environ.pop(DIE_HOOK)
-        else:
-            os.environ[DIE_HOOK] = old
+        try:
+            yield lc
+        finally:
+            lc.close()
+    assert DIE_HOOK not in os.environ and "MALLOC_TRIM_THRESHOLD_" not in os.environ
 
 
 def make_frames(folder, n, stem="tiny", seed=3):
@@ -173,6 +170,7 @@ def test_unreachable_scheduler(capsys, tmp_path, monkeypatch):
 
 def test_local_workers_give_the_serial_and_one_file_bytes(capsys, tmp_path):
     frames = make_frames(tmp_path, 5)
+    env = dict(os.environ)
     rc, _, err = run(capsys, *frames, "-o", f"{tmp_path}/cluster/", "--workers", "2", "--stats")
     assert rc == 0, err
     assert "5 of 5 frames rendered, 0 failed" in err and "on 2 workers" in err
@@ -198,6 +196,9 @@ def test_local_workers_give_the_serial_and_one_file_bytes(capsys, tmp_path):
         for b in bs[1:]:
             assert b["kernels"]["compiled"] == 0 and b["kernel_cache"] == "warm", (w, b)
     assert parse_stats(err)[-1]["target"] == "batch" and parse_stats(err)[-1]["workers"] == 2
+    # the nannies' variables do not stay behind
+    nanny = ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "PYTHONHASHSEED", "__DASK_PARENT_PID")
+    assert {k: os.environ.get(k) for k in nanny} == {k: env.get(k) for k in nanny}
 
 
 def test_bad_frames_are_reported_and_the_rest_rendered(capsys, tmp_path, cluster):

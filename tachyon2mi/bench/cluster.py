@@ -70,8 +70,12 @@ def scheduler_overhead(workers: int = 2, tasks: int = 2000) -> dict:
     """Seconds per task of submitting and collecting no-op tasks on a local cluster, and
     the round trip of one task."""
     import distributed
-    from ..cluster.client import local_cluster
-    lc = local_cluster(workers)
+    from ..cluster.client import environ_kept, local_cluster
+    with environ_kept():
+        return _overhead(distributed, local_cluster(workers), tasks)
+
+
+def _overhead(distributed, lc, tasks: int) -> dict:
     try:
         with distributed.Client(lc) as client:
             client.submit(_noop, -1, pure=False).result()          # warm

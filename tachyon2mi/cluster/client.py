@@ -31,6 +31,7 @@ import re
 import sys
 import time
 import uuid
+from contextlib import contextmanager
 from typing import Dict, List, Optional, Sequence
 
 from . import INSTALL_HINT
@@ -111,6 +112,20 @@ def _starts(client, job: FrameJob) -> int:
         return 2
 
 
+@contextmanager
+def environ_kept():
+    """Give ``os.environ`` back as it was: Dask's nannies set variables in it before they
+    start a worker (MALLOC_TRIM_THRESHOLD_, OMP_NUM_THREADS=1, PYTHONHASHSEED, ...) and
+    leave them, and later child processes of this one would inherit them."""
+    saved = dict(os.environ)
+    try:
+        yield
+    finally:
+        if dict(os.environ) != saved:
+            os.environ.clear()
+            os.environ.update(saved)
+
+
 def local_cluster(workers: int):
     """The ``--workers`` cluster: ``workers`` processes of one Dask thread, no Dask memory
     limit, a death retried once, one frame handed to a worker at a time."""
@@ -139,12 +154,17 @@ def _open(distributed, workers: Optional[int], scheduler: Optional[str], threads
     return distributed.Client(cluster), cluster, per_worker
 
 
-def run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, workers: Optional[int],
-              scheduler: Optional[str], stats: bool, verbose: Optional[bool], skipped: int = 0,
-              stream=None) -> int:
+def run_batch(*args, **kwargs) -> int:
     """Render ``scenes`` to ``outs`` on a Dask cluster; the exit status (0, or 1 when a
     frame failed).  ``spec`` is the command line's ``OutputSpec``, ``ov`` and ``opts`` its
-    ``Overrides`` and ``RenderOptions``."""
+    ``Overrides`` and ``RenderOptions``.  The process environment is left as it was."""
+    with environ_kept():
+        return _run_batch(*args, **kwargs)
+
+
+def _run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, workers: Optional[int],
+               scheduler: Optional[str], stats: bool, verbose: Optional[bool], skipped: int = 0,
+               stream=None) -> int:
     import dataclasses
     stream = stream or sys.stderr
     distributed = _import_distributed()
