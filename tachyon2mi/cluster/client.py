@@ -96,6 +96,8 @@ def _error_text(job: FrameJob, exc: BaseException, starts: int = 0) -> str:
     if name == "KilledWorker":
         return (f"{job.scene}: error: the worker rendering it died, {starts} times "
                 "(not retried again)")
+    if name in ("CancelledError", "FutureCancelledError"):
+        return f"{job.scene}: error: cancelled before it was rendered (the scheduler lost it)"
     if isinstance(exc, OSError):
         where = exc.filename or job.scene
         return f"{where}: error: {exc.strerror or exc}"
@@ -245,7 +247,10 @@ def _run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, wo
         bar.close()
         try:
             if scheduler:
-                n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+                try:
+                    n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+                except Exception:             # the scheduler is gone: say so below
+                    n_workers = None
             client.close()
             if cluster is not None:
                 cluster.close()
