@@ -640,30 +640,6 @@ def _check_writable(scene: str, out: str, target: str) -> None:
         raise SceneError("cannot write: it is a folder", file=out)
 
 
-def _check_batch_flags(args: Args) -> None:
-    """--workers, --scheduler and --resume: the combinations that cannot work."""
-    if args.get("workers") and args.get("scheduler"):
-        raise UsageError("--workers starts a local cluster, --scheduler uses one: give one of them")
-    if (args.get("workers") or args.get("scheduler")) and args.get("camfile"):
-        raise UsageError("-camfile views render in one process; --workers/--scheduler take one "
-                         "scene file per frame")
-    if (args.get("workers") or args.get("scheduler")) and args.get("check"):
-        raise UsageError("--check renders nothing: --workers/--scheduler do not apply")
-    if args.get("resume") and (args.get("nosave") or args.get("camfile")):
-        raise UsageError("--resume skips scenes whose image exists: not with "
-                         + ("-nosave" if args.get("nosave") else "-camfile"))
-
-
-def _resume(scenes: List[str], outs: List[str]) -> Tuple[List[str], List[str], int]:
-    """--resume: the scenes whose image does not exist yet (an image is renamed into place
-    once complete, so one that exists is whole), their outputs, and how many were skipped.
-    Temporaries left by a killed writer for the frames still to render are removed."""
-    from .cluster.client import remove_temporaries
-    keep = [(s, o) for s, o in zip(scenes, outs) if not os.path.exists(o)]
-    remove_temporaries([o for _, o in keep])
-    return [s for s, _ in keep], [o for _, o in keep], len(outs) - len(keep)
-
-
 def _run(args: Args) -> int:
     if args.get("help"):
         print(help_text())
@@ -676,7 +652,8 @@ def _run(args: Args) -> int:
             raise UsageError(msg)
     if not args.scenes:
         raise UsageError("no scene file given")
-    _check_batch_flags(args)
+    from .batch_flags import check
+    check(args, UsageError)
     ov = overrides_from(args)
     opts = render_options_from(args)
     spec = output_spec_from(args)
@@ -707,7 +684,8 @@ def _run(args: Args) -> int:
             _check_writable(path, out, str(args.get("output") or ""))
     skipped = 0
     if args.get("resume"):
-        args.scenes, outs, skipped = _resume(args.scenes, outs)
+        from .batch_flags import resume
+        args.scenes, outs, skipped = resume(args.scenes, outs)
         if not args.scenes:
             _err(f"{PROG}: --resume: all {skipped} images exist; nothing to render")
             return EXIT_OK

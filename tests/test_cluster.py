@@ -152,6 +152,8 @@ def test_without_dask_one_line_with_the_install_hint(capsys, tmp_path, monkeypat
     (["--workers", "2", "--scheduler", "tcp://x:1"], "give one of them"),
     (["--workers", "2", "-camfile", "c.cam"], "-camfile views render in one process"),
     (["--resume", "-nosave"], "not with -nosave"),
+    (["--resume", "-camfile", "c.cam"], "not with -camfile"),
+    (["--scheduler", "tcp://x:1", "--check"], "--check renders nothing"),
     (["--workers", "0"], "must be >= 1"),
 ])
 def test_usage_errors(capsys, tmp_path, argv, msg):
