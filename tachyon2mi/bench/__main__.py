@@ -26,6 +26,7 @@ Why a render compiles kernels again: ``python -m tachyon2mi.bench.kernels A.dat 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shutil
 import sys
@@ -175,7 +176,9 @@ def main(argv=None) -> int:
                          ("from disk cache", "kernels_disk", "{}")]))
             C.write_table(rows, a.out, "camera_path")
         section(f"Batch of {a.frames} frames from {a.frames_src.name} ({time.perf_counter() - t:.0f} s)", body)
-    if "cluster" in parts:
+    if "cluster" in parts and importlib.util.find_spec("distributed") is None:
+        print("bench: the cluster part needs dask.distributed (pip install 'tachyon2mi[cluster]'): skipped")
+    elif "cluster" in parts:
         from . import cluster
         print(f"== cluster ({C.load()})", flush=True)
         t = time.perf_counter()
