@@ -21,8 +21,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
-from . import __version__
+from . import __version__, batch_flags
 from .errors import RenderSink, SceneError, WarningSink, did_you_mean
+from .cli_values import _choice, _float, _int, _positive_float, _size, _text
 from .options import RenderOptions
 from .overrides import (FOG_FLAGS, HIGHLIGHT_FLAGS, NORMAL_FIXUPS, SHADER_FLAGS,
                         SHADOW_FILTER_FLAGS, TRANS_FLAGS, Overrides)
@@ -33,58 +34,6 @@ EXIT_OK, EXIT_SCENE, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
 
 class UsageError(Exception):
     """A bad command line: printed with a pointer to --help, exit status 2."""
-
-
-# --------------------------------------------------------------------------- value types
-
-
-def _int(lo: int = 0):
-    def conv(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise ValueError(f"expected an integer, found {s!r}") from None
-        if v < lo:
-            raise ValueError(f"must be >= {lo}, found {v}")
-        return v
-    conv.__name__ = f"integer >= {lo}"
-    return conv
-
-
-def _float(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise ValueError(f"expected a number, found {s!r}") from None
-    if v != v or v in (float("inf"), float("-inf")):
-        raise ValueError(f"expected a finite number, found {s!r}")
-    return v
-
-
-def _positive_float(s: str) -> float:
-    v = _float(s)
-    if v <= 0:
-        raise ValueError(f"must be > 0, found {s}")
-    return v
-
-
-def _choice(*allowed: str):
-    def conv(s: str) -> str:
-        if s not in allowed:
-            hint = did_you_mean(s, allowed)
-            raise ValueError(f"must be one of {', '.join(allowed)}, found {s!r}"
-                             + (f" (did you mean {hint}?)" if hint else ""))
-        return s
-    return conv
-
-
-def _size(s: str) -> int:
-    from .memory import parse_size
-    return parse_size(s)
-
-
-def _text(s: str) -> str:
-    return s
 
 
 # --------------------------------------------------------------------------- the option table
@@ -162,8 +111,6 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--srgb",), "srgb", G_OUTPUT, "apply the sRGB curve (Tachyon writes linear values)"),
     Opt(("--alpha",), "alpha", G_OUTPUT, "write an alpha channel (PNG, EXR)"),
     Opt(("-nosave",), "nosave", G_OUTPUT, "render but write no file"),
-    Opt(("--resume",), "resume", G_OUTPUT, "skip the scenes whose output image exists (images are "
-        "renamed into place when complete, so an interrupted batch goes on where it stopped)"),
     Opt(("-cropoutput",), "cropoutput", G_OUTPUT, "write only a W x H window at X, Y", 4, _int(0),
         metavar="W H X Y"),
     Opt(("-cropoutputauto",), "cropoutputauto", G_OUTPUT, "crop the output automatically"),
@@ -179,11 +126,7 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--max-memory",), "max_memory", G_RENDER,
         "memory limit, e.g. 4G (default 80%% of available); bigger requests are refused", 1,
         _size, metavar="SIZE"),
-    Opt(("--workers",), "workers", G_RENDER, "render the frames of a batch on N local worker "
-        "processes (Dask; pip install 'tachyon2mi[cluster]')", 1, _int(1), metavar="N"),
-    Opt(("--scheduler",), "scheduler", G_RENDER, "render the frames on the Dask cluster at ADDRESS "
-        "(e.g. tcp://host:8786); its workers must see the scenes and -o on a shared file system",
-        1, metavar="ADDRESS"),
+    *batch_flags.options(Opt, G_RENDER, G_OUTPUT, _int),     # --workers, --scheduler, --resume
     Opt(("--progress",), "progress", G_RENDER, "show progress", const="on"),
     Opt(("--no-progress",), "progress", G_RENDER, "never show progress", const="off"),
     Opt(("--volume",), "volume", G_RENDER, "SCALARVOL model: tachyon (exact) or physical", 1,
@@ -672,8 +615,7 @@ def _run(args: Args, report=None) -> int:
             raise UsageError(msg)
     if not args.scenes:
         raise UsageError("no scene file given")
-    from .batch_flags import check
-    check(args, UsageError)
+    batch_flags.check(args, UsageError)
     ov = overrides_from(args)
     opts = render_options_from(args)
     spec = output_spec_from(args)
@@ -702,20 +644,8 @@ def _run(args: Args, report=None) -> int:
             if spec.alpha and not fmt.alpha:
                 raise UsageError(f"--alpha: {fmt.name} has no alpha channel (use PNG or EXR)")
             _check_writable(path, out, str(args.get("output") or ""))
-    skipped = 0
-    if args.get("resume"):
-        from .batch_flags import resume
-        args.scenes, outs, skipped = resume(args.scenes, outs)
-        if not args.scenes:
-            _err(f"{PROG}: --resume: all {skipped} images exist; nothing to render")
-            return EXIT_OK
-    if args.get("workers") or args.get("scheduler"):
-        from .cluster import run_batch
-        return run_batch(args.scenes, outs, spec, ov, opts, workers=args.get("workers"),
-                         scheduler=args.get("scheduler"), stats=bool(args.get("stats")),
-                         verbose=verbose, skipped=skipped)
-    if skipped:
-        _err(f"{PROG}: --resume: {skipped} of {skipped + len(outs)} frames skipped (their images exist)")
+    if (status := batch_flags.dispatch(args, outs, spec, ov, opts, verbose)) is not None:
+        return status                     # --resume found nothing to do, or a cluster batch ran
     # A batch keeps going after a bad frame: the error is printed, the other frames are
     # still rendered and written, and the exit status is 1.
     status = EXIT_OK

@@ -174,11 +174,15 @@ def _run_batch(scenes: Sequence[str], outs: Sequence[str], spec, ov, opts, *, wo
     if distributed is None:
         stream.write(f"{PROG}: error: {flag} needs dask.distributed: {INSTALL_HINT}\n")
         return 1
+    from ..cli import format_of
     cwd = os.getcwd()
-    output = Output(spec.fmt, spec.bits, spec.post, spec.gamma, spec.srgb, spec.alpha, spec.save)
     token = uuid.uuid4().hex[:8]
-    jobs = [FrameJob(k, os.path.abspath(s), os.path.abspath(o), output, ov, opts, cwd, stats, token)
-            for k, (s, o) in enumerate(zip(scenes, outs))]
+
+    def output(o):                     # the format as the serial batch picks it for o
+        return Output(format_of(o, spec), spec.bits, spec.post, spec.gamma, spec.srgb, spec.alpha,
+                      spec.save)
+    jobs = [FrameJob(k, os.path.abspath(s), os.path.abspath(o), output(o), ov, opts, cwd, stats, token,
+                     bool(verbose)) for k, (s, o) in enumerate(zip(scenes, outs))]
     t0 = time.perf_counter()
     client, cluster, threads = _open(distributed, workers, scheduler, opts.threads)
     if threads != opts.threads:

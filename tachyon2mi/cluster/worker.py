@@ -22,7 +22,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
-from ..errors import SceneError, WarningSink
+from ..errors import RenderSink, SceneError
 from ..options import RenderOptions
 from ..overrides import Overrides
 
@@ -59,6 +59,7 @@ class FrameJob:
     cwd: str
     stats: bool = False
     batch: str = ""                      # the batch's token, for the STARTED events
+    loud: bool = False                   # +V: the renderer's quiet notes too (errors.RenderSink)
 
 
 # Each frame logs "BATCH:INDEX" under this topic when it starts on a worker, so the client
@@ -157,7 +158,7 @@ def _render(job: FrameJob) -> FrameResult:
     from ..render import render
     st = state()
     log = io.StringIO()
-    sink = WarningSink(echo=log)
+    sink = RenderSink(echo=log, loud=job.loud)
     opts = replace(job.options, progress="off")
     out = job.output
     t0 = time.perf_counter()
