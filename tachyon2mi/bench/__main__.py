@@ -12,6 +12,8 @@ Parts (``--parts``, comma-separated; default all):
 * ``frames``   a 50-frame batch in one process against one tachyon-nox per frame (:mod:`.frames`);
 * ``parse``    parse MB/s and peak memory of the 10⁶-sphere file and balls.dat, fresh
   processes, tachyon-nox's parse time beside it (:mod:`.parse_bench`);
+* ``cluster``  a 200-frame batch serial, on ``--workers 2`` and as tachyon-nox processes, and
+  the scaling it predicts; its table goes into docs/cluster.md (:mod:`.cluster`);
 * ``startup``  whole processes of small scenes, first and later invocations (the render
   server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`).
 
@@ -35,6 +37,7 @@ Why a render compiles kernels again: ``python -m tachyon2mi.bench.kernels A.dat 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shlex
 import shutil
@@ -44,7 +47,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "startup")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup")
 
 
 def _res(s: str):
@@ -83,6 +86,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frames-src", type=Path, default=C.CORPUS / "vmd_gammps_DPP.dat")
     p.add_argument("--frames", type=int, default=50)
     p.add_argument("--frames-res", type=_res, default=None)
+    p.add_argument("--cluster-frames", type=int, default=200, help="frames of the 'cluster' part (200)")
+    p.add_argument("--cluster-workers", type=int, default=2, help="local workers of the 'cluster' part (2)")
+    p.add_argument("--no-doc", action="store_true", help="'cluster': do not write docs/cluster.md")
     p.add_argument("--startup-scenes", default="null,2balls", help="scenes of the 'startup' part")
     p.add_argument("--startup-pairs", type=int, default=7,
                    help="interleaved pairs per median in 'startup' (default 7; first invocations: --repeat)")
@@ -213,6 +219,17 @@ def main(argv=None) -> int:
         rows = parse_bench.run(a.parse_n, 1, a.repeat, a.out)
         section(f"Parsing ({parse_bench.cpu_header()}; median of {a.repeat} fresh processes; "
                 f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, parse_bench.COLS), "parse")
+    if "cluster" in parts and importlib.util.find_spec("distributed") is None:
+        print("bench: the cluster part needs dask.distributed (pip install 'tachyon2mi[cluster]'): skipped")
+    elif "cluster" in parts:
+        from . import cluster
+        print(f"== cluster ({C.load()})", flush=True)
+        t = time.perf_counter()
+        res = cluster.run(a.frames_src, a.cluster_frames, a.cluster_workers, a.out)
+        body = cluster.markdown(res, a.frames_src)
+        if not a.no_doc:
+            cluster.write_doc(body)
+        section(f"Batch of {a.cluster_frames} frames on a cluster ({time.perf_counter() - t:.0f} s)", body)
     if "startup" in parts:
         from . import startup
         print(f"== startup ({C.load()})", flush=True)
