@@ -44,6 +44,7 @@ FAR_MIN_SPHERES = 64          # below, a grid stretched by a far sphere still co
 FAR_QUANTILE = 5.0            # % of the spheres left out of the bulk's box (see _far_ones)
 FAR_REACH = 1.0               # × that box: spheres farther out are tested by every ray
 MAX_OUTLIERS = 16
+CHUNK = 1 << 20                # entries counted at a time
 
 
 @dataclass(frozen=True)
@@ -82,33 +83,36 @@ def _dims(ext: np.ndarray, target: float) -> np.ndarray:
     return dims
 
 
-def _far_ones(center, radius, ids):
-    """(the spheres for the grid, the few far from all the others), or (ids, None) where
-    too many lie far out for a grid to serve (the proxies then do). One atom 10⁴ away would
-    stretch the grid over 10⁴ and put every other sphere in one cell (the minimal-model
-    bench's far clipped sphere made balls.dat 137× slower)."""
-    if len(ids) < FAR_MIN_SPHERES:
-        return ids, np.zeros(0, np.int64)
-    c = center[ids].astype(np.float64)
-    r = radius[ids].astype(np.float64)
+def _far_ones(C, r):
+    """(a mask of the spheres for the grid, a mask of the few far from all the others),
+    or (None, None) where too many lie far out for a grid to serve (the proxies then do).
+    ``C`` is (3, n): the centres axis by axis. One atom 10⁴ away would stretch the grid
+    over 10⁴ and put every other sphere in one cell (the minimal-model bench's far clipped
+    sphere made balls.dat 137× slower)."""
+    n = len(r)
+    if n < FAR_MIN_SPHERES:
+        return np.ones(n, bool), np.zeros(n, bool)
     # the box of the bulk: per axis, without the k most extreme spheres on either side
     # (more than MAX_OUTLIERS of them, so that too many far ones show as too many)
-    k = min(len(ids) // 8, max(MAX_OUTLIERS + 1, int(len(ids) * FAR_QUANTILE / 100.0)))
-    lo = np.partition(c - r[:, None], k, axis=0)[k]
-    hi = -np.partition(-(c + r[:, None]), k, axis=0)[k]
-    ext = np.maximum(hi - lo, 1e-30)
-    out = np.any((c + r[:, None] < lo - FAR_REACH * ext) | (c - r[:, None] > hi + FAR_REACH * ext), axis=1)
-    if not out.any():
-        return ids, np.zeros(0, np.int64)
-    if out.sum() > MAX_OUTLIERS:
-        return ids, None
-    return ids[~out], ids[out]
+    k = min(n // 8, max(MAX_OUTLIERS + 1, int(n * FAR_QUANTILE / 100.0)))
+    out = np.zeros(n, bool)
+    for x in C:
+        low, high = x - r, x + r
+        lo = np.partition(low, k)[k]
+        hi = -np.partition(-high, k)[k]
+        ext = max(hi - lo, 1e-30)
+        out |= (high < lo - FAR_REACH * ext) | (low > hi + FAR_REACH * ext)
+    nout = int(np.count_nonzero(out))
+    if nout > MAX_OUTLIERS:
+        return None, None
+    return ~out, out
 
 
 def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[SphereGrid]:
     """The grid of the spheres ``ids`` (indices into ``center``/``radius``, local frame),
     or None where float32 cannot walk it (cells smaller than the rounding of distances
-    from the camera: a tiny cluster seen from very far)."""
+    from the camera: a tiny cluster seen from very far). Its arithmetic runs in float64
+    on the centres axis by axis (contiguous), a whole axis at a time."""
     ids = np.asarray(ids, np.int64)
     r_all = radius[ids].astype(np.float64)
     big = np.zeros(len(ids), bool)
@@ -117,21 +121,28 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
         big = r_all > OUTLIER_RADIUS * med
         if big.sum() > MAX_OUTLIERS:
             big[:] = False
-    ids_big, ids = ids[big], ids[~big]
-    ids, far = _far_ones(center, radius, ids)
-    if far is None:
+    if big.any():
+        ids_big, ids, r = ids[big], ids[~big], r_all[~big]
+    else:
+        ids_big, r = ids[:0], r_all
+    del r_all
+    C = np.ascontiguousarray(center[ids].T, dtype=np.float64)       # (3, n)
+    keep, far = _far_ones(C, r)
+    if keep is None:
         return None
+    if far.any():
+        ids, far, C, r = ids[keep], ids[far], C[:, keep], r[keep]
+    else:
+        far = ids[:0]
     outliers = np.r_[ids_big, far].astype(np.uint32)
     if len(outliers) > MAX_OUTLIERS:
         return None
-    c = center[ids].astype(np.float64)
-    r = radius[ids].astype(np.float64)
     if len(ids) == 0:
         z = np.zeros(3)
         return SphereGrid(z, np.ones(3), np.ones(3, np.int64), np.zeros(2, np.uint32),
                           np.zeros(0, np.uint32), outliers)
-    lo = (c - r[:, None]).min(0)
-    hi = (c + r[:, None]).max(0)
+    lo = np.array([(x - r).min() for x in C])
+    hi = np.array([(x + r).max() for x in C])
     ext = hi - lo
     # the walk runs in float32 in the camera's frame: its cell changes can come late or
     # early by a few ulps of the distances involved (up to the grid's far corner), and by
@@ -141,11 +152,15 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
     def layout(target):
         dims = _dims(ext, min(target, MAX_CELLS))
         h = np.maximum(ext, 1e-30) / dims
-        pad = r[:, None] + MARGIN * h + slack
-        a = np.clip(np.floor((c - pad - lo) / h), 0, dims - 1).astype(np.int64)
-        b = np.clip(np.floor((c + pad - lo) / h), 0, dims - 1).astype(np.int64)
-        span = b - a + 1
-        return dims, h, a, span, span[:, 0] * span[:, 1] * span[:, 2]
+        a = np.empty((3, len(r)), np.int32)
+        span = np.empty((3, len(r)), np.int32)
+        for k, x in enumerate(C):
+            pad = r + MARGIN * h[k] + slack
+            a[k] = np.clip(np.floor((x - pad - lo[k]) / h[k]), 0, dims[k] - 1)
+            span[k] = np.clip(np.floor((x + pad - lo[k]) / h[k]), 0, dims[k] - 1)
+            span[k] -= a[k] - 1
+        cnt = span[0].astype(np.int64) * span[1] * span[2]
+        return dims, h, a, span, cnt
 
     n = len(ids)
     if FINE_CELLS_PER_SPHERE * n <= FINE_CELLS_MAX:
@@ -156,20 +171,58 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
         dims, h, a, span, cnt = layout(CELLS_PER_SPHERE * n)
     if slack > MAX_SLACK * h.min():
         return None
-    tot = int(cnt.sum())
-    # one entry per (sphere, cell) of its box: the k-th cell of sphere s is a + unravel(k)
-    owner = np.repeat(np.arange(len(ids)), cnt)
-    k = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    sx, sy = span[owner, 0], span[owner, 1]
-    ix = a[owner, 0] + k % sx
-    k //= sx
-    iy = a[owner, 1] + k % sy
-    iz = a[owner, 2] + k // sy
-    cell = (iz * dims[1] + iy) * dims[0] + ix
-    del ix, iy, iz, k, sx, sy
-    order = np.argsort(cell, kind="stable")         # within a cell: ascending sphere index
+    del C, r
     ncell = int(np.prod(dims))
+    return SphereGrid(lo=lo, cell=h, dims=dims, **_lists(ids, a, span, int(cnt.sum()), dims, ncell),
+                      outliers=outliers)
+
+
+def _lists(ids, a, span, total, dims, ncell) -> dict:
+    """``start`` and ``index``: every sphere listed in each cell of its box ``a`` +
+    [0, ``span``) (both (3, n)), within a cell in ascending order of position in ``ids``.
+    One entry per (cell, sphere) pair, made a box offset at a time (spans are a few cells per
+    axis), packed as cell · 2³² + sphere into one uint64 and sorted as plain numbers: the
+    order a stable sort by cell gives, at the cost of numpy's vectorised sort (10⁶ spheres,
+    5.9·10⁶ entries: 0.12 s of CPU against 1.1 s for a stable argsort of the cells)."""
+    n = len(ids)
+    # the low word orders a cell's spheres: their indices where ``ids`` ascends (the usual
+    # case), else their positions in ``ids``, mapped back after the sort
+    direct = n < 2 or bool(np.all(ids[1:] > ids[:-1]))
+    base = (a[2].astype(np.int64) * int(dims[1]) + a[1]) * int(dims[0]) + a[0]
+    key = np.empty(total, np.uint64)
+    head = key[:n]
+    np.left_shift(base, 32, out=head, casting="unsafe")
+    del base
+    head |= (ids if direct else np.arange(n)).astype(np.uint64)
+    at = n
+    rows_z = np.arange(n)
+    for dz in range(int(span[2].max())):
+        if dz:
+            rows_z = rows_z[span[2][rows_z] > dz]
+        rows_y = rows_z
+        for dy in range(int(span[1][rows_z].max(initial=1))):
+            if dy:
+                rows_y = rows_y[span[1][rows_y] > dy]
+            rows_x = rows_y
+            for dx in range(int(span[0][rows_y].max(initial=1))):
+                if dx:
+                    rows_x = rows_x[span[0][rows_x] > dx]
+                if dx or dy or dz:
+                    seg = key[at:at + len(rows_x)]
+                    np.take(head, rows_x, out=seg)
+                    seg += np.uint64(((dz * int(dims[1]) + dy) * int(dims[0]) + dx) << 32)
+                    at += len(rows_x)
+    assert at == total
+    del rows_x, rows_y, rows_z, head
+    key.sort()
+    count = np.zeros(ncell, np.int64)
+    for k in range(0, total, CHUNK):          # a chunk at a time: no second copy of the keys
+        count += np.bincount(key[k:k + CHUNK] >> np.uint64(32), minlength=ncell)
     start = np.zeros(ncell + 1, np.int64)
-    np.cumsum(np.bincount(cell, minlength=ncell), out=start[1:])
-    return SphereGrid(lo=lo, cell=h, dims=dims, start=start.astype(np.uint32),
-                      index=ids[owner[order]].astype(np.uint32), outliers=outliers)
+    np.cumsum(count, out=start[1:])
+    del count
+    index = key.astype(np.uint32)           # the low word
+    del key
+    if not direct:
+        index = ids[index].astype(np.uint32)
+    return dict(start=start.astype(np.uint32), index=index)
