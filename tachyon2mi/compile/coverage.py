@@ -74,7 +74,8 @@ def _add_footprints(mask, frame, x0, x1, y0, y1) -> bool:
     False where a bound is not finite (the caller then traces every pixel)."""
     W, H = frame.width, frame.height
     seen = ~np.isnan(x0)                       # perspective: not wholly behind
-    x0, x1, y0, y1 = x0[seen], x1[seen], y0[seen], y1[seen]
+    if not seen.all():
+        x0, x1, y0, y1 = x0[seen], x1[seen], y0[seen], y1[seen]
     if not all(np.isfinite(a).all() for a in (x0, x1, y0, y1)):
         return False
     # lattice coordinates of the footprint: sample screen point = l + x·dx (spec §5)
@@ -88,11 +89,16 @@ def _add_footprints(mask, frame, x0, x1, y0, y1) -> bool:
     ya = np.clip(np.floor(v0 - 1.5), 1, H + 1).astype(np.int64)
     yb = np.clip(np.ceil(v1 + 1.5), 0, H).astype(np.int64)
     ok = (xa <= xb) & (ya <= yb)
-    xa, xb, ya, yb = xa[ok] - 1, xb[ok], ya[ok] - 1, yb[ok]      # 0-based, end exclusive
+    if not ok.all():
+        xa, xb, ya, yb = xa[ok], xb[ok], ya[ok], yb[ok]
+    xa -= 1                                    # 0-based, end exclusive
+    ya -= 1
     S = W + 1
-    idx = np.concatenate([ya * S + xa, ya * S + xb, yb * S + xa, yb * S + xb])
-    sign = np.repeat([1.0, -1.0, -1.0, 1.0], len(xa))
-    mask += np.bincount(idx, weights=sign, minlength=len(mask))
+    ya *= S
+    yb *= S
+    # corners counted without weights: +1 at two corners, −1 at the other two
+    mask += np.bincount(np.concatenate([ya + xa, yb + xb]), minlength=len(mask))
+    mask -= np.bincount(np.concatenate([ya + xb, yb + xa]), minlength=len(mask))
     return True
 
 
@@ -111,7 +117,7 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
         groups.append(m.other_tris.astype(np.float64))
     R, U, V = (np.asarray(a, np.float64) for a in (frame.right, frame.up, frame.view))
     W, H = frame.width, frame.height
-    mask = np.zeros((H + 1) * (W + 1))           # a difference array over lattice (x, y)
+    mask = np.zeros((H + 1) * (W + 1), np.int64)     # a difference array over lattice (x, y)
     # drawn spheres and lights' RAD spheres alike, a chunk at a time (10⁶ spheres' float64
     # temporaries at once were ~0.25 GB, the peak of the whole compile)
     sph = np.r_[built.opaque_spheres, built.single_spheres].astype(np.int64)
@@ -122,14 +128,20 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
     for k in range(0, len(r_all), CHUNK):
         c = c_all[k:k + CHUNK]
         r = r_all[k:k + CHUNK]
-        r = r * (1 + 1e-5) + 1e-6 * (1 + np.abs(c).max(axis=1))
+        ac = np.abs(c)                       # a row's largest |coordinate|, column-wise (a
+        big = np.maximum(np.maximum(ac[:, 0], ac[:, 1]), ac[:, 2])    # reduce over rows of 3 is slow)
+        r = r * (1 + 1e-5) + 1e-6 * (1 + big)
         # in camera coordinates a sphere lies in the box centre ± r; wholly in front, that
         # box's screen bounds are at its corners (x/z is monotonic in x and in z there)
         xc, yc, zc = c @ R, c @ U, c @ V
         if proj == "perspective":
             front = zc - r >= NEAR
-            zn, zf = (zc - r)[front], (zc + r)[front]
-            xl, xh, yl, yh = xc[front] - r[front], xc[front] + r[front], yc[front] - r[front], yc[front] + r[front]
+            if front.all():
+                zn, zf, xf, yf, rf = zc - r, zc + r, xc, yc, r
+            else:
+                zn, zf = (zc - r)[front], (zc + r)[front]
+                xf, yf, rf = xc[front], yc[front], r[front]
+            xl, xh, yl, yh = xf - rf, xf + rf, yf - rf, yf + rf
             if not _add_footprints(mask, frame, np.minimum(xl / zn, xl / zf), np.maximum(xh / zn, xh / zf),
                                    np.minimum(yl / zn, yl / zf), np.maximum(yh / zn, yh / zf)):
                 return None
@@ -160,7 +172,7 @@ def pixel_mask(frame, built, scene, origin, n_unbounded: int) -> Optional[np.nda
             bounds = (x.min(axis=1), x.max(axis=1), y.min(axis=1), y.max(axis=1))
         if not _add_footprints(mask, frame, *bounds):
             return None
-    mask = np.rint(mask).astype(np.int64).reshape(H + 1, W + 1)
+    mask = mask.reshape(H + 1, W + 1)
     cover = np.cumsum(np.cumsum(mask, axis=0), axis=1)[:H, :W] > 0   # [y-1, x-1]
     # lattice y counts from the bottom (row = H - y)
     return cover[::-1].copy()
