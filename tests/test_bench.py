@@ -74,3 +74,19 @@ def test_parse_part_reports_mb_s_and_the_cpu(tmp_path):
     assert big["mb_s"] > 0 and big["mb_cpu_s"] > 0 and big["rss_mb"] > 0
     assert abs(big["arrays_mb"] - 3000 * (4 * 8 + 4 + 4 + 4 + 8) / 1e6) < 1e-9
     assert (tmp_path / "parse.csv").exists()
+
+
+def test_scaling_sizes_and_the_generated_section(tmp_path):
+    from tachyon2mi.bench import scaling
+    # 10⁷ spheres only when asked for
+    assert scaling.sizes("spheres", 10 ** 6) == [10 ** 3, 10 ** 4, 10 ** 5, 10 ** 6]
+    assert scaling.sizes("spheres", 10 ** 6, 10 ** 7)[-1] == 10 ** 7
+    assert scaling.sizes("spheres", 10 ** 4, 10 ** 7) == [10 ** 3, 10 ** 4, 10 ** 7]
+    assert scaling.sizes("cylinders", 10 ** 6, 10 ** 7) == [10 ** 3, 10 ** 4, 10 ** 5]
+    page = tmp_path / "scale.md"
+    scaling.write_doc(page, "| a |\n")                          # absent page: the block alone
+    assert page.read_text() == f"{scaling.BEGIN}\n| a |\n{scaling.END}\n"
+    page.write_text(f"# Scale\n\nbefore\n\n{scaling.BEGIN}\nold\n{scaling.END}\n\nafter\n")
+    scaling.write_doc(page, "| b |")
+    assert page.read_text() == f"# Scale\n\nbefore\n\n{scaling.BEGIN}\n| b |\n{scaling.END}\n\nafter\n"
+    assert not list(tmp_path.glob("*.tmp"))

@@ -63,6 +63,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--ref-aa", type=int, default=255, help="reference -aasamples (default 255: 256 spp)")
     p.add_argument("--max-samples", type=int, default=64, help="largest samples/pixel on the curves")
     p.add_argument("--max-n", type=float, default=1e6, help="cap on the scaling sizes (default 1e6)")
+    p.add_argument("--scaling-max", type=float, default=0,
+                   help="add the large scaling sizes up to this (1e7: 10^7 spheres; default none)")
+    p.add_argument("--scaling-doc", type=Path, default=None,
+                   help="write the scaling table into this Markdown page between its markers")
     p.add_argument("--kinds", default="spheres,cylinders,triangles")
     p.add_argument("--scaling-res", type=_res, default=(256, 256))
     p.add_argument("--minimal-res", type=_res, default=(256, 256),
@@ -144,9 +148,14 @@ def main(argv=None) -> int:
         print(f"== scaling ({C.load()})", flush=True)
         t = time.perf_counter()
         rows = scaling.run([k.strip() for k in a.kinds.split(",") if k.strip()], int(a.max_n),
-                           a.scaling_res, a.out, max(a.timeout, 900))
-        section(f"Scaling ({'x'.join(map(str, a.scaling_res))}, 1 spp, one fresh process each; "
-                f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, scaling.COLS))
+                           a.scaling_res, a.out, max(a.timeout, 1800 if a.scaling_max else 900),
+                           int(a.scaling_max))
+        from .parse_bench import cpu_header
+        title = (f"Scaling ({'x'.join(map(str, a.scaling_res))}, 1 spp, one fresh process each; "
+                 f"{cpu_header()}; {time.perf_counter() - t:.0f} s)")
+        section(title, C.markdown(rows, scaling.COLS))
+        if a.scaling_doc:
+            scaling.write_doc(a.scaling_doc, f"{title}, {C.load()}:\n\n{C.markdown(rows, scaling.COLS)}")
     if "minimal" in parts:
         from . import minimal
         print(f"== minimal ({C.load()})", flush=True)
