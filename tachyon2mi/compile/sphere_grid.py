@@ -84,28 +84,30 @@ def _dims(ext: np.ndarray, target: float) -> np.ndarray:
 
 
 def _far_ones(C, r):
-    """(a mask of the spheres for the grid, a mask of the few far from all the others),
-    or (None, None) where too many lie far out for a grid to serve (the proxies then do).
-    ``C`` is (3, n): the centres axis by axis. One atom 10⁴ away would stretch the grid
+    """(a mask of the spheres for the grid, a mask of the few far from all the others, the
+    (2, 3) box of them all or None where not computed), or Nones where too many lie far
+    out for a grid to serve (the proxies then do). ``C`` is (3, n): the centres axis by axis. One atom 10⁴ away would stretch the grid
     over 10⁴ and put every other sphere in one cell (the minimal-model bench's far clipped
     sphere made balls.dat 137× slower)."""
     n = len(r)
     if n < FAR_MIN_SPHERES:
-        return np.ones(n, bool), np.zeros(n, bool)
+        return np.ones(n, bool), np.zeros(n, bool), None
     # the box of the bulk: per axis, without the k most extreme spheres on either side
     # (more than MAX_OUTLIERS of them, so that too many far ones show as too many)
     k = min(n // 8, max(MAX_OUTLIERS + 1, int(n * FAR_QUANTILE / 100.0)))
     out = np.zeros(n, bool)
+    box = []                                   # the box of them all, by the way
     for x in C:
         low, high = x - r, x + r
+        box.append((low.min(), high.max()))
         lo = np.partition(low, k)[k]
         hi = -np.partition(-high, k)[k]
         ext = max(hi - lo, 1e-30)
         out |= (high < lo - FAR_REACH * ext) | (low > hi + FAR_REACH * ext)
     nout = int(np.count_nonzero(out))
     if nout > MAX_OUTLIERS:
-        return None, None
-    return ~out, out
+        return None, None, None
+    return ~out, out, np.array(box).T
 
 
 def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[SphereGrid]:
@@ -127,11 +129,12 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
         ids_big, r = ids[:0], r_all
     del r_all
     C = np.ascontiguousarray(center[ids].T, dtype=np.float64)       # (3, n)
-    keep, far = _far_ones(C, r)
+    keep, far, box = _far_ones(C, r)
     if keep is None:
         return None
     if far.any():
         ids, far, C, r = ids[keep], ids[far], C[:, keep], r[keep]
+        box = None
     else:
         far = ids[:0]
     outliers = np.r_[ids_big, far].astype(np.uint32)
@@ -141,8 +144,9 @@ def build(center: np.ndarray, radius: np.ndarray, ids: np.ndarray) -> Optional[S
         z = np.zeros(3)
         return SphereGrid(z, np.ones(3), np.ones(3, np.int64), np.zeros(2, np.uint32),
                           np.zeros(0, np.uint32), outliers)
-    lo = np.array([(x - r).min() for x in C])
-    hi = np.array([(x + r).max() for x in C])
+    if box is None:
+        box = np.array([[(x - r).min() for x in C], [(x + r).max() for x in C]])
+    lo, hi = box
     ext = hi - lo
     # the walk runs in float32 in the camera's frame: its cell changes can come late or
     # early by a few ulps of the distances involved (up to the grid's far corner), and by
