@@ -90,3 +90,14 @@ def test_scaling_sizes_and_the_generated_section(tmp_path):
     scaling.write_doc(page, "| b |")
     assert page.read_text() == f"# Scale\n\nbefore\n\n{scaling.BEGIN}\n| b |\n{scaling.END}\n\nafter\n"
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_compile_phase_times_the_grid_and_the_mask(tmp_path):
+    pytest.importorskip("mitsuba")
+    from tachyon2mi.bench import compile_phase
+    path = tmp_path / "s.dat"
+    with open(path, "w") as fh:
+        gen.write_spheres(fh, 2000)
+    d = compile_phase.measure(str(path), repeat=1)
+    assert d["spheres"] == 2000 and d["entries"] >= 2000 and 0 < d["traced"] <= 512 * 512
+    assert d["grid_cpu_s"] > 0 and d["mask_cpu_s"] > 0
