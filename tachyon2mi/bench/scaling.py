@@ -144,7 +144,7 @@ def run(kinds: List[str], max_n: int, res: tuple, out: Optional[Path], timeout: 
                       flush=True)
                 path.unlink()
     C.write_table(rows, out, "scaling")
-    _charts(rows, out)
+    _charts(rows, out, res)
     return rows
 
 
@@ -159,12 +159,12 @@ COLS = [("kind", "kind", "{}"), ("N", "n", "{}"), ("ours parse s", "ours_parse_s
         ("ours CPU s", "ours_cpu_s", "{:.2f}"), ("Tachyon CPU s", "tachyon_cpu_s", "{:.2f}")]
 
 
-def _charts(rows, out):
+def _charts(rows, out, res=(256, 256)):
     plt = C.pyplot() if out else None
     if plt is None or not rows:
         return
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
-    for ax, (what, label) in zip(axes, (("parse_s", "parse s"), ("render_s", "render s (256², 1 spp)"),
+    for ax, (what, label) in zip(axes, (("parse_s", "parse s"), ("render_s", f"render s ({res[0]}x{res[1]}, 1 spp)"),
                                         ("rss_mb", "peak RSS MB"))):
         for kind in dict.fromkeys(r["kind"] for r in rows):
             rs = [r for r in rows if r["kind"] == kind]
