@@ -86,9 +86,9 @@ def _dims(ext: np.ndarray, target: float) -> np.ndarray:
 def _far_ones(C, r):
     """(a mask of the spheres for the grid, a mask of the few far from all the others, the
     (2, 3) box of them all or None where not computed), or Nones where too many lie far
-    out for a grid to serve (the proxies then do). ``C`` is (3, n): the centres axis by axis. One atom 10⁴ away would stretch the grid
-    over 10⁴ and put every other sphere in one cell (the minimal-model bench's far clipped
-    sphere made balls.dat 137× slower)."""
+    out for a grid to serve (the proxies then do). ``C`` is (3, n): the centres axis by
+    axis. One atom 10⁴ away would stretch the grid over 10⁴ and put every other sphere in
+    one cell (the minimal-model bench's far clipped sphere made balls.dat 137× slower)."""
     n = len(r)
     if n < FAR_MIN_SPHERES:
         return np.ones(n, bool), np.zeros(n, bool), None
