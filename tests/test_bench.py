@@ -87,3 +87,30 @@ def test_startup_part(tmp_path, tachyon_nox, examples_dir):
     assert kinds[("null", "later")]["meets"] in ("yes", "no")
     assert kinds[("–", "python -c pass")]["ours_s"] > 0
     assert json.loads((tmp_path / "startup.json").read_text())[0]["kind"] == "python -c pass"
+
+
+def test_scaling_sizes_and_the_generated_section(tmp_path):
+    from tachyon2mi.bench import scaling
+    # 10⁷ spheres only when asked for
+    assert scaling.sizes("spheres", 10 ** 6) == [10 ** 3, 10 ** 4, 10 ** 5, 10 ** 6]
+    assert scaling.sizes("spheres", 10 ** 6, 10 ** 7)[-1] == 10 ** 7
+    assert scaling.sizes("spheres", 10 ** 4, 10 ** 7) == [10 ** 3, 10 ** 4, 10 ** 7]
+    assert scaling.sizes("cylinders", 10 ** 6, 10 ** 7) == [10 ** 3, 10 ** 4, 10 ** 5]
+    page = tmp_path / "scale.md"
+    scaling.write_doc(page, "| a |\n")                          # absent page: the block alone
+    assert page.read_text() == f"{scaling.BEGIN}\n| a |\n{scaling.END}\n"
+    page.write_text(f"# Scale\n\nbefore\n\n{scaling.BEGIN}\nold\n{scaling.END}\n\nafter\n")
+    scaling.write_doc(page, "| b |")
+    assert page.read_text() == f"# Scale\n\nbefore\n\n{scaling.BEGIN}\n| b |\n{scaling.END}\n\nafter\n"
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_compile_phase_times_the_grid_and_the_mask(tmp_path):
+    pytest.importorskip("mitsuba")
+    from tachyon2mi.bench import compile_phase
+    path = tmp_path / "s.dat"
+    with open(path, "w") as fh:
+        gen.write_spheres(fh, 2000)
+    d = compile_phase.measure(str(path), repeat=1)
+    assert d["spheres"] == 2000 and d["entries"] >= 2000 and 0 < d["traced"] <= 512 * 512
+    assert d["grid_cpu_s"] > 0 and d["mask_cpu_s"] > 0
