@@ -43,7 +43,6 @@ MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are a
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
 GIVE_UP = 1                  # chunks without a candidate at the start: not a bulk file
 CHUNK = 1 << 19              # bytes per pass: the temporary arrays stay in the CPU's cache
-_OVERLAP = 32                # tokens carried to the next chunk (a statement has <= 26)
 _FOLD = np.uint64(0xDFDFDFDFDFDFDFDF)   # ASCII letters to upper case (digits: see _key)
 _BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
 KINDS = grammar.RUNS         # the bulk kinds a name-textured statement can be
@@ -58,31 +57,61 @@ def _key(word: str) -> Tuple[int, int]:
     return lo, (b[8] & 0xDF) if len(b) > 8 else 0
 
 
-class _Kind:
-    """A bulk kind's keyword keys and layout, for the scan."""
+# An inline body as VMD writes it after each object's numbers (spec §3.6): fixed field
+# keywords, one PHONG word (PLASTIC or METAL), TEXFUNC 0.  (offset in the body, keyword);
+# every other body token but the last is a number.
+BODY = (("AMBIENT", 0), ("DIFFUSE", 2), ("SPECULAR", 4), ("OPACITY", 6), ("PHONG", 8),
+        ("PHONG_SIZE", 11), ("COLOR", 13), ("TEXFUNC", 17))
+BODY_LEN = 19                # AMBIENT ... TEXFUNC 0
+BODY_NUMBERS = (1, 3, 5, 7, 10, 12, 14, 15, 16)
+BODY_WORD = 9                # PLASTIC or METAL
+BODY_MAX_TOKEN = 16          # longer body tokens: not a candidate (the key reads 16 bytes)
 
-    def __init__(self, code: int, kw: str):
+
+class _Kind:
+    """A bulk kind's keyword keys and layout, for the scan.  ``body``: the variant whose
+    texture is the inline body :data:`BODY` instead of a name."""
+
+    def __init__(self, code: int, kw: str, body: bool = False):
         lay = grammar.BULK[kw]
-        self.code, self.kw, self.layout = code, kw, lay
-        self.stride = lay.texture_offset + 1          # keyword ... numbers, name
-        self.fields = [(o, len(f), _key(f)) for o, (f, _) in zip(lay.keyword_offsets,
-                                                                lay.fields)]
-        self.numbers = np.asarray(lay.offsets, np.int64)
+        self.code, self.kw, self.layout, self.body = code, kw, lay, body
+        self.base = code % len(KINDS)                 # code of the name-textured kind
+        to = lay.texture_offset
+        fields = list(zip(lay.keyword_offsets, (f for f, _ in lay.fields)))
+        numbers = list(lay.offsets)
+        if body:
+            fields.append((to, "TEXTURE"))
+            fields += [(to + 1 + o, f) for f, o in BODY]
+            numbers += [to + 1 + o for o in BODY_NUMBERS]
+            self.body_start = to + 1
+            self.stride = to + 1 + BODY_LEN
+        else:
+            self.stride = to + 1                      # keyword ... numbers, name
+        # (offset, length, folded first 8 bytes, folded last 8 bytes if longer than 8)
+        self.fields = [(o, len(f), _key(f)[0], _key(f[-8:])[0] if len(f) > 8 else None)
+                       for o, f in fields]
+        self.numbers = np.asarray(numbers, np.int64)
+        self.width = lay.width                        # geometry columns kept
         self.first = ord(kw[0])
         self.length = len(kw)
         self.key = _key(kw)
 
 
 _KIND_LIST = [_Kind(c, kw) for c, kw in enumerate(KINDS)]
-# (length, folded first byte) -> kinds that start so (at most one per pair here)
+_KIND_LIST += [_Kind(c + len(KINDS), kw, True) for c, kw in enumerate(KINDS)]
+BODY_KINDS = len(KINDS)      # codes from here on: the inline-body variants
+# (length, folded first byte) -> the name-textured kind that starts so (at most one)
 _BY_SHAPE: Dict[Tuple[int, int], _Kind] = {}
-for _k in _KIND_LIST:
+for _k in _KIND_LIST[:len(KINDS)]:
     assert (_k.length, _k.first) not in _BY_SHAPE
     _BY_SHAPE[(_k.length, _k.first)] = _k
 _SHAPE_LUT = np.zeros(16 * 256, np.int16) - 1
 for (_n, _b), _k in _BY_SHAPE.items():
     _SHAPE_LUT[_n * 256 + _b] = _k.code
     _SHAPE_LUT[_n * 256 + (_b | 0x20)] = _k.code
+_OVERLAP = max(k.stride for k in _KIND_LIST) + 1   # tokens carried to the next chunk
+_PLASTIC, _METAL = _key("PLASTIC")[0], _key("METAL")[0]
+_TEXTURE = _key("TEXTURE")[0]
 
 
 class BulkIndex:
@@ -90,13 +119,16 @@ class BulkIndex:
 
     ``pos`` token index of each candidate's keyword, ``kind`` its code in :data:`KINDS`,
     ``row`` its row in ``values[kind]`` ((rows, width) float64 of float32 values),
-    ``name`` its texture name's index in ``names``; ``linked[k]`` says candidate k+1
+    ``name`` its texture name's index in ``names`` (for codes >= :data:`BODY_KINDS`, its
+    inline body's index in ``body_tokens``, the body's tokens); ``linked[k]`` says candidate k+1
     starts where k ends (same segment).
     """
 
-    def __init__(self, pos, kind, row, name, names, values, linked):
+    def __init__(self, pos, kind, row, name, names, values, linked, body_tokens=()):
         self.pos, self.kind, self.row, self.name = pos, kind, row, name
         self.names: List[str] = names
+        self.body_tokens: List[tuple] = list(body_tokens)   # inline bodies, by id
+        self.body_map = np.full(len(self.body_tokens), -1, np.int64)  # id -> texture
         self.values: List[np.ndarray] = values
         self.stride = np.array([k.stride for k in _KIND_LIST], np.int64)
         self.breaks = np.flatnonzero(~linked)          # last candidate of each segment
@@ -194,7 +226,50 @@ def _other_numbers(text, starts, ends, where, vals, good) -> None:
             vals[k] = x
 
 
-def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
+_MIX = np.uint64(0x9E3779B97F4A7C15)
+
+
+class _Bodies:
+    """The distinct inline bodies seen so far: key hash -> (exact key bytes, the body's
+    tokens).  A hash met again with other key bytes is a collision: those statements are
+    not candidates (they stay tokens), so the hash never has to be trusted."""
+
+    def __init__(self):
+        self.known: Dict[int, Tuple[bytes, tuple]] = {}
+
+
+def _body_keys(a, win, text, st, en, L, c, kind, bodies: _Bodies) -> Tuple[np.ndarray, np.ndarray]:
+    """(rows kept, key hash of each kept row) of body candidates c: the key is the body's
+    tokens exactly (case and spelling included), as the parser's body memo compares them."""
+    t = c[:, None] + (kind.body_start + np.arange(BODY_LEN))[None, :]
+    Lt = L[t]
+    short = np.minimum(Lt, 8)
+    mask = _BYTES[short]
+    w1 = win(st[t].ravel()).reshape(t.shape) & mask
+    w2 = win((st[t] + (Lt - short)).ravel()).reshape(t.shape) & mask
+    K = np.concatenate((w1, w2, Lt.astype(np.uint64)), axis=1)
+    h = np.zeros(len(c), np.uint64)
+    for j in range(K.shape[1]):
+        h ^= K[:, j]
+        h *= _MIX
+        h ^= h >> np.uint64(29)
+    uh, first, inv = np.unique(h, return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    keep = (K == K[first][inv]).all(axis=1)
+    for j, hv in enumerate(uh.tolist()):
+        r = int(first[j])
+        rep = K[r].tobytes()
+        known = bodies.known.get(hv)
+        if known is None:
+            lo, hi = int(st[t[r, 0]]), int(en[t[r, -1]])
+            bodies.known[hv] = (rep, tuple(text[lo:hi].split()))
+        elif known[0] != rep:
+            keep &= inv != j
+    return keep, h
+
+
+def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found], bodies: _Bodies
+                ) -> None:
     """Candidates among tokens st/en (global token index of st[0]: ``base``) whose
     keyword is before local index ``limit``."""
     L = en - st
@@ -210,43 +285,73 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found]) -> None:
     kinds = np.unique(ccodes) if ccodes[0] != ccodes[-1] or not (ccodes == ccodes[0]).all() \
         else ccodes[:1]
     for code in kinds.tolist():
+        c0 = cand if len(kinds) == 1 else cand[ccodes == code]
         kind = _KIND_LIST[code]
-        S = kind.stride
-        c = cand if len(kinds) == 1 else cand[ccodes == code]
-        c = c[c + S <= n]
-        if not len(c):
-            continue
-        w = win(st[c]) & _BYTES[min(kind.length, 8)] & _FOLD
+        w = win(st[c0]) & _BYTES[min(kind.length, 8)] & _FOLD
         ok = w == np.uint64(kind.key[0])
         if kind.length > 8:
-            ok &= (a[st[c] + 8] & 0xDF) == kind.key[1]
+            ok &= (a[st[c0] + 8] & 0xDF) == kind.key[1]
+        c0 = c0[ok]
+        for k in (kind, _KIND_LIST[code + BODY_KINDS]):
+            c = c0[c0 + k.stride <= n]
+            if len(c):
+                _scan_kind(a, win, text, st, en, L, base, c, k, found, bodies)
+
+
+def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies) -> None:
+    """Candidates of one kind among statements c whose keyword is right."""
+    for off, flen, fk, fk2 in kind.fields:
+        t = c + off
+        ok = (L[t] == flen) & ((win(st[t]) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk))
+        if fk2 is not None:
+            ok &= (win(st[t] + (flen - 8)) & _FOLD) == np.uint64(fk2)
         c = c[ok]
-        for off, flen, (fk, _) in kind.fields:
-            t = c + off
-            ok = (L[t] == flen) & ((win(st[t]) & _BYTES[flen] & _FOLD) == np.uint64(fk))
-            c = c[ok]
-        if not len(c):
-            continue
+    if not len(c):
+        return
+    if kind.body:
+        t = c + kind.body_start
+        wt = win(st[t + BODY_WORD]) & _FOLD
+        lw = L[t + BODY_WORD]
+        ok = ((lw == 7) & ((wt & _BYTES[7]) == np.uint64(_PLASTIC))) | \
+             ((lw == 5) & ((wt & _BYTES[5]) == np.uint64(_METAL)))
+        last = t + BODY_LEN - 1
+        ok &= (L[last] == 1) & (a[st[last]] == ord("0"))
+        ok &= (L[t[:, None] + np.arange(BODY_LEN)] <= BODY_MAX_TOKEN).all(axis=1)
+        c = c[ok]
+    else:
         t = c + kind.layout.texture_offset                       # the name
         ok = L[t] <= 8
-        c, t = c[ok], t[ok]
-        if not len(c):
-            continue
-        nt = (c[:, None] + kind.numbers[None, :]).ravel()
-        vals, good = short_decimals(win(st[nt]), L[nt])
-        bad = np.flatnonzero(~good)
-        if len(bad):
-            _other_numbers(text, st[nt[bad]], en[nt[bad]], bad, vals, good)
-            rows_ok = good.reshape(len(c), -1).all(axis=1)
-            vals = vals.reshape(len(c), -1)[rows_ok]
-            c, t = c[rows_ok], t[rows_ok]
-        else:
-            vals = vals.reshape(len(c), -1)
-        f = found[kind.code]
-        f.pos.append(c + base)
-        f.vals.append(vals)
-        f.names.append(win(st[t]) & _BYTES[L[t]])
-        f.bspan.append(np.stack([st[c], en[t]], axis=1))
+        ok &= ~((L[t] == 7) & ((win(st[t]) & _BYTES[7] & _FOLD) == np.uint64(_TEXTURE)))
+        c = c[ok]
+    if not len(c):
+        return
+    nt = (c[:, None] + kind.numbers[None, :]).ravel()
+    vals, good = short_decimals(win(st[nt]), L[nt])
+    bad = np.flatnonzero(~good)
+    if len(bad):
+        _other_numbers(text, st[nt[bad]], en[nt[bad]], bad, vals, good)
+        rows_ok = good.reshape(len(c), -1).all(axis=1)
+        vals = vals.reshape(len(c), -1)[rows_ok]
+        c = c[rows_ok]
+    else:
+        vals = vals.reshape(len(c), -1)
+    if not len(c):
+        return
+    if kind.body:
+        keep, keys = _body_keys(a, win, text, st, en, L, c, kind, bodies)
+        if not keep.all():
+            c, vals, keys = c[keep], vals[keep], keys[keep]
+        vals = vals[:, :kind.width]
+        end = en[c + kind.stride - 1]
+    else:
+        t = c + kind.layout.texture_offset
+        keys = win(st[t]) & _BYTES[L[t]]
+        end = en[t]
+    f = found[kind.code]
+    f.pos.append(c + base)
+    f.vals.append(np.ascontiguousarray(vals))
+    f.names.append(keys)
+    f.bspan.append(np.stack([st[c], end], axis=1))
 
 
 def scan(text: str, comments: List[tuple], held: Optional[list] = None
@@ -267,6 +372,7 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
     c_lo = np.array([s for s, _ in comments], np.int64)
     c_hi = np.array([e for _, e in comments], np.int64)
     found = [_Found() for _ in _KIND_LIST]
+    bodies = _Bodies()
     base, lo, ntok, chunks = 0, 0, 0, 0
     while lo < n:
         hi = min(lo + CHUNK, n)
@@ -283,7 +389,7 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
                 st, en = st[~inside], en[~inside]
         last = hi >= n
         limit = len(st) if last else max(len(st) - _OVERLAP, 0)
-        _scan_chunk(a, win, text, st, en, base, limit, found)
+        _scan_chunk(a, win, text, st, en, base, limit, found, bodies)
         chunks += 1
         if chunks == GIVE_UP and not any(f.pos for f in found):
             return None
@@ -295,7 +401,7 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
         base += limit
         lo = int(st[limit]) if limit < len(st) else hi
     del win, a, data                 # the bytes are not needed for assembling
-    return _assemble(text, comments, ntok, found)
+    return _assemble(text, comments, ntok, found, bodies)
 
 
 def _join(parts: List[np.ndarray]) -> np.ndarray:
@@ -312,11 +418,11 @@ def _join(parts: List[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
+def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkIndex]]:
     pos, kind, row, keys, spans, values = [], [], [], [], [], []
     for f, k in zip(found, _KIND_LIST):
         if not f.pos:
-            values.append(np.zeros((0, k.layout.width)))
+            values.append(np.zeros((0, k.width)))
             continue
         p = _join(f.pos)
         pos.append(p)
@@ -335,12 +441,33 @@ def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
         order = np.argsort(pos, kind="stable")
         pos, kind, row, keys, spans = (pos[order], kind[order], row[order], keys[order],
                                        spans[order])
-    uniq, name = _unique(keys)
-    names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii") for u in uniq.tolist()]
+    is_body = kind >= BODY_KINDS
+    name = np.zeros(len(pos), np.int64)
+    names: List[str] = []
+    body_tokens: List[tuple] = []
+    if not is_body.all():
+        sel = np.flatnonzero(~is_body)
+        uniq, name[sel] = _unique(keys[sel])
+        names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii")
+                 for u in uniq.tolist()]
+    if is_body.any():
+        sel = np.flatnonzero(is_body)
+        uniq, ids = _unique(keys[sel])
+        name[sel] = ids
+        body_tokens = [bodies.known[int(u)][1] for u in uniq.tolist()]
+    keep = np.ones(len(pos), bool)
     refused = [j for j, s in enumerate(names) if s.upper() == "TEXTURE" or s == "#"]
     if refused:                       # an inline texture or a comment: not a candidate
-        keep = ~np.isin(name, refused)
-        pos, kind, row, name, spans = pos[keep], kind[keep], row[keep], name[keep], spans[keep]
+        keep &= is_body | ~np.isin(name, refused)
+    if is_body.any():
+        # the first statement with each body is read by the statement readers, which
+        # remember the body (TextureReader.inline_texture); the others take that texture
+        sel = np.flatnonzero(is_body)
+        _, first = np.unique(name[sel], return_index=True)
+        keep[sel[first]] = False
+    if not keep.all():
+        pos, kind, row, name, spans, is_body = (x[keep] for x in
+                                                (pos, kind, row, name, spans, is_body))
         if not len(pos):
             return None
     stride = np.array([k.stride for k in _KIND_LIST], np.int64)[kind]
@@ -354,7 +481,8 @@ def _assemble(text, comments, ntok, found) -> Optional[Tuple[List, BulkIndex]]:
             x[keep] for x in (pos, kind, row, name, spans, stride, linked))
         if not len(pos):
             return None
-    index = BulkIndex(pos, kind, row, name.astype(np.int32), names, values, linked)
+    index = BulkIndex(pos, kind, row, name.astype(np.int32), names, values, linked,
+                      body_tokens)
     tokens = _token_list(text, comments, ntok, pos, stride, spans, linked)
     if tokens is None:
         return None

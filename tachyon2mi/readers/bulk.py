@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..bulkscan import KINDS, BulkIndex
+from ..bulkscan import BODY_KINDS, KINDS, BulkIndex
 from .context import HandlerGroup
 
 
@@ -46,18 +46,39 @@ class BulkReader(HandlerGroup):
             sel = slice(None) if one else np.flatnonzero(kinds == code)
             r = rows[sel]
             vals = idx.values[code][int(r[0]):int(r[-1]) + 1]
-            self.ctx.bulk[KINDS[code]].add_run(vals, tex[sel], pos[sel], src, clip)
+            self.ctx.bulk[KINDS[code % BODY_KINDS]].add_run(vals, tex[sel], pos[sel], src, clip)
         last = q - 1
         return int(idx.pos[last] + idx.stride[idx.kind[last]])
 
     def _textures(self, idx: BulkIndex, p: int, q: int) -> np.ndarray:
+        """Texture index of candidates p..q-1 from their names or inline bodies."""
+        body = idx.kind[p:q] >= BODY_KINDS
+        if not body.any():
+            return self._named(idx, p, q)
+        tex = self._bodies(idx, idx.name[p:q])
+        if not body.all():
+            tex = np.where(body, tex, self._named(idx, p, q))
+        return tex
+
+    def _bodies(self, idx: BulkIndex, ids: np.ndarray) -> np.ndarray:
+        """Texture index of inline bodies: the one the statement readers gave the first
+        statement with that body (bulkscan leaves that statement to them), taken from
+        their memo, so entries, order and features are theirs."""
+        memo, head = self.tex.body_memo, (False, self.cur.base_dir())
+        for b in np.unique(ids[idx.body_map[ids] < 0]).tolist():
+            idx.body_map[b] = memo[head + idx.body_tokens[b]]
+        return idx.body_map[ids]
+
+    def _named(self, idx: BulkIndex, p: int, q: int) -> np.ndarray:
         """Texture index of candidates p..q-1 from their names; undefined names warn."""
         names = self.ctx.texnames
         if idx.texture_map_version != len(names):      # TEXDEF / TEXALIAS only add names
             idx.texture_map = np.array([names.get(n, -1) for n in idx.names], np.int64)
             idx.texture_map_version = len(names)
         codes = idx.name[p:q]
-        tex = idx.texture_map[codes]
+        named = idx.kind[p:q] < BODY_KINDS
+        tex = np.zeros(q - p, np.int64)
+        tex[named] = idx.texture_map[codes[named]]
         unknown = np.flatnonzero(tex < 0)
         if len(unknown):
             ucodes, first = np.unique(codes[unknown], return_index=True)
