@@ -300,3 +300,77 @@ def test_control_bytes_leave_the_file_to_the_plain_split(monkeypatch):
         text = HEAD + spheres + f"SPHERE CENTER 1 2 3 RAD 1 re{ctrl}d\n" + spheres + "END_SCENE\n"
         assert _scanned(text) == 0
         _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+# VMD's inline body (spec §3.6), with the spellings, values and forms the scan must keep
+# apart: the parser's body memo compares tokens, so "1" and "1.0" are two textures
+VMD_BODIES = [
+    "Texture\n  Ambient 0.85 Diffuse 1 Specular 0 Opacity 1\n"
+    "  Phong Plastic 0 Phong_size 38.9045 Color 0.25 0.75 0.75 TexFunc 0",
+    "Texture Ambient 0.85 Diffuse 1 Specular 0 Opacity 1 Phong Plastic 0 "
+    "Phong_size 38.9045 Color 1 1 1 TexFunc 0",
+    "TEXTURE AMBIENT 0.85 DIFFUSE 1.0 SPECULAR 0 OPACITY 1 PHONG PLASTIC 0 "
+    "PHONG_SIZE 38.9045 COLOR 1 1 1 TEXFUNC 0",
+    "texture ambient 0.1 diffuse 0.7 specular 0.2 opacity 0.5 phong metal 0.3 "
+    "phong_size 12 color 0.1 0.2 0.3 texfunc 0",
+    "Texture Ambient 0.85 Diffuse 1 Specular 0 Opacity 1 Phong Plastic 0 "
+    "Phong_size 38.904500000001 Color 1 1 1 TexFunc 0",
+    "Texture Ambient 0.85 Diffuse 1 Specular 0 Opacity 1 Phong Wood 0 "     # warns once
+    "Phong_size 38.9045 Color 1 1 1 TexFunc 0",
+    "Texture Ambient 0.85 Diffuse 1 Specular 0 Opacity 1 Color 1 1 1 TexFunc 0",  # no PHONG
+    "Texture Ambient 0.85 Diffuse 1 Specular 0 Opacity 1 Phong Plastic 0 "
+    "Phong_size 38.9045 Color 1 1 1 TexFunc 7",                             # warns
+]
+VMD_SPOIL = ["1.2.3", "nan", "1e40", "Colour", "#", "TexFunc", "Phong_siz", "x" * 300, "-"]
+
+
+def _vmd_scene(rng, n, bad_at=None):
+    out = [HEAD]
+    for k in range(n):
+        toks = _statement(rng, rng.choice(list(FIELDS)))
+        body = rng.choice(VMD_BODIES) if rng.random() < 0.9 else None
+        if body is None:
+            text = " ".join(toks)
+        else:
+            text = " ".join(toks[:-1]) + "\n" + body
+        if k == bad_at:
+            words = text.split()
+            j = rng.randint(len(words) // 2, len(words) - 1)
+            words[j] = rng.choice(VMD_SPOIL)
+            text = " ".join(words)
+        out.append(text + rng.choice(["\n\n", "\n", " "]))
+    out.append("END_SCENE\n")
+    return "".join(out)
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("min_segment", [1, 4])
+def test_inline_bodies_equal_statement_readers(seed, min_segment, monkeypatch):
+    rng = random.Random(500 + seed)
+    text = _vmd_scene(rng, 400)
+    assert _scanned(text, min_segment) > 80           # the scan did read bodies
+    fast = _parse(text, True, monkeypatch, min_segment)
+    _same(fast, _parse(text, False, monkeypatch))
+    assert len(fast.textures) >= 6
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_errors_in_inline_bodies_mid_bulk(seed, monkeypatch):
+    rng = random.Random(2000 + seed)
+    n = 200
+    text = _vmd_scene(rng, n, bad_at=rng.randint(40, n - 1))
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_vmd_corpus_statements_are_scanned(shared, monkeypatch):
+    """vmd_cubevis's own spheres and cylinders, repeated into a large file."""
+    import re
+    path = shared / "corpus" / "vmd_cubevis_vmdscene.dat"
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    src = path.read_text()
+    stmts = re.findall(r"(?:Sphere|FCylinder)\s.*?TexFunc 0\n", src, re.S)
+    text = src[:src.index("Sphere")] + "\n".join(stmts * 20) + "\nEnd_Scene\n"
+    assert _scanned(text, bulkscan.MIN_SEGMENT) > 0.95 * 20 * len(stmts)
+    _same(_parse(text, True, monkeypatch, bulkscan.MIN_SEGMENT),
+          _parse(text, False, monkeypatch))

@@ -42,22 +42,42 @@ class BulkReader(HandlerGroup):
         rows = idx.row[p:q]
         src, clip = self.cur.src.index, self.ctx.clip
         one = bool(kinds[0] == kinds[-1]) and bool((kinds == kinds[0]).all())
-        for code in ([int(kinds[0])] if one else np.unique(kinds).tolist()):
-            sel = slice(None) if one else np.flatnonzero(kinds == code)
-            r = rows[sel]
-            vals = idx.values[code][int(r[0]):int(r[-1]) + 1]
-            self.ctx.bulk[KINDS[code % BODY_KINDS]].add_run(vals, tex[sel], pos[sel], src, clip)
+        if one:
+            r = rows
+            vals = idx.values[int(kinds[0])][int(r[0]):int(r[-1]) + 1]
+            self.ctx.bulk[KINDS[int(kinds[0]) % BODY_KINDS]].add_run(vals, tex, pos, src, clip)
+        else:
+            base = kinds % BODY_KINDS            # a name and a body variant: one collection
+            for b in np.unique(base).tolist():
+                sel = np.flatnonzero(base == b)
+                self.ctx.bulk[KINDS[b]].add_run(self._values(idx, kinds[sel], rows[sel]),
+                                                tex[sel], pos[sel], src, clip)
         last = q - 1
         return int(idx.pos[last] + idx.stride[idx.kind[last]])
+
+    @staticmethod
+    def _values(idx: BulkIndex, kinds: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Rows of one collection in file order, from the kinds' arrays (each kind's rows
+        within a segment are consecutive)."""
+        codes = np.unique(kinds).tolist()
+        if len(codes) == 1:
+            return idx.values[codes[0]][int(rows[0]):int(rows[-1]) + 1]
+        out = np.empty((len(rows), idx.values[codes[0]].shape[1]))
+        for code in codes:
+            m = kinds == code
+            r = rows[m]
+            out[m] = idx.values[code][int(r[0]):int(r[-1]) + 1]
+        return out
 
     def _textures(self, idx: BulkIndex, p: int, q: int) -> np.ndarray:
         """Texture index of candidates p..q-1 from their names or inline bodies."""
         body = idx.kind[p:q] >= BODY_KINDS
         if not body.any():
             return self._named(idx, p, q)
-        tex = self._bodies(idx, idx.name[p:q])
-        if not body.all():
-            tex = np.where(body, tex, self._named(idx, p, q))
+        if body.all():
+            return self._bodies(idx, idx.name[p:q])
+        tex = self._named(idx, p, q)
+        tex[body] = self._bodies(idx, idx.name[p:q][body])
         return tex
 
     def _bodies(self, idx: BulkIndex, ids: np.ndarray) -> np.ndarray:
