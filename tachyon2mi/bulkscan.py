@@ -63,7 +63,6 @@ def _key(word: str) -> Tuple[int, int]:
 BODY = (("AMBIENT", 0), ("DIFFUSE", 2), ("SPECULAR", 4), ("OPACITY", 6), ("PHONG", 8),
         ("PHONG_SIZE", 11), ("COLOR", 13), ("TEXFUNC", 17))
 BODY_LEN = 19                # AMBIENT ... TEXFUNC 0
-BODY_NUMBERS = (1, 3, 5, 7, 10, 12, 14, 15, 16)
 BODY_WORD = 9                # PLASTIC or METAL
 BODY_MAX_TOKEN = 16          # longer body tokens: not a candidate (the key reads 16 bytes)
 
@@ -82,7 +81,8 @@ class _Kind:
         if body:
             fields.append((to, "TEXTURE"))
             fields += [(to + 1 + o, f) for f, o in BODY]
-            numbers += [to + 1 + o for o in BODY_NUMBERS]
+            # the body's numbers are not converted: the statement readers read the first
+            # statement with each body, the rest are that token sequence again
             self.body_start = to + 1
             self.stride = to + 1 + BODY_LEN
         else:
@@ -226,7 +226,7 @@ def _other_numbers(text, starts, ends, where, vals, good) -> None:
             vals[k] = x
 
 
-_MIX = np.uint64(0x9E3779B97F4A7C15)
+_HASH = np.random.default_rng(19).integers(1, 1 << 63, 3 * BODY_LEN, np.uint64) | np.uint64(1)
 
 
 class _Bodies:
@@ -247,12 +247,11 @@ def _body_keys(a, win, text, st, en, L, c, kind, bodies: _Bodies) -> Tuple[np.nd
     mask = _BYTES[short]
     w1 = win(st[t].ravel()).reshape(t.shape) & mask
     w2 = win((st[t] + (Lt - short)).ravel()).reshape(t.shape) & mask
-    K = np.concatenate((w1, w2, Lt.astype(np.uint64)), axis=1)
-    h = np.zeros(len(c), np.uint64)
-    for j in range(K.shape[1]):
-        h ^= K[:, j]
-        h *= _MIX
-        h ^= h >> np.uint64(29)
+    # the same columns in every chunk, so that one body has one key in the whole file
+    K = np.concatenate((w1, np.where(Lt > 8, w2, 0), Lt.astype(np.uint64)), axis=1)
+    m = K * _HASH[:K.shape[1]]                          # mixed per column, summed
+    m ^= m >> np.uint64(31)
+    h = m.sum(axis=1, dtype=np.uint64)
     uh, first, inv = np.unique(h, return_index=True, return_inverse=True)
     inv = inv.ravel()
     keep = (K == K[first][inv]).all(axis=1)
