@@ -290,21 +290,33 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found], bodies: 
         ok = w == np.uint64(kind.key[0])
         if kind.length > 8:
             ok &= (a[st[c0] + 8] & 0xDF) == kind.key[1]
-        c0 = c0[ok]
+        c0 = _fields(win, st, L, c0[ok][c0[ok] + kind.stride <= n], kind.fields)
+        nf = len(kind.fields)                 # the body variant's fields start the same
         for k in (kind, _KIND_LIST[code + BODY_KINDS]):
             c = c0[c0 + k.stride <= n]
             if len(c):
-                _scan_kind(a, win, text, st, en, L, base, c, k, found, bodies)
+                _scan_kind(a, win, text, st, en, L, base, c, k, found, bodies, nf)
 
 
-def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies) -> None:
-    """Candidates of one kind among statements c whose keyword is right."""
-    for off, flen, fk, fk2 in kind.fields:
+def _fields(win, st, L, c, fields) -> np.ndarray:
+    """The statements of c whose field keywords are right (lengths first: cheap)."""
+    for off, flen, fk, fk2 in fields:
+        if not len(c):
+            break
         t = c + off
-        ok = (L[t] == flen) & ((win(st[t]) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk))
+        c = c[L[t] == flen]
+        t = c + off
+        ok = (win(st[t]) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk)
         if fk2 is not None:
             ok &= (win(st[t] + (flen - 8)) & _FOLD) == np.uint64(fk2)
         c = c[ok]
+    return c
+
+
+def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies, checked) -> None:
+    """Candidates of one kind among statements c whose keyword and first ``checked``
+    fields are right."""
+    c = _fields(win, st, L, c, kind.fields[checked:])
     if not len(c):
         return
     if kind.body:
