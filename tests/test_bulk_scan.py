@@ -374,3 +374,14 @@ def test_vmd_corpus_statements_are_scanned(shared, monkeypatch):
     assert _scanned(text, bulkscan.MIN_SEGMENT) > 0.95 * 20 * len(stmts)
     _same(_parse(text, True, monkeypatch, bulkscan.MIN_SEGMENT),
           _parse(text, False, monkeypatch))
+
+
+def test_bodies_that_share_a_hash_stay_tokens(monkeypatch):
+    """With every body hashing alike, only statements with the first body seen are bulk;
+    the model stays that of the statement readers."""
+    rng = random.Random(77)
+    text = _vmd_scene(rng, 300)
+    with_hash = _scanned(text, 1)
+    monkeypatch.setattr(bulkscan, "_HASH", np.zeros_like(bulkscan._HASH))
+    assert 0 < _scanned(text, 1) < with_hash
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
