@@ -10,7 +10,11 @@ numbers (:func:`tachyon2mi.numbers.short_decimals`; the tokens it leaves go thro
 the texture name of each statement.
 
 A *candidate* is a complete, well-formed statement of that shape: every keyword right,
-every number a finite float32, a name of at most 8 characters that is not ``TEXTURE``.
+every number a finite float32, and a name of at most 8 characters that is not
+``TEXTURE`` or an inline body of the one form VMD writes (:data:`BODY`).  Inline bodies
+are kept as their exact tokens (the parser's body memo compares tokens); the first
+statement with each body is left to the statement readers, which give it its texture
+entry, and the others take that entry from their memo.
 Candidates that follow each other without a gap form a *segment*.  The token list the
 parser reads keeps every token as a string except the inside of each segment after its
 first statement (those slots hold ``None``): the parser reaches a segment only at a
@@ -19,7 +23,7 @@ statement start and then takes the whole segment from the arrays here
 has a production with a free word followed by a bulk statement's field keywords — and
 the first statement of each segment is real tokens, so a misplaced read ends in an
 ordinary syntax error there.  Anything that is not a candidate (a bad number, a
-misspelt keyword, an inline TEXTURE, a long name) stays ordinary tokens, and the
+misspelt keyword, an inline TEXTURE of another form, a long name) stays ordinary tokens, and the
 statement readers report it at its file:line:col exactly as without this module.
 
 Only ASCII files without control characters other than C whitespace are scanned (the
