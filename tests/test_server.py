@@ -307,7 +307,16 @@ def test_interrupt_leaves_no_partial_file(sdir, scenes, mode, sig):
 
 
 def _state(pid) -> str:
-    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    """The process's state letter, or 'gone' (a status file can still list a worker that
+    has just exited)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return "gone"
+
+
+def _live_workers(d) -> list:
+    return [w for st in _servers(d) for w in st.get("workers", ()) if _state(w) not in ("gone", "Z")]
 
 
 def test_ctrl_z_stops_and_fg_resumes_the_worker(sdir, scenes):
@@ -315,8 +324,8 @@ def test_ctrl_z_stops_and_fg_resumes_the_worker(sdir, scenes):
     cli(["ball.dat", "-o", "warm.ppm"], env, cwd=scenes)
     p = subprocess.Popen([sys.executable, "-m", "tachyon2mi", "big.dat", "-o", "z.png", "--spp", "8"],
                          cwd=scenes, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    assert _wait_for(lambda: any(st.get("workers") for st in _servers(sdir)))
-    worker, = [w for st in _servers(sdir) for w in st["workers"]]
+    assert _wait_for(lambda: len(_live_workers(sdir)) == 1)
+    worker, = _live_workers(sdir)
     p.send_signal(signal.SIGTSTP)
     assert _wait_for(lambda: _state(p.pid) == "T" and _state(worker) == "T", timeout=30)
     p.send_signal(signal.SIGCONT)
