@@ -27,4 +27,7 @@ def __getattr__(name):
     if name in ("load", "load_string", "TachyonScene"):
         from . import api
         return getattr(api, name)
+    if name == "to_mitsuba":
+        from .native import to_mitsuba
+        return to_mitsuba
     raise AttributeError(name)

@@ -466,8 +466,12 @@ def _prepare(scene, resolution, overrides):
 
 def load(path, *, spp: Optional[int] = None, resolution=None, overrides=None, variant: str = "auto",
          warn=None, volume: str = "tachyon", threads: Optional[int] = None,
-         bvh: str = "auto", spheres: str = "auto") -> TachyonScene:
+         bvh: str = "auto", spheres: str = "auto", engine: str = "faithful", **native) -> TachyonScene:
     """Parse and compile a Tachyon ``.dat`` file for (differentiable) rendering.
+
+    ``engine="mitsuba"``: the native engine (:mod:`tachyon2mi.native`, docs/native.md):
+    a scene of Mitsuba's own shapes; further keyword arguments are its options
+    (``materials``, ``lights``, ``gradients``, ``background``, ``fog``).
 
     ``spp``: default samples per pixel (ANTIALIASING + 1 otherwise). ``resolution``:
     ``(W, H)`` as Tachyon's ``-res`` (changes the horizontal field of view as Tachyon
@@ -478,16 +482,38 @@ def load(path, *, spp: Optional[int] = None, resolution=None, overrides=None, va
     ``proxies`` (``--spheres``).
     """
     from .parser import parse
+    _engine_of(engine, native)
     scene = parse(path, warn=warn)
+    if engine == "mitsuba":
+        return _native(_prepare(scene, resolution, overrides), spp, variant, warn, threads, native)
     return TachyonScene(_prepare(scene, resolution, overrides), spp=spp, variant=variant, warn=warn,
                         volume=volume, threads=threads, bvh=bvh, spheres=spheres)
 
 
 def load_string(text, base_dir: str = ".", *, spp: Optional[int] = None, resolution=None, overrides=None,
                 variant: str = "auto", warn=None, volume: str = "tachyon",
-                threads: Optional[int] = None, bvh: str = "auto", spheres: str = "auto") -> TachyonScene:
+                threads: Optional[int] = None, bvh: str = "auto", spheres: str = "auto",
+                engine: str = "faithful", **native) -> TachyonScene:
     """Like :func:`load` for scene text; data files resolve against ``base_dir``."""
     from .parser import parse_string
+    _engine_of(engine, native)
     scene = parse_string(text, base_dir=base_dir, warn=warn)
+    if engine == "mitsuba":
+        return _native(_prepare(scene, resolution, overrides), spp, variant, warn, threads, native)
     return TachyonScene(_prepare(scene, resolution, overrides), spp=spp, variant=variant, warn=warn,
                         volume=volume, threads=threads, bvh=bvh, spheres=spheres)
+
+
+def _engine_of(engine: str, native: dict) -> None:
+    if engine not in ("faithful", "mitsuba"):
+        raise SceneError(f"load(engine={engine!r}): expected 'faithful' or 'mitsuba'")
+    if engine == "faithful" and native:
+        raise TypeError(f"unexpected keyword argument(s) {', '.join(sorted(native))} "
+                        "(native options need engine='mitsuba')")
+
+
+def _native(scene, spp, variant, warn, threads, native):
+    from .native.scene import NativeScene
+    if spp is not None:
+        native = {**native, "spp": spp}
+    return NativeScene(scene, variant=variant, warn=warn, threads=threads, **native)

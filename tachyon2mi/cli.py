@@ -186,6 +186,18 @@ OPTIONS: Tuple[Opt, ...] = (
     Opt(("--spheres",), "spheres", G_RENDER, "how rays find spheres: auto or grid (a uniform grid "
         "of them beside Embree's mesh of the rest; CPU variants) or proxies (polyhedra in that mesh)", 1,
         _choice("auto", "grid", "proxies"), metavar="MODE"),
+    Opt(("--engine",), "engine", G_RENDER, "faithful (Tachyon's look, the default) or mitsuba (a scene of "
+        "Mitsuba's own shapes, BSDFs and lights; docs/native.md)", 1, _choice("faithful", "mitsuba"),
+        metavar="NAME"),
+    Opt(("--integrator",), "integrator", G_RENDER, "--engine mitsuba: any Mitsuba integrator (path, volpath, "
+        "direct, prb, aov, ...; default path, volpath where a medium needs it)", 1, metavar="NAME"),
+    Opt(("--materials",), "materials", G_RENDER, "--engine mitsuba/--export: physical (built-in BSDFs, the "
+        "default) or tachyon (the registered Tachyon-look BSDF)", 1, _choice("physical", "tachyon"),
+        metavar="LOOK"),
+    Opt(("--lights",), "lights", G_RENDER, "--engine mitsuba/--export: physical (built-in emitters, 1/d^2) "
+        "or tachyon (registered falloff-free lights)", 1, _choice("physical", "tachyon"), metavar="KIND"),
+    Opt(("--export",), "export", G_OUTPUT, "write the native Mitsuba scene as XML (meshes as PLY files "
+        "beside it) instead of rendering", 1, metavar="FILE.xml"),
     Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
         "(parse_s, compile_s, render_s, kernel_s, write_s, spp, variant, shapes, primitives, kernel_cache, ...)"),
     # information
@@ -301,7 +313,8 @@ def overrides_from(args: Args) -> Overrides:
 
 
 def render_options_from(args: Args) -> RenderOptions:
-    keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume", "bvh", "spheres")
+    keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume", "bvh", "spheres",
+            "engine", "integrator", "materials", "lights")
     return RenderOptions(**{k: args.values[k] for k in keys if k in args.values})
 
 
@@ -662,6 +675,9 @@ def _run(args: Args) -> int:
                 _err(e.format())
                 status = EXIT_SCENE
         return status
+    if args.get("export"):
+        from .native.export import export_command
+        return export_command(args, ov, opts, verbose)
     outs = output_paths(args.scenes, spec)
     if spec.save:
         from .imageio import format_for

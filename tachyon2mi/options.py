@@ -31,3 +31,9 @@ class RenderOptions:
     # spheres: auto (a grid where the scene's bounded geometry is spheres alone, CPU
     # variants; compile/sphere_grid.py), grid (the same) or proxies (always Embree's)
     spheres: str = "auto"
+    # the engine: faithful (Tachyon's look, tachyon2mi.compile) or mitsuba (a scene of
+    # Mitsuba's own shapes rendered by a Mitsuba integrator, tachyon2mi.native)
+    engine: str = "faithful"
+    integrator: Optional[str] = None  # mitsuba engine: any Mitsuba integrator name (default path/volpath)
+    materials: str = "physical"      # mitsuba engine: physical | tachyon
+    lights: str = "physical"         # mitsuba engine: physical | tachyon

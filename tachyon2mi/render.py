@@ -123,6 +123,9 @@ class Progress:
 
 def render(scene, options: RenderOptions = RenderOptions(), *, warn=None, stream=None) -> RenderResult:
     """Render a :class:`tachyon2mi.model.Scene`; returns the linear float image."""
+    if options.engine == "mitsuba":
+        from .native.render import render_native
+        return render_native(scene, options, warn=warn)
     stats = {}
     t0 = time.perf_counter()
     variant = select_variant(options.variant, stream=stream)

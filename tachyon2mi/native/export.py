@@ -1,0 +1,188 @@
+"""``--export scene.xml``: the native scene as Mitsuba XML, meshes as PLY files beside it.
+
+The XML is written by Mitsuba's own writer (``mi.parser.parse_dict`` +
+``mi.parser.write_file``; mitsuba-notes §9). Python-built meshes go through
+``mesh.write_ply`` and are referenced as ``ply`` shapes (file names relative to the XML,
+which ``mi.load_file`` resolves against the XML's folder).
+
+With the default options the file names only plugins that ship with Mitsuba, so
+``mi.load_file`` and Mitsuba's command-line renderer load it as it is. With
+``materials="tachyon"`` or ``lights="tachyon"`` the XML names the registered plugins
+(``tachyon_look``, ``tachyon_point``, ``tachyon_directional``) and starts with a comment
+saying what to import first (``import tachyon2mi.native.plugins as p; p.register()``); a
+second file ``<name>.builtin.xml`` beside it replaces each by its nearest built-in (with
+a warning) for Mitsuba's command-line renderer.
+"""
+from __future__ import annotations
+
+import copy
+import os
+import sys
+import tempfile
+from typing import Dict, List
+
+import numpy as np
+
+from ..errors import SceneError
+
+BUILTIN_NEAREST = {
+    # registered plugin -> (built-in of the same class, what the substitute changes)
+    "tachyon_look": "the physical BSDF of the same texture (materials='physical')",
+    "tachyon_point": "a built-in point/spot light (1/d² falloff, intensity matched at the scene centre)",
+    "tachyon_directional": "a built-in directional light",
+}
+
+
+def _placeholder(d: dict, kind: str) -> dict:
+    """A built-in stand-in of the same object class, so Mitsuba's writer knows the XML tag;
+    its type is renamed in the text afterwards."""
+    return {"type": {"bsdf": "diffuse", "emitter": "point"}[kind]}
+
+
+def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
+    """Mitsuba's writer; ``custom``: id -> (kind, plugin type, dict) written by hand."""
+    import mitsuba as mi
+    dd = dict(d)
+    for cid, (kind, _, _) in custom.items():
+        dd[cid] = _placeholder(dd[cid], kind)
+    state = mi.parser.parse_dict(mi.parser.ParserConfig(mi.variant()), dd)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(suffix=".xml", dir=folder)
+    os.close(fd)
+    try:
+        mi.parser.write_file(state, tmp)
+        text = open(tmp, encoding="utf-8").read()
+        for cid, (kind, ptype, body) in custom.items():
+            text = _replace_element(text, kind, cid, _element(kind, ptype, cid, body))
+        if custom:
+            names = sorted({v[1] for v in custom.values()})
+            head = ("<!-- This scene names plugins registered from Python ("
+                    + ", ".join(names) + "). Before mi.load_file: "
+                    "import tachyon2mi.native.plugins as p; p.register() -->\n")
+            i = text.index("<scene")
+            text = text[:i] + head + text[i:]
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        um = os.umask(0)
+        os.umask(um)
+        os.chmod(tmp, 0o666 & ~um)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _replace_element(text: str, kind: str, cid: str, new: str) -> str:
+    """Replace the top-level ``<kind ... id="cid" ...>...</kind>`` (or self-closing) element."""
+    import re
+    m = re.search(rf'<{kind}\b[^>]*\bid="{re.escape(cid)}"[^>]*?(/>|>)', text)
+    if m is None:
+        raise SceneError(f"export: cannot find {kind} '{cid}' in the written XML")
+    start = m.start()
+    if m.group(1) == "/>":
+        end = m.end()
+    else:
+        depth, pos = 1, m.end()
+        pat = re.compile(rf"<{kind}\b[^>]*?(/?)>|</{kind}>")
+        while depth:
+            mm = pat.search(text, pos)
+            if mm.group(0).startswith("</"):
+                depth -= 1
+            elif mm.group(1) != "/":
+                depth += 1
+            pos = mm.end()
+        end = pos
+    indent = text[text.rfind("\n", 0, start) + 1:start]
+    return text[:start] + new.replace("\n", "\n" + indent) + text[end:]
+
+
+def _value_xml(name: str, v) -> str:
+    if isinstance(v, bool):
+        return f'<boolean name="{name}" value="{str(v).lower()}"/>'
+    if isinstance(v, (int, np.integer)):
+        return f'<integer name="{name}" value="{int(v)}"/>'
+    if isinstance(v, (float, np.floating)):
+        return f'<float name="{name}" value="{float(v)!r}"/>'
+    if isinstance(v, str):
+        return f'<string name="{name}" value="{v}"/>'
+    if isinstance(v, dict) and v.get("type") == "rgb":
+        return f'<rgb name="{name}" value="{", ".join(repr(float(x)) for x in v["value"])}"/>'
+    if isinstance(v, (list, tuple)) and len(v) == 3:
+        return f'<vector name="{name}" x="{float(v[0])!r}" y="{float(v[1])!r}" z="{float(v[2])!r}"/>'
+    raise SceneError(f"export: cannot write property {name}={v!r}")
+
+
+def _element(kind: str, ptype: str, cid: str, body: dict) -> str:
+    lines = [f'<{kind} type="{ptype}" id="{cid}">']
+    for k, v in body.items():
+        if k == "type":
+            continue
+        lines.append("    " + _value_xml(k, v))
+    lines.append(f"</{kind}>")
+    return "\n".join(lines)
+
+
+def _meshes_as_ply(built, path: str, d: dict) -> List[str]:
+    stem = os.path.splitext(os.path.basename(path))[0]
+    folder = os.path.dirname(os.path.abspath(path))
+    files = []
+    for k, (m, ref) in built.meshes.items():
+        name = f"{stem}.{k}.ply"
+        m.write_ply(os.path.join(folder, name))
+        files.append(os.path.join(folder, name))
+        d[k] = {"type": "ply", "filename": name, "bsdf": ref, "face_normals": not m.has_vertex_normals()}
+    return files
+
+
+def export(built, path: str, integrator=None, warn=None) -> List[str]:
+    """Write ``built`` (a :class:`~.compiler.Built`) as XML at ``path``; returns the files
+    written."""
+    path = os.fspath(path)
+    if not path.lower().endswith(".xml"):
+        raise SceneError("export: the file name must end in .xml", file=path)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise SceneError("export: the folder does not exist", file=path)
+    d = built.abstract_dict(integrator)
+    files = _meshes_as_ply(built, path, d)
+    custom = {}
+    for k, v in list(d.items()):
+        if isinstance(v, dict) and v.get("type") in BUILTIN_NEAREST:
+            kind = "bsdf" if k in built.bsdfs else "emitter"
+            custom[k] = (kind, v["type"], v)
+    _write_xml(d, path, custom)
+    files.insert(0, path)
+    if custom:
+        alt = os.path.splitext(path)[0] + ".builtin.xml"
+        d2 = dict(d)
+        for k, (kind, ptype, body) in custom.items():
+            d2[k] = built.nearest_builtin(k)
+            if warn is not None:
+                warn(f"export: {os.path.basename(alt)} replaces {ptype} '{k}' by {BUILTIN_NEAREST[ptype]}", None)
+        _write_xml(d2, alt, {})
+        files.insert(1, alt)
+    return files
+
+
+def export_command(args, ov, opts, verbose) -> int:
+    """The CLI's ``--export`` (one scene)."""
+    from ..errors import WarningSink
+    from ..overrides import apply
+    from ..parser import parse
+    from ..render import select_variant
+    from .compiler import NativeOptions, build
+    if len(args.scenes) != 1:
+        raise SceneError("--export takes exactly one scene")
+    target = args.get("export")
+    sink = WarningSink(echo=sys.stderr)
+    scene = apply(parse(args.scenes[0], warn=sink), ov)
+    select_variant(opts.variant)
+    nopts = NativeOptions(materials=opts.materials, lights=opts.lights, spp=opts.spp).check()
+    w = sink.warn
+    b = build(scene, nopts, w)
+    integ = {"type": opts.integrator} if opts.integrator else None
+    files = export(b, target, integ, w)
+    if verbose is not False:
+        print(f"{args.scenes[0]} -> " + ", ".join(files), file=sys.stderr)
+    return 0

@@ -1,0 +1,215 @@
+"""The native engine (tachyon2mi.native): a scene of Mitsuba's own shapes.
+
+Checks climb from the scene's structure, to closed forms (a Lambertian floor under a
+point and a directional light), to silhouettes against the faithful engine, to the XML
+export's round trip and the command line.
+"""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+mi = pytest.importorskip("mitsuba")
+REPO = Path(__file__).resolve().parent.parent
+
+TEX = "TEXTURE AMBIENT 0.1 DIFFUSE {kd} SPECULAR {ks} OPACITY {op} COLOR {c} TEXFUNC 0"
+
+
+def tex(kd=0.8, ks=0.0, op=1.0, c="1 1 1", extra=""):
+    t = TEX.format(kd=kd, ks=ks, op=op, c=c)
+    return t.replace(" COLOR", f" {extra} COLOR") if extra else t
+
+
+def scene_text(body, res=(48, 36), cam="CENTER 0 0 -5 VIEWDIR 0 0 1 UPDIR 0 1 0", proj="",
+               extra=""):
+    return f"""BEGIN_SCENE
+RESOLUTION {res[0]} {res[1]}
+CAMERA {proj}
+ ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 6
+ {cam}
+END_CAMERA
+{extra}
+{body}
+END_SCENE
+"""
+
+
+MIXED = scene_text(f"""
+BACKGROUND 0.1 0.2 0.3
+LIGHT CENTER 4 4 -6 RAD 0 COLOR 1 1 1
+SPHERE CENTER 1 0 0 RAD 1 {tex(c='1 0 0')}
+FCYLINDER BASE -2 -1 0 APEX -2 1 0 RAD 0.3 {tex(ks=0.3, c='0 1 0')}
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 {tex()}
+RING CENTER 0 1.5 1 NORMAL 0 0 -1 INNER 0.2 OUTER 0.5 {tex(op=0.5, c='1 1 0')}
+BOX MIN -0.5 -1 2 MAX 0.5 0 3 {tex(c='0 0 1', extra='PHONG PLASTIC 0.5 PHONG_SIZE 30')}
+TRI V0 -1 -1 -1 V1 0 -1 -1 V2 -0.5 0 -1 {tex(c='1 0 1')}
+""")
+
+
+def _write(tmp_path, text, name="s.dat"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_every_primitive_is_a_mitsuba_shape(tmp_path):
+    import tachyon2mi
+    d = tachyon2mi.to_mitsuba(_write(tmp_path, MIXED))
+    s = mi.load_dict(d)
+    kinds = sorted(sh.class_name() for sh in s.shapes())
+    # sphere, cylinder, rectangle (plane), annulus mesh (ring), cube (box), triangle mesh
+    assert kinds == sorted(["Sphere", "Cylinder", "Rectangle", "Mesh", "Cube", "Mesh"])
+    keys = set(mi.traverse(s).keys())
+    assert {"sphere_0.to_world", "cylinder_0.to_world", "mesh_0.vertex_positions",
+            "light_0.position", "sensor.to_world"} <= keys
+    # built-in plugins only in the default scene
+    assert d["integrator"]["type"] == "path"
+    assert d["sensor"]["type"] == "perspective"
+
+
+def _hits(scene_path, **opts):
+    """Coverage and hit positions per pixel (aov: depth, position), 1 sample at pixel
+    centres: channel 0 is 1 where a ray hit, 1..3 the hit point."""
+    from tachyon2mi.native import build
+    b = build(scene_path, **opts)
+    d = b.load_dict({"type": "aov", "aovs": "dd.y:depth,pp:position"})
+    d["sensor"]["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    a = np.array(mi.render(mi.load_dict(d), spp=1))
+    a[..., 0] = a[..., 0] > 0
+    return b, d, a
+
+
+@pytest.mark.parametrize("light", ["LIGHT CENTER 0.5 3 1 RAD 0 COLOR 1 0.5 0.25",
+                                   "DIRECTIONAL_LIGHT DIRECTION -0.3 -1 0.4 COLOR 1 0.5 0.25"])
+def test_floor_matches_closed_form(tmp_path, light):
+    """A Lambertian floor of albedo Kd under one light, rendered by `direct` at pixel
+    centres, against L = Kd·C·E/π per pixel from the hit points: E = π·COLOR·cosθ for a
+    directional light, π·COLOR·d_ref²·cosθ/d² for a point light (d_ref: light to the
+    centre of the bounded geometry)."""
+    from tachyon2mi.native import build, lights
+    txt = scene_text(f"""{light}
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 {tex(kd=0.7)}
+SPHERE CENTER 0 -0.9 30 RAD 0.1 {tex(kd=0.7)}
+""", cam="CENTER 0 1 -4 VIEWDIR 0 -0.5 1 UPDIR 0 1 0")
+    p = _write(tmp_path, txt)
+    b, d, aov = _hits(p)
+    d["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+    img = np.array(mi.render(mi.load_dict(d), spp=1))[..., :3]
+    P = aov[..., 1:4]
+    floor = np.abs(P[..., 1] + 1.0) < 1e-3
+    assert floor.sum() > 500
+    col = np.array([1.0, 0.5, 0.25])
+    model = b.scene
+    if light.startswith("LIGHT"):
+        L = np.array([0.5, 3.0, 1.0])
+        centre, _ = lights.scene_frame(model)
+        dref2 = np.sum((L - centre) ** 2)
+        v = L - P
+        dist2 = np.sum(v * v, -1)
+        cos = v[..., 1] / np.sqrt(dist2)
+        E = math.pi * dref2 * cos / dist2
+    else:
+        dirn = np.array([-0.3, -1.0, 0.4])
+        cos = np.full(P.shape[:2], -dirn[1] / np.linalg.norm(dirn))
+        E = math.pi * cos
+    want = 0.7 * E[..., None] * col / math.pi
+    # shadowed floor (behind the little sphere) excluded: none lies in the view here
+    err = np.abs(img[floor] - want[floor]) / np.maximum(want[floor], 1e-3)
+    # measured: median 1e-7, max 4e-7 (float32)
+    assert np.median(err) < 1e-5 and err.max() < 1e-4, (np.median(err), err.max())
+
+
+SIL = f"""
+SPHERE CENTER 1 0.2 0 RAD 1 {tex(c='1 0 0')}
+SPHERE CENTER -1.5 1 1 RAD 0.5 {tex(c='0 1 0')}
+FCYLINDER BASE -2 -1.5 0 APEX -1.2 0 0.5 RAD 0.3 {tex(c='0 1 0')}
+BOX MIN -0.5 -1.6 2 MAX 0.5 -0.6 3 {tex(c='0 0 1')}
+TRI V0 0.2 -1.5 -1 V1 1.5 -1.5 -1 V2 1 -0.8 -1 {tex(c='1 0 1')}
+RING CENTER -0.2 1.6 1 NORMAL 0.2 0.1 -1 INNER 0.2 OUTER 0.6 {tex(c='1 1 0')}
+"""
+
+
+@pytest.mark.parametrize("proj,cam", [
+    ("", "CENTER 0.3 0.2 -5 VIEWDIR 0 0 1 UPDIR 0.1 1 0"),
+    ("PROJECTION ORTHOGRAPHIC", "CENTER 0 0 -5 VIEWDIR 0 0 1 UPDIR 0 1 0"),
+    ("", "CENTER 4 2 -3 VIEWDIR -0.8 -0.4 0.6 UPDIR 0 1 0"),
+])
+def test_silhouettes_match_the_faithful_engine(tmp_path, proj, cam):
+    """Coverage (alpha) of every shape kind against the faithful engine's: the same
+    camera, handedness, field of view and half-pixel lattice."""
+    from tachyon2mi.options import RenderOptions
+    from tachyon2mi.parser import parse
+    from tachyon2mi.render import render
+    p = _write(tmp_path, scene_text(SIL, res=(64, 48), cam=cam, proj=proj))
+    ref = render(parse(p), RenderOptions(spp=1)).alpha
+    b, d, aov = _hits(p)
+    mine = aov[..., 0]
+    diff = np.abs(mine - ref)
+    # measured: 0, 0 and 1 pixel of 3072 (an exact edge of the annulus' polygon)
+    assert diff.sum() <= 3, diff.sum()
+
+
+def test_export_round_trip(tmp_path):
+    """XML + PLY written by --export load with mi.load_file to the in-process image
+    (same spp and seed): mean abs error <= 1/255."""
+    import tachyon2mi
+    from tachyon2mi.native import build
+    p = _write(tmp_path, MIXED)
+    out = tmp_path / "out"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--export", str(out / "scene.xml")],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0, r.stderr
+    names = sorted(os.listdir(out))
+    assert "scene.xml" in names and sum(n.endswith(".ply") for n in names) == 2
+    assert 'type="tachyon' not in (out / "scene.xml").read_text()
+    a = np.array(mi.render(mi.load_dict(build(p).load_dict()), spp=16, seed=7))
+    c = np.array(mi.render(mi.load_file(str(out / "scene.xml")), spp=16, seed=7))
+    assert a.shape == c.shape
+    assert np.abs(a - c).mean() <= 1 / 255
+
+
+def test_cli_engine_mitsuba(tmp_path):
+    p = _write(tmp_path, MIXED)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = tmp_path / "o.png"
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--engine", "mitsuba", "--integrator",
+                        "direct", "--spp", "4", "-o", str(out)], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size > 100
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--engine", "mitsuba", "--integrator",
+                        "nosuch", "-o", str(tmp_path / "x.png")], capture_output=True, text=True, env=env)
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "nosuch" in r.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_load_engine_mitsuba_and_params(tmp_path):
+    import drjit as dr
+    import tachyon2mi
+    ts = tachyon2mi.load_string(MIXED, engine="mitsuba")
+    assert ts.engine == "mitsuba" and len(ts.scene.shapes()) == 6
+    p = ts.params
+    for k in ("sphere.0.center", "sphere.0.radius", "cylinder.0.base", "cylinder.0.apex",
+              "cylinder.0.radius", "mesh.0.vertex_positions", "camera.center", "camera.viewdir",
+              "camera.updir", "camera.zoom", "light.0.position", "light.0.color",
+              "texture.inline0.color", "texture.inline3.opacity"):
+        assert k in p, k
+    assert np.allclose(np.array(p["sphere.0.center"]).ravel(), [1, 0, 0])
+    # moving the sphere moves the Mitsuba shape
+    p["sphere.0.center"] = mi.Point3f(1, 0.5, 0)
+    p.update()
+    sh = [s for s in ts.scene.shapes() if s.class_name() == "Sphere"][0]
+    bb = sh.bbox()
+    assert abs((bb.min.y + bb.max.y) / 2 - 0.5) < 1e-5
+    # the integrator argument: object, dict, name
+    for integ in ({"type": "direct"}, "direct", mi.load_dict({"type": "direct"})):
+        img = ts.render(spp=2, integrator=integ)
+        assert img.shape == (36, 48, 3)
+    with pytest.raises(Exception):
+        tachyon2mi.load_string(MIXED, engine="nope")
