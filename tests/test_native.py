@@ -85,20 +85,27 @@ def _hits(scene_path, **opts):
     return b, d, a
 
 
-@pytest.mark.parametrize("light", ["LIGHT CENTER 0.5 3 1 RAD 0 COLOR 1 0.5 0.25",
-                                   "DIRECTIONAL_LIGHT DIRECTION -0.3 -1 0.4 COLOR 1 0.5 0.25"])
-def test_floor_matches_closed_form(tmp_path, light):
+LIGHTS = ["LIGHT CENTER 0.5 3 1 RAD 0 COLOR 1 0.5 0.25",
+          "DIRECTIONAL_LIGHT DIRECTION -0.3 -1 0.4 COLOR 1 0.5 0.25",
+          "SPOTLIGHT CENTER 0.5 3 1 RAD 0 DIRECTION 0 -1 0.3 FALLOFF_START 10 FALLOFF_END 50 COLOR 1 0.5 0.25"]
+
+
+@pytest.mark.parametrize("look", ["physical", "tachyon"])
+@pytest.mark.parametrize("light", LIGHTS)
+def test_floor_matches_closed_form(tmp_path, light, look):
     """A Lambertian floor of albedo Kd under one light, rendered by `direct` at pixel
     centres, against L = Kd·C·E/π per pixel from the hit points: E = π·COLOR·cosθ for a
     directional light, π·COLOR·d_ref²·cosθ/d² for a point light (d_ref: light to the
-    centre of the bounded geometry)."""
+    centre of the bounded geometry), times Tachyon's linear spot ramp for a spotlight.
+    ``look="tachyon"`` (the registered BSDF and falloff-free lights): E has no d_ref²/d²,
+    so L is Tachyon's Kd·C·COLOR·cosθ."""
     from tachyon2mi.native import build, lights
     txt = scene_text(f"""{light}
 PLANE CENTER 0 -1 0 NORMAL 0 1 0 {tex(kd=0.7)}
 SPHERE CENTER 0 -0.9 30 RAD 0.1 {tex(kd=0.7)}
 """, cam="CENTER 0 1 -4 VIEWDIR 0 -0.5 1 UPDIR 0 1 0")
     p = _write(tmp_path, txt)
-    b, d, aov = _hits(p)
+    b, d, aov = _hits(p, materials=look, lights=look)
     d["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
     img = np.array(mi.render(mi.load_dict(d), spp=1))[..., :3]
     P = aov[..., 1:4]
@@ -106,14 +113,22 @@ SPHERE CENTER 0 -0.9 30 RAD 0.1 {tex(kd=0.7)}
     assert floor.sum() > 500
     col = np.array([1.0, 0.5, 0.25])
     model = b.scene
-    if light.startswith("LIGHT"):
+    if not light.startswith("DIRECTIONAL"):
         L = np.array([0.5, 3.0, 1.0])
         centre, _ = lights.scene_frame(model)
         dref2 = np.sum((L - centre) ** 2)
         v = L - P
         dist2 = np.sum(v * v, -1)
         cos = v[..., 1] / np.sqrt(dist2)
-        E = math.pi * dref2 * cos / dist2
+        E = math.pi * cos * (dref2 / dist2 if look == "physical" else 1.0)
+        if light.startswith("SPOT"):
+            axis = np.array([0.0, -1.0, 0.3]) / np.linalg.norm([0.0, -1.0, 0.3])
+            g = np.degrees(np.arccos(np.clip(np.sum(-v / np.sqrt(dist2)[..., None] * axis, -1), -1, 1)))
+            ramp = np.clip(1 - (g - 10) / 40, 0, 1)
+            E = E * ramp
+            # Mitsuba's spot ramps linearly in angle between beam_width and cutoff too;
+            # pixels right at the ramp's ends are compared loosely below
+            floor = floor & ((g < 9.5) | (g > 10.5)) & ((g < 49.5) | (g > 50.5))
     else:
         dirn = np.array([-0.3, -1.0, 0.4])
         cos = np.full(P.shape[:2], -dirn[1] / np.linalg.norm(dirn))
@@ -121,6 +136,7 @@ SPHERE CENTER 0 -0.9 30 RAD 0.1 {tex(kd=0.7)}
     want = 0.7 * E[..., None] * col / math.pi
     # shadowed floor (behind the little sphere) excluded: none lies in the view here
     err = np.abs(img[floor] - want[floor]) / np.maximum(want[floor], 1e-3)
+    assert np.count_nonzero(want[floor][:, 0] > 0.05) > 300       # lit, not only dark
     # measured: median 1e-7, max 4e-7 (float32)
     assert np.median(err) < 1e-5 and err.max() < 1e-4, (np.median(err), err.max())
 
@@ -213,3 +229,28 @@ def test_load_engine_mitsuba_and_params(tmp_path):
         assert img.shape == (36, 48, 3)
     with pytest.raises(Exception):
         tachyon2mi.load_string(MIXED, engine="nope")
+
+
+def test_export_with_registered_plugins(tmp_path):
+    """materials/lights='tachyon': the XML names the registered plugins and says what to
+    import; the .builtin.xml beside it has only built-ins (the physical scene's image)."""
+    from tachyon2mi.errors import WarningSink
+    from tachyon2mi.native import build, plugins
+    from tachyon2mi.native.export import export
+    p = _write(tmp_path, MIXED)
+    sink = WarningSink()
+    b = build(p, materials="tachyon", lights="tachyon")
+    files = export(b, str(tmp_path / "t.xml"), warn=sink.warn)
+    text = (tmp_path / "t.xml").read_text()
+    assert 'type="tachyon_look"' in text and 'type="tachyon_point"' in text
+    assert "p.register()" in text.split("<scene")[0]
+    builtin = (tmp_path / "t.builtin.xml").read_text()
+    assert "tachyon_" not in builtin
+    assert any("tachyon_point" in str(w) for w in sink.items)
+    plugins.register()
+    a = np.array(mi.render(mi.load_dict(b.load_dict()), spp=8, seed=3))
+    c = np.array(mi.render(mi.load_file(str(tmp_path / "t.xml")), spp=8, seed=3))
+    assert np.abs(a - c).mean() <= 1 / 255
+    a2 = np.array(mi.render(mi.load_dict(build(p).load_dict()), spp=8, seed=3))
+    c2 = np.array(mi.render(mi.load_file(str(tmp_path / "t.builtin.xml")), spp=8, seed=3))
+    assert np.abs(a2 - c2).mean() <= 1 / 255

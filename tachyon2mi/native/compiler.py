@@ -68,6 +68,11 @@ class Built:
     plugins: Tuple[str, ...] = ()           # registered (non built-in) plugins the scene names
     texture_bsdf: Dict[int, str] = field(default_factory=dict)   # texture index -> BSDF id
     objects: Dict[str, object] = field(default_factory=dict)     # BSDF id -> object (load_dict)
+    nearest: Dict[str, dict] = field(default_factory=dict)       # registered entry -> nearest built-in
+
+    def nearest_builtin(self, key: str) -> dict:
+        """The built-in plugin that replaces a registered one (export for Mitsuba's CLI)."""
+        return self.nearest[key]
     width: int = 0
     height: int = 0
     spp: int = 16
@@ -249,5 +254,13 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     built.bsdfs = {**table.entries(), **colour_table.entries()}
     built.light_info = linfo
     built.texture_bsdf = dict(table._of_texture)
+    if options.materials == "tachyon":
+        for k, t in table.texture_of.items():
+            built.nearest[k] = matmod.physical_bsdf(scene.textures[t])
+        for k, t in colour_table.texture_of.items():
+            built.nearest[k] = matmod.vertex_colour_bsdf(scene.textures[t])
+    if any(v.get("type", "").startswith("tachyon_") for v in emit.values()):
+        phys, _ = lightmod.emitters(scene, "physical", False)
+        built.nearest.update({k: v for k, v in phys.items() if emit[k]["type"].startswith("tachyon_")})
     built.plugins = tuple(plugins)
     return built

@@ -76,7 +76,7 @@ def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
 def _replace_element(text: str, kind: str, cid: str, new: str) -> str:
     """Replace the top-level ``<kind ... id="cid" ...>...</kind>`` (or self-closing) element."""
     import re
-    m = re.search(rf'<{kind}\b[^>]*\bid="{re.escape(cid)}"[^>]*?(/>|>)', text)
+    m = re.search(rf'<{kind}\b[^>]*\b(?:id|name)="{re.escape(cid)}"[^>]*?(/>|>)', text)
     if m is None:
         raise SceneError(f"export: cannot find {kind} '{cid}' in the written XML")
     start = m.start()

@@ -121,7 +121,7 @@ def emitters(scene: model.Scene, mode: str, gradients: bool) -> Tuple[Dict[str, 
         spot = l.spot_direction is not None
         if mode == "tachyon" and not gradients:
             e = {"type": "tachyon_point", "position": [float(x) for x in pos],
-                 "color": _rgb(col, math.pi)}
+                 "color": [float(x) * math.pi for x in col]}
             if l.attenuation is not None:
                 a = l.attenuation
                 e.update(kc=float(a.constant), kl=float(a.linear), kq=float(a.quadratic))

@@ -107,7 +107,7 @@ def _params_class():
                 keys[f"light.{i}.direction"] = V3(li.direction)
             col_key = {"point": "intensity.value", "spot": "intensity.value", "directional": "irradiance.value",
                        "sphere": "emitter.radiance.value", "disk": "emitter.radiance.value",
-                       "far_sphere": "emitter.radiance.value", "tachyon_point": "color.value",
+                       "far_sphere": "emitter.radiance.value", "tachyon_point": "color",
                        "tachyon_directional": "irradiance.value"}[li.kind]
             scale = li.color_scale * float(self._ts.model.settings.light_scale)
 

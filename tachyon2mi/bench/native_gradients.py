@@ -1,0 +1,168 @@
+"""Gradients of the native engine against central finite differences.
+
+``python -m tachyon2mi.bench.native_gradients [--res 64 48] [--spp 256] [--seeds 4]
+[--md docs/native_gradients.md]`` measures, for each parameter kind (sphere centre,
+sphere radius, mesh vertex positions, light position, camera centre) and each
+integrator (``direct_projective``, ``prb_projective``), the derivative of a weighted
+image loss L = Σ w·I (w: a left-to-right ramp 0.5..1.5 plus 10 % fixed noise) with respect to a scalar step t along
+a fixed direction, by AD and by central differences (h per kind, the same seed on both
+sides). Each estimate is averaged over ``--seeds`` seeds; the table gives both means,
+their seed-to-seed spreads (standard error / |mean|) and |AD − FD| / |FD|.
+
+The scene (:data:`SCENE`) has a floor, a sphere over it, a triangle and one light of
+each Tachyon kind in turn (point, spot, directional), built with ``gradients=True``:
+so every light is a small area emitter and casts a shadow edge the integrators see.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+LIGHTS = {
+    "point": "LIGHT CENTER 1.5 4 -1 RAD 0 COLOR 1 1 1",
+    "spot": "SPOTLIGHT CENTER 1.5 4 -1 RAD 0 DIRECTION -0.3 -1 0.25 FALLOFF_START 20 FALLOFF_END 40 COLOR 1 1 1",
+    "directional": "DIRECTIONAL_LIGHT DIRECTION -0.3 -1 0.25 COLOR 1 1 1",
+}
+
+SCENE = """BEGIN_SCENE
+RESOLUTION {w} {h}
+CAMERA
+ ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 3
+ CENTER 0 2.5 -5 VIEWDIR 0 -0.45 1 UPDIR 0 1 0
+END_CAMERA
+{light}
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 0
+SPHERE CENTER 0 0 0.5 RAD 0.6 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.9 0.3 0.2 TEXFUNC 0
+TRI V0 -2.2 -1 -0.5 V1 -1.2 -1 -0.5 V2 -1.7 0.2 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.2 0.5 0.9 TEXFUNC 0
+END_SCENE
+"""
+
+# kind -> (key, direction of the step, finite-difference step h)
+KINDS = {
+    "sphere centre": ("sphere.0.center", (1.0, 0.0, 0.0), 0.02),
+    "sphere radius": ("sphere.0.radius", None, 0.01),
+    "mesh vertices": ("mesh.0.vertex_positions", (1.0, 0.0, 0.0), 0.02),
+    "light position": ("light.0.position", (1.0, 0.0, 0.0), 0.05),
+    "camera centre": ("camera.center", (1.0, 0.0, 0.0), 0.02),
+}
+
+
+def _setter(ts, key, direction):
+    """(base value, f(t) -> value at step t) for ``key``."""
+    import drjit as dr
+    import mitsuba as mi
+    base = ts.params[key]
+    if key.endswith("vertex_positions"):
+        b = np.array(base, np.float64).reshape(-1, 3)
+        e = np.tile(np.asarray(direction, np.float64), (len(b), 1)).ravel()
+        b0 = mi.Float(b.ravel().astype(np.float32))
+        return lambda t: b0 + t * mi.Float(e.astype(np.float32))
+    if direction is None:
+        v0 = float(np.array(base).ravel()[0])
+        return lambda t: mi.Float(v0) + t
+    v0 = np.array(base, np.float64).ravel()
+    cls = type(base)
+    return lambda t: cls(*[float(v0[k]) + t * float(direction[k]) for k in range(3)])
+
+
+def measure(light: str, kind: str, integrator: str, res=(64, 48), spp=256, seeds=4, fd_spp=None):
+    import drjit as dr
+    import mitsuba as mi
+    import tachyon2mi
+    key, direction, h = KINDS[kind]
+    ts = tachyon2mi.load_string(SCENE.format(w=res[0], h=res[1], light=LIGHTS[light]),
+                                engine="mitsuba", gradients=True)
+    # weights: a ramp across the image (0.5 at the left, 1.5 at the right) with a little
+    # fixed noise, so a sideways motion changes the loss coherently instead of cancelling
+    rng = np.random.default_rng(1)
+    ramp = 0.5 + np.linspace(0.0, 1.0, res[0])[None, :, None] + 0.1 * rng.uniform(0.0, 1.0, (res[1], res[0], 3))
+    w = mi.TensorXf(np.broadcast_to(ramp, (res[1], res[0], 3)).astype(np.float32).copy())
+    integ = {"type": integrator, "max_depth": 3}
+    f = _setter(ts, key, direction)
+    p = ts.params
+
+    def loss_at(t, seed, n):
+        p[key] = f(t)
+        p.update()
+        img = ts.render(spp=n, seed=seed, integrator=integ)
+        return dr.sum(img * w, axis=None)
+
+    ad, fd = [], []
+    for s in range(seeds):
+        t = mi.Float(0.0)
+        dr.enable_grad(t)
+        loss = loss_at(t, 1000 + s, spp)
+        dr.backward(loss)
+        ad.append(float(dr.grad(t)[0]))
+        with dr.suspend_grad():
+            n = fd_spp or spp * 4
+            lp = float(np.asarray(loss_at(mi.Float(h), 2000 + s, n)).ravel()[0])
+            lm = float(np.asarray(loss_at(mi.Float(-h), 2000 + s, n)).ravel()[0])
+        fd.append((lp - lm) / (2 * h))
+    p[key] = f(mi.Float(0.0))
+    p.update()
+    ad, fd = np.array(ad), np.array(fd)
+    se = lambda a: float(a.std(ddof=1) / np.sqrt(len(a)) / max(abs(a.mean()), 1e-30)) if len(a) > 1 else float("nan")
+    return {"light": light, "kind": kind, "integrator": integrator, "ad": float(ad.mean()),
+            "fd": float(fd.mean()), "ad_spread": se(ad), "fd_spread": se(fd),
+            "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30))}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.native_gradients")
+    ap.add_argument("--res", type=int, nargs=2, default=(64, 48))
+    ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--fd-spp", type=int, default=None)
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--lights", nargs="*", default=list(LIGHTS))
+    ap.add_argument("--kinds", nargs="*", default=list(KINDS))
+    ap.add_argument("--integrators", nargs="*", default=["direct_projective", "prb_projective"])
+    ap.add_argument("--md", default=None, help="write the table (Markdown) to this file")
+    a = ap.parse_args(argv)
+    import platform
+    rows = []
+    for light in a.lights:
+        for kind in [k.replace("_", " ") for k in a.kinds]:
+            if kind == "light position" and light == "directional":
+                continue
+            for integ in a.integrators:
+                t0 = time.perf_counter()
+                r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp)
+                r["s"] = time.perf_counter() - t0
+                rows.append(r)
+                print(f"{light:12s} {kind:15s} {integ:18s} AD {r['ad']:+.5g} (±{100 * r['ad_spread']:.2f} %) "
+                      f"FD {r['fd']:+.5g} (±{100 * r['fd_spread']:.2f} %) err {100 * r['rel_err']:.1f} % "
+                      f"[{r['s']:.0f} s]", flush=True)
+    if a.md:
+        cmd = "python -m tachyon2mi.bench.native_gradients " + " ".join(argv if argv is not None else sys.argv[1:])
+        lines = [f"Command: `{cmd}`; CPU: {_cpu()}.", "",
+                 "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | {r['ad']:+.4g} | {r['fd']:+.4g} | "
+                         f"{100 * r['ad_spread']:.2f} % | {100 * r['fd_spread']:.2f} % | **{100 * r['rel_err']:.1f} %** |")
+        with open(a.md, "w") as fh:
+            fh.write("\n".join(lines) + "\n")
+    return 0
+
+
+def _cpu() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+        else:
+            name = "unknown CPU"
+        flags = open("/proc/cpuinfo").read()
+        simd = "AVX-512 (16-wide float32)" if " avx512f" in flags else "AVX2 (8-wide float32)" if " avx2" in flags else "SSE"
+        return f"{name}, {simd}"
+    except OSError:
+        return "unknown CPU"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
