@@ -68,8 +68,10 @@ def test_every_primitive_is_a_mitsuba_shape(tmp_path):
     keys = set(mi.traverse(s).keys())
     assert {"sphere_0.to_world", "cylinder_0.to_world", "mesh_0.vertex_positions",
             "light_0.position", "sensor.to_world"} <= keys
-    # built-in plugins only in the default scene
-    assert d["integrator"]["type"] == "path"
+    # built-in plugins only in the default scene; volpath for the transparent ring's shadows
+    assert d["integrator"]["type"] == "volpath"
+    opaque = tachyon2mi.to_mitsuba(_write(tmp_path, MIXED.replace("OPACITY 0.5", "OPACITY 1"), "o.dat"))
+    assert opaque["integrator"]["type"] == "path"
     assert d["sensor"]["type"] == "perspective"
 
 
@@ -251,6 +253,96 @@ def test_export_with_registered_plugins(tmp_path):
     a = np.array(mi.render(mi.load_dict(b.load_dict()), spp=8, seed=3))
     c = np.array(mi.render(mi.load_file(str(tmp_path / "t.xml")), spp=8, seed=3))
     assert np.abs(a - c).mean() <= 1 / 255
-    a2 = np.array(mi.render(mi.load_dict(build(p).load_dict()), spp=8, seed=3))
-    c2 = np.array(mi.render(mi.load_file(str(tmp_path / "t.builtin.xml")), spp=8, seed=3))
+    # the same integrator for both (the file keeps the registered scene's)
+    integ = mi.load_dict({"type": "volpath", "max_depth": 7})
+    a2 = np.array(mi.render(mi.load_dict(build(p).load_dict()), spp=8, seed=3, integrator=integ))
+    c2 = np.array(mi.render(mi.load_file(str(tmp_path / "t.builtin.xml")), spp=8, seed=3, integrator=integ))
     assert np.abs(a2 - c2).mean() <= 1 / 255
+
+
+def _look_scene(tmp_path, texture):
+    return _write(tmp_path, scene_text(f"""BACKGROUND 1 1 1
+SPHERE CENTER 0 0 0 RAD 1.5 {texture}
+""", res=(32, 24)))
+
+
+def test_tachyon_look_samples_what_it_evaluates(tmp_path):
+    """The registered BSDF's sample() agrees with eval()/pdf(): under a white sky, `direct`
+    with BSDF samples only and with emitter samples only estimate the same image."""
+    from tachyon2mi.native import build
+    p = _look_scene(tmp_path, tex(kd=0.6, c="0.9 0.6 0.3", extra="PHONG PLASTIC 0.5 PHONG_SIZE 20"))
+    b = build(p, materials="tachyon")
+    out = []
+    for es, bs in ((64, 0), (0, 64)):
+        d = b.load_dict({"type": "direct", "emitter_samples": es, "bsdf_samples": bs})
+        out.append(np.array(mi.render(mi.load_dict(d), spp=8, seed=1))[..., :3])
+    ball = np.array(mi.render(mi.load_dict(b.load_dict({"type": "aov", "aovs": "dd.y:depth"})), spp=1))[..., 0] > 0
+    a, c = out[0][ball].mean(0), out[1][ball].mean(0)
+    assert ball.sum() > 150 and np.all(a > 0.2)
+    # measured: relative difference of the means ~1e-3 (noise at 512 samples a pixel)
+    assert np.all(np.abs(a - c) / a < 0.01), (a, c)
+
+
+def test_tachyon_look_mirror_and_transparency(tmp_path):
+    """Delta lobes through `path`: a sphere of SPECULAR 0.5, OPACITY 0.6, DIFFUSE 0 under a
+    white sky. A crossing shows 0.6·0.5·(reflected) + 0.4·(through). Outside, the reflection
+    sees the sky; inside it meets the sphere again: L_in = 0.3·L_in + 0.4 → 4/7, and the
+    front surface shows 0.3 + 0.4·4/7 = 0.5286."""
+    from tachyon2mi.native import build
+    p = _look_scene(tmp_path, tex(kd=0.0, ks=0.5, op=0.6))
+    b = build(p, materials="tachyon")
+    img = np.array(mi.render(mi.load_dict(b.load_dict({"type": "path", "max_depth": 24})), spp=64, seed=2))[..., :3]
+    ball = np.array(mi.render(mi.load_dict(b.load_dict({"type": "aov", "aovs": "dd.y:depth"})), spp=1))[..., 0] > 0
+    inner = ball.copy()                      # pixels wholly on the sphere
+    inner[1:-1, 1:-1] &= ball[:-2, 1:-1] & ball[2:, 1:-1] & ball[1:-1, :-2] & ball[1:-1, 2:]
+    v = img[inner]
+    want = 0.3 + 0.4 * (0.4 / 0.7)
+    assert inner.sum() > 100
+    assert abs(v.mean() - want) < 0.01, (v.mean(), want)
+
+
+GRAD_SCENE = scene_text(f"""LIGHT CENTER 1.5 4 -1 RAD 0 COLOR 1 1 1
+BACKGROUND 0.2 0.2 0.2
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 {tex()}
+SPHERE CENTER 0 0 0.5 RAD 0.6 {tex(c='0.9 0.3 0.2')}
+FCYLINDER BASE 1.5 -1 0 APEX 1.5 0.5 0.5 RAD 0.25 {tex(c='0.2 0.9 0.3')}
+TRI V0 -2.2 -1 -0.5 V1 -1.2 -1 -0.5 V2 -1.7 0.2 0 {tex(c='0.2 0.5 0.9')}
+""", res=(24, 18), cam="CENTER 0 2.5 -5 VIEWDIR 0 -0.45 1 UPDIR 0 1 0")
+
+
+def test_params_carry_gradients_to_every_position_key():
+    """dr.enable_grad(p[key]) on a Tachyon key, render, backward: dr.grad(p[key]) is the
+    gradient (non-zero for every kind); camera keys move the sensor but Mitsuba 3.9.1 gives
+    its to_world no gradient."""
+    import drjit as dr
+    import tachyon2mi
+    ts = tachyon2mi.load_string(GRAD_SCENE, engine="mitsuba", gradients=True)
+    p = ts.params
+    keys = ["sphere.0.center", "sphere.0.radius", "cylinder.0.radius", "cylinder.0.apex",
+            "mesh.0.vertex_positions", "light.0.position", "light.0.color", "texture.inline1.color"]
+    for k in keys:
+        dr.enable_grad(p[k])
+    p.update()
+    img = ts.render(spp=4, seed=1, integrator={"type": "direct_projective"})
+    dr.backward(dr.mean(img, axis=None))
+    for k in keys:
+        g = np.array(dr.grad(p[k])).ravel()
+        assert np.all(np.isfinite(g)) and np.abs(g).max() > 0, (k, g)
+    # the camera key drives the sensor (values), not gradients
+    p["camera.center"] = mi.Point3f(0.5, 2.5, -5)
+    p.update()
+    tw = np.array(p["sensor.to_world"].matrix).reshape(4, 4) if hasattr(p["sensor.to_world"], "matrix") else None
+    if tw is not None:
+        assert abs(tw[0, 3] - 0.5) < 1e-5
+
+
+def test_sphere_centre_gradient_matches_finite_differences():
+    """A cheap version of the gradient bench (tachyon2mi/bench/native_gradients.py): the
+    sphere's x gradient of a ramp-weighted image loss through direct_projective, with the
+    point light as a small area emitter casting the shadow, against central differences
+    (h = 0.1, same seed both sides)."""
+    from tachyon2mi.bench import native_gradients as G
+    r = G.measure("point", "sphere centre", "direct_projective", res=(24, 18), spp=64, seeds=1, fd_spp=256)
+    assert np.sign(r["ad"]) == np.sign(r["fd"])
+    # measured at these settings: see the bench table in docs/native.md for the tight figures
+    assert r["rel_err"] < 0.25, r

@@ -42,11 +42,11 @@ END_SCENE
 
 # kind -> (key, direction of the step, finite-difference step h)
 KINDS = {
-    "sphere centre": ("sphere.0.center", (1.0, 0.0, 0.0), 0.02),
-    "sphere radius": ("sphere.0.radius", None, 0.01),
-    "mesh vertices": ("mesh.0.vertex_positions", (1.0, 0.0, 0.0), 0.02),
-    "light position": ("light.0.position", (1.0, 0.0, 0.0), 0.05),
-    "camera centre": ("camera.center", (1.0, 0.0, 0.0), 0.02),
+    "sphere centre": ("sphere.0.center", (1.0, 0.0, 0.0), 0.1),
+    "sphere radius": ("sphere.0.radius", None, 0.05),
+    "mesh vertices": ("mesh.0.vertex_positions", (1.0, 0.0, 0.0), 0.1),
+    "light position": ("light.0.position", (1.0, 0.0, 0.0), 0.2),
+    "camera centre": ("camera.center", (1.0, 0.0, 0.0), 0.05),
 }
 
 
@@ -130,7 +130,14 @@ def main(argv=None):
                 continue
             for integ in a.integrators:
                 t0 = time.perf_counter()
-                r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp)
+                try:
+                    r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp)
+                except Exception as e:          # a row that fails is reported, the rest go on
+                    msg = str(e).strip().splitlines()
+                    print(f"{light:12s} {kind:15s} {integ:18s} failed: {msg[-1] if msg else type(e).__name__}",
+                          flush=True)
+                    rows.append({"light": light, "kind": kind, "integrator": integ, "error": msg[-1] if msg else ""})
+                    continue
                 r["s"] = time.perf_counter() - t0
                 rows.append(r)
                 print(f"{light:12s} {kind:15s} {integ:18s} AD {r['ad']:+.5g} (±{100 * r['ad_spread']:.2f} %) "
@@ -142,6 +149,9 @@ def main(argv=None):
                  "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| |",
                  "|---|---|---|---|---|---|---|---|"]
         for r in rows:
+            if "error" in r:
+                lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | failed: {r['error']} | | | | |")
+                continue
             lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | {r['ad']:+.4g} | {r['fd']:+.4g} | "
                          f"{100 * r['ad_spread']:.2f} % | {100 * r['fd_spread']:.2f} % | **{100 * r['rel_err']:.1f} %** |")
         with open(a.md, "w") as fh:

@@ -78,17 +78,24 @@ class Built:
     spp: int = 16
 
     @property
+    def transparent(self) -> bool:
+        return any(d.get("type") == "mask" for d in self.bsdfs.values())
+
+    @property
     def needs_medium(self) -> bool:
         return self.medium is not None or any(
             "interior" in d for d in self.shapes.values() if isinstance(d, dict))
 
     def default_integrator(self, gradients: bool = False) -> dict:
         """``prb_projective`` when gradients of positions are asked for (docs/native.md,
-        gradients table), ``volpath`` where a medium needs it, ``path`` otherwise."""
+        gradients table); ``volpath`` where a medium needs it or a surface is transparent
+        (its next-event rays pass through ``mask`` surfaces, as Tachyon's shadows are
+        filtered by transparent objects; ``path``'s are blocked, and light then reaches
+        what lies behind only through caustic paths: fireflies); ``path`` otherwise."""
         if gradients:
             d = {"type": "prb_projective", "max_depth": max(2, min(self.scene.camera.raydepth, 8))}
         else:
-            d = {"type": "volpath" if self.needs_medium else "path",
+            d = {"type": "volpath" if self.needs_medium or self.transparent else "path",
                  "max_depth": max(2, self.scene.camera.raydepth + 1)}
         if self.film_background is not None and "environment" in self.emitters:
             d["hide_emitters"] = True
@@ -153,6 +160,7 @@ def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built) -> Dict[s
     for t in np.unique(tex[ok]):
         sel = np.nonzero(ok & (tex == t))[0]
         ref = bsdf_ref(int(t))
+        ref.pop("_tex", None)
         opaque = scene.textures[int(t)].opacity >= 1.0
         c = s.center[sel].astype(np.float32)
         r = s.radius[sel].astype(np.float32)
@@ -164,6 +172,28 @@ def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built) -> Dict[s
             part = fn(c, r, None, bsdf=ref, opaque=opaque, variant=variant)
             out.update({f"spheres_t{t}_{k}": v for k, v in part.items()})
     return out
+
+
+def self_lit(tex: model.Texture) -> bool:
+    """A texture that shows only its ambient term (DIFFUSE, SPECULAR and PHONG 0, AMBIENT > 0),
+    such as Sage's background plane, is a light source in a physical scene."""
+    return tex.ambient > 0 and tex.diffuse <= 0 and tex.specular <= 0 and tex.phong <= 0
+
+
+def _self_lit(scene: model.Scene, shapes: Dict[str, dict], meshes: Dict[str, tuple]) -> None:
+    """Strip the texture tags from the BSDF references; self-lit textures give their
+    shapes an ``area`` emitter of radiance AMBIENT × COLOR (meshes keep only the BSDF)."""
+    for k, v in shapes.items():
+        b = v.get("bsdf") if isinstance(v, dict) else None
+        if not isinstance(b, dict) or "_tex" not in b:
+            continue
+        t = b.pop("_tex")
+        tex = scene.textures[t]
+        if self_lit(tex):
+            v["emitter"] = {"type": "area", "radiance": {
+                "type": "rgb", "value": [float(tex.ambient * c) for c in tex.color]}}
+    for k, (m, ref) in meshes.items():
+        ref.pop("_tex", None)
 
 
 def _fog(scene: model.Scene, opts: NativeOptions, warn) -> Optional[dict]:
@@ -215,7 +245,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     colour_table = matmod.BSDFTable(
         matmod.vertex_colour_bsdf if options.materials != "tachyon" else plug.tachyon_look_vertex_dict,
         prefix="bsdf_vc")
-    bsdf_ref = lambda t: table.ref(scene.textures, t, warn)
+    bsdf_ref = lambda t: dict(table.ref(scene.textures, t, warn), _tex=int(t))
     vc_ref = lambda t: colour_table.ref(scene.textures, t, warn)
     if options.lights == "tachyon" and not options.gradients:
         from . import plugins as plug
@@ -250,6 +280,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     built.meshes.update(meshes)
     built.mesh_info = minfo
     shapes.update(_volumes(scene, warn))
+    _self_lit(scene, shapes, built.meshes)
     built.shapes = shapes
     built.bsdfs = {**table.entries(), **colour_table.entries()}
     built.light_info = linfo

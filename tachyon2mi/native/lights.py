@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import model
 
-GRAD_LIGHT_RADIUS = 0.01        # of the scene's bounding-box diagonal
+GRAD_LIGHT_RADIUS = 0.05        # of the scene's bounding-box diagonal
 GRAD_SUN_DISTANCE = 20.0        # bounding-box diagonals
 GRAD_SUN_ANGLE = 1.0            # angular diameter, degrees
 

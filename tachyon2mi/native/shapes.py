@@ -119,6 +119,8 @@ def planes(scene: model.Scene, bsdf) -> Dict[str, dict]:
         if not np.any(n):
             continue
         p0 = np.asarray(g.planes.center[i], np.float64)
+        if float(n @ (cam - p0)) < 0:
+            n = -n              # face the camera: a self-lit plane's area emitter is one-sided
         foot = cam - n * float(n @ (cam - p0))
         half = PLANE_SCALE * ext
         out[f"plane_{i}"] = {"type": "rectangle", "to_world": _frame_z(foot, n, T, half),
