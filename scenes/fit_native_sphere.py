@@ -4,7 +4,7 @@ Run as ``python scenes/fit_native_sphere.py [--iters N] [--spp N] [--res W H]``.
 (:data:`SCENE`: a floor, a sphere of radius 0.6 and a point light, built with
 ``gradients=True`` so the light is a small area emitter and its shadow edge has a boundary
 term) is rendered once as the target; the sphere then starts 0.5 units (83 % of its radius)
-away and ``sphere.0.center`` is fitted by Adam through ``direct_projective``
+away and ``sphere.0.center`` is fitted by Adam (step 0.05, decaying 7 % an iteration) through ``direct_projective``
 (``--integrator prb_projective`` for the other; the light is direct here). Prints the loss and the position error
 per iteration, and at the end the error in units of the radius (the goal is < 1 %).
 """
@@ -36,7 +36,7 @@ START = np.array([0.35, 0.25, 0.8])
 RADIUS = 0.6
 
 
-def fit(iters=80, spp=16, res=(48, 36), lr=0.03, integrator="direct_projective", verbose=True):
+def fit(iters=30, spp=8, res=(32, 24), lr=0.05, integrator="direct_projective", verbose=True):
     import drjit as dr
     import mitsuba as mi
     import tachyon2mi
@@ -56,6 +56,7 @@ def fit(iters=80, spp=16, res=(48, 36), lr=0.03, integrator="direct_projective",
         loss = dr.mean(dr.square(img - target), axis=None)
         dr.backward(loss)
         opt.step()
+        opt.set_learning_rate(lr * 0.93 ** (it + 1))     # a decaying step settles Adam
         c = np.array(opt["c"]).ravel()
         err = float(np.linalg.norm(c - TRUE))
         if verbose:
@@ -67,9 +68,9 @@ def fit(iters=80, spp=16, res=(48, 36), lr=0.03, integrator="direct_projective",
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iters", type=int, default=80)
-    ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--res", type=int, nargs=2, default=(48, 36))
+    ap.add_argument("--iters", type=int, default=30)
+    ap.add_argument("--spp", type=int, default=8)
+    ap.add_argument("--res", type=int, nargs=2, default=(32, 24))
     ap.add_argument("--integrator", default="direct_projective")
     a = ap.parse_args(argv)
     c, rel, secs = fit(a.iters, a.spp, tuple(a.res), integrator=a.integrator)

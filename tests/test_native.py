@@ -342,7 +342,8 @@ def test_sphere_centre_gradient_matches_finite_differences():
     point light as a small area emitter casting the shadow, against central differences
     (h = 0.1, same seed both sides)."""
     from tachyon2mi.bench import native_gradients as G
-    r = G.measure("point", "sphere centre", "direct_projective", res=(24, 18), spp=64, seeds=1, fd_spp=256)
+    r = G.measure("point", "sphere centre", "direct_projective", res=(24, 18), spp=128, seeds=1, fd_spp=512)
     assert np.sign(r["ad"]) == np.sign(r["fd"])
-    # measured at these settings: see the bench table in docs/native.md for the tight figures
+    # measured 0.5 % at this seed; one seed at these settings spreads by ~15 % (the bench
+    # table in docs/native.md has the averaged figures), which sets the bound
     assert r["rel_err"] < 0.25, r

@@ -36,7 +36,7 @@ END_CAMERA
 {light}
 PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 0
 SPHERE CENTER 0 0 0.5 RAD 0.6 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.9 0.3 0.2 TEXFUNC 0
-TRI V0 -2.2 -1 -0.5 V1 -1.2 -1 -0.5 V2 -1.7 0.2 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.2 0.5 0.9 TEXFUNC 0
+TRI V0 -2.2 {tri_y} -0.5 V1 -1.2 {tri_y} -0.5 V2 -1.7 0.2 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.2 0.5 0.9 TEXFUNC 0
 END_SCENE
 """
 
@@ -68,12 +68,13 @@ def _setter(ts, key, direction):
     return lambda t: cls(*[float(v0[k]) + t * float(direction[k]) for k in range(3)])
 
 
-def measure(light: str, kind: str, integrator: str, res=(64, 48), spp=256, seeds=4, fd_spp=None):
+def measure(light: str, kind: str, integrator: str, res=(64, 48), spp=256, seeds=4, fd_spp=None,
+            tri_y: float = -1.0):
     import drjit as dr
     import mitsuba as mi
     import tachyon2mi
     key, direction, h = KINDS[kind]
-    ts = tachyon2mi.load_string(SCENE.format(w=res[0], h=res[1], light=LIGHTS[light]),
+    ts = tachyon2mi.load_string(SCENE.format(w=res[0], h=res[1], light=LIGHTS[light], tri_y=tri_y),
                                 engine="mitsuba", gradients=True)
     # weights: a ramp across the image (0.5 at the left, 1.5 at the right) with a little
     # fixed noise, so a sideways motion changes the loss coherently instead of cancelling
@@ -120,18 +121,26 @@ def main(argv=None):
     ap.add_argument("--lights", nargs="*", default=list(LIGHTS))
     ap.add_argument("--kinds", nargs="*", default=list(KINDS))
     ap.add_argument("--integrators", nargs="*", default=["direct_projective", "prb_projective"])
+    ap.add_argument("--tri-y", type=float, default=-1.0,
+                    help="height of the triangle's base edge (-1: resting on the floor)")
     ap.add_argument("--md", default=None, help="write the table (Markdown) to this file")
+    ap.add_argument("--table-from", default=None, metavar="LOG",
+                    help="no measurement: make the --md table from the lines an earlier run printed")
     a = ap.parse_args(argv)
-    import platform
     rows = []
-    for light in a.lights:
+    if a.table_from:
+        rows = _rows_from_log(a.table_from)
+    if not a.table_from:
+        print("# command: python -m tachyon2mi.bench.native_gradients "
+              + " ".join(argv if argv is not None else sys.argv[1:]), flush=True)
+    for light in ([] if a.table_from else a.lights):
         for kind in [k.replace("_", " ") for k in a.kinds]:
             if kind == "light position" and light == "directional":
                 continue
             for integ in a.integrators:
                 t0 = time.perf_counter()
                 try:
-                    r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp)
+                    r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y)
                 except Exception as e:          # a row that fails is reported, the rest go on
                     msg = str(e).strip().splitlines()
                     print(f"{light:12s} {kind:15s} {integ:18s} failed: {msg[-1] if msg else type(e).__name__}",
@@ -145,6 +154,8 @@ def main(argv=None):
                       f"[{r['s']:.0f} s]", flush=True)
     if a.md:
         cmd = "python -m tachyon2mi.bench.native_gradients " + " ".join(argv if argv is not None else sys.argv[1:])
+        if a.table_from:
+            cmd = "; ".join(_commands_of(a.table_from)) or cmd
         lines = [f"Command: `{cmd}`; CPU: {_cpu()}.", "",
                  "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| |",
                  "|---|---|---|---|---|---|---|---|"]
@@ -157,6 +168,36 @@ def main(argv=None):
         with open(a.md, "w") as fh:
             fh.write("\n".join(lines) + "\n")
     return 0
+
+
+_ROW = None
+
+
+def _rows_from_log(paths):
+    """Rows printed by earlier runs (``LIGHT KIND INTEGRATOR AD x (±s %) FD y (±t %) err e %``);
+    several logs are comma-separated."""
+    import re
+    pat = re.compile(r"^(\S+)\s+(.+?)\s+(direct_projective|prb_projective)\s+AD (\S+) \(±(\S+) %\) "
+                     r"FD (\S+) \(±(\S+) %\) err (\S+) %")
+    rows = []
+    for path in paths.split(","):
+        for line in open(path, encoding="utf-8", errors="replace"):
+            m = pat.match(line.strip())
+            if m:
+                rows.append({"light": m[1], "kind": m[2].strip(), "integrator": m[3], "ad": float(m[4]),
+                             "fd": float(m[6]), "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100,
+                             "rel_err": abs(float(m[4]) - float(m[6])) / max(abs(float(m[6])), 1e-30)})
+    return rows
+
+
+def _commands_of(paths):
+    """The command lines recorded at the top of the logs (``# command: ...``)."""
+    out = []
+    for path in paths.split(","):
+        for line in open(path, encoding="utf-8", errors="replace"):
+            if line.startswith("# command: "):
+                out.append(line[len("# command: "):].strip())
+    return out
 
 
 def _cpu() -> str:
