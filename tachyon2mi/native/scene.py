@@ -102,17 +102,21 @@ class NativeScene:
             dr.scatter(out, rgb[k], idx * 3 + k)
         return mi.TensorXf(out, (H, W, 3))
 
-    def alpha(self, img4) -> np.ndarray:
-        return np.asarray(img4)[..., 3]
-
     # ------------------------------------------------------------- helpers
+    # kind of each key's first word, and what its gradient is worth (docs/native.md)
+    _KINDS = {"sphere": "geometry", "cylinder": "geometry", "mesh": "geometry", "light": "light",
+              "camera": "camera", "texture": "texture"}
+
     def param_names(self, include_mitsuba: bool = False) -> List[ParamInfo]:
+        """Every Tachyon key with its kind and gradient: ``exact`` (AD through Mitsuba;
+        visibility included with the projective integrators and ``gradients=True``) or, for
+        ``camera.*``, ``none`` (Mitsuba 3.9.1 does not differentiate the sensor)."""
         out = []
         for k in self.params.tachyon_keys():
-            kind = k.split(".", 1)[0]
-            grad = "refused" if False else ("raw" if kind == "camera" else "exact")
-            out.append(ParamInfo(k, {"sphere": "geometry", "cylinder": "geometry", "mesh": "geometry"}.get(kind, kind),
-                                 grad, "sensor.to_world is not differentiable in Mitsuba 3.9.1" if kind == "camera" else ""))
+            kind = self._KINDS.get(k.split(".", 1)[0], "mitsuba")
+            cam = kind == "camera"
+            out.append(ParamInfo(k, kind, "none" if cam else "exact",
+                                 "sensor.to_world is not differentiable in Mitsuba 3.9.1" if cam else ""))
         if include_mitsuba:
             out += [ParamInfo(k, "mitsuba", "raw") for k in self.params.properties]
         return out
