@@ -675,6 +675,9 @@ def _run(args: Args) -> int:
                 _err(e.format())
                 status = EXIT_SCENE
         return status
+    native_only = [n for n in ("integrator", "materials", "lights") if n in args.values]
+    if native_only and opts.engine != "mitsuba" and not args.get("export"):
+        raise UsageError(f"--{native_only[0]} needs --engine mitsuba (or --export)")
     if args.get("export"):
         from .native.export import export_command
         return export_command(args, ov, opts, verbose)

@@ -205,6 +205,9 @@ def test_cli_engine_mitsuba(tmp_path):
                         "nosuch", "-o", str(tmp_path / "x.png")], capture_output=True, text=True, env=env)
     assert r.returncode == 1 and "Traceback" not in r.stderr and "nosuch" in r.stderr
     assert not (tmp_path / "x.png").exists()
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--integrator", "path", "-o",
+                        str(tmp_path / "y.png")], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "needs --engine mitsuba" in r.stderr
 
 
 def test_load_engine_mitsuba_and_params(tmp_path):
