@@ -18,6 +18,16 @@ import pytest
 mi = pytest.importorskip("mitsuba")
 REPO = Path(__file__).resolve().parent.parent
 
+@pytest.fixture(autouse=True, scope="module")
+def _no_stale_faithful_scenes():
+    """Dr.Jit traces every live BSDF instance of a virtual call, so a faithful scene left
+    over from an earlier test module (its table BSDF syncing inside the traced call) would
+    break these renders: collect such leftovers first (docs/native.md, Limits)."""
+    import gc
+    gc.collect()
+    yield
+
+
 TEX = "TEXTURE AMBIENT 0.1 DIFFUSE {kd} SPECULAR {ks} OPACITY {op} COLOR {c} TEXFUNC 0"
 
 
@@ -313,10 +323,25 @@ TRI V0 -2.2 -1 -0.5 V1 -1.2 -1 -0.5 V2 -1.7 0.2 0 {tex(c='0.2 0.5 0.9')}
 """, res=(24, 18), cam="CENTER 0 2.5 -5 VIEWDIR 0 -0.45 1 UPDIR 0 1 0")
 
 
+def _in_own_process(name) -> bool:
+    """Run test ``name`` in a fresh interpreter (True: the caller is the parent and is done).
+    Gradient renders trace every live BSDF (Dr.Jit virtual calls), so faithful scenes left
+    alive by other test modules must not share the process."""
+    if os.environ.get("T2M_NATIVE_CHILD") == "1":
+        return False
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                        f"{__file__}::{name}"], capture_output=True, text=True,
+                       env={**os.environ, "T2M_NATIVE_CHILD": "1", "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    return True
+
+
 def test_params_carry_gradients_to_every_position_key():
     """dr.enable_grad(p[key]) on a Tachyon key, render, backward: dr.grad(p[key]) is the
     gradient (non-zero for every kind); camera keys move the sensor but Mitsuba 3.9.1 gives
     its to_world no gradient."""
+    if _in_own_process("test_params_carry_gradients_to_every_position_key"):
+        return
     import drjit as dr
     import tachyon2mi
     ts = tachyon2mi.load_string(GRAD_SCENE, engine="mitsuba", gradients=True)
@@ -344,6 +369,8 @@ def test_sphere_centre_gradient_matches_finite_differences():
     sphere's x gradient of a ramp-weighted image loss through direct_projective, with the
     point light as a small area emitter casting the shadow, against central differences
     (h = 0.1, same seed both sides)."""
+    if _in_own_process("test_sphere_centre_gradient_matches_finite_differences"):
+        return
     from tachyon2mi.bench import native_gradients as G
     r = G.measure("point", "sphere centre", "direct_projective", res=(24, 18), spp=128, seeds=1, fd_spp=512)
     assert np.sign(r["ad"]) == np.sign(r["fd"])
