@@ -358,7 +358,7 @@ def test_bench_model_and_generated_section(tmp_path):
     # T = t0 + c + max(ceil(n/W) f, n s): worker-bound, then scheduler-bound
     assert bc.predict(200, 8, 0.5, 2.0, 10.0, 0.001) == pytest.approx(10 + 2 + 25 * 0.5)
     assert bc.predict(200, 512, 0.5, 2.0, 10.0, 0.01) == pytest.approx(10 + 2 + 2.0)
-    assert re.search(r"\((AVX-512, 16|AVX2, 8|SSE, 4)-wide float32\), \d+ CPUs", bc.cpu_line())
+    assert re.search(r"\d+ CPUs, (AVX-512, 16|AVX2, 8|SSE[^,]*, 4)-wide float32", bc.cpu_line())
     doc = tmp_path / "cluster.md"
     doc.write_text("# Title\n\ntext\n")
     bc.write_doc("table one", doc)

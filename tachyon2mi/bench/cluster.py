@@ -46,20 +46,9 @@ MOVIES = (200, 10_000)
 
 
 def cpu_line() -> str:
-    """The CPU model and its SIMD width (float32 lanes)."""
-    model, flags = "unknown CPU", set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, val = line.partition(":")
-            if key.strip() == "model name" and model == "unknown CPU":
-                model = val.strip()
-            elif key.strip() == "flags" and not flags:
-                flags = set(val.split())
-    except OSError:
-        pass
-    simd = ("AVX-512, 16-wide float32" if "avx512f" in flags else
-            "AVX2, 8-wide float32" if "avx2" in flags else "SSE, 4-wide float32")
-    return f"{model} ({simd}), {os.cpu_count()} CPUs"
+    """The CPU model, its count and SIMD width (one reader for every bench: docs_tables.machine)."""
+    from .. import docs_tables
+    return docs_tables.machine().describe()
 
 
 def _noop(i):

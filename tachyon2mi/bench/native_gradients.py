@@ -201,18 +201,9 @@ def _commands_of(paths):
 
 
 def _cpu() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
-        else:
-            name = "unknown CPU"
-        flags = open("/proc/cpuinfo").read()
-        simd = "AVX-512 (16-wide float32)" if " avx512f" in flags else "AVX2 (8-wide float32)" if " avx2" in flags else "SSE"
-        return f"{name}, {simd}"
-    except OSError:
-        return "unknown CPU"
+    """The CPU model, its count and SIMD width (docs_tables.machine)."""
+    from .. import docs_tables
+    return docs_tables.machine().describe()
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -497,23 +496,11 @@ def _load():
 
 
 def cpu_header():
-    model = platform.processor() or "unknown"
-    flags = ""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-        for line in text.splitlines():
-            if line.startswith("model name") and model in ("unknown", "x86_64", ""):
-                model = line.split(":", 1)[1].strip()
-            if line.startswith("flags"):
-                flags = line
-                break
-    except OSError:
-        pass
-    width = 16 if " avx512f" in flags else 8 if " avx2" in flags else 4
-    simd = {16: "AVX-512, 16-wide float32", 8: "AVX2, 8-wide float32", 4: "SSE, 4-wide float32"}
+    """The machine (docs_tables.machine) and the Mitsuba / Dr.Jit versions and variant."""
     import drjit as dr
     import mitsuba as mi
-    return (f"CPU: {model}, {os.cpu_count()} CPUs, SIMD {simd[width]}; Mitsuba {mi.__version__}, "
+    from .. import docs_tables
+    return (f"CPU: {docs_tables.machine().describe()}; Mitsuba {mi.__version__}, "
             f"Dr.Jit {dr.__version__}, variant `{VARIANT}`.")
 
 

@@ -89,28 +89,9 @@ def tachyon(path: Path) -> dict:
 
 
 def cpu_header() -> str:
-    """The CPU model and its widest float32 SIMD, e.g. ``AMD EPYC, AVX2 (8-wide float32)``."""
-    model, flags = "unknown CPU", set()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                key, _, val = line.partition(":")
-                key = key.strip()
-                if key == "model name" and model == "unknown CPU":
-                    model = val.strip()
-                elif key == "flags" and not flags:
-                    flags = set(val.split())
-    except OSError:
-        pass
-    if "avx512f" in flags:
-        simd = "AVX-512 (16-wide float32)"
-    elif "avx2" in flags:
-        simd = "AVX2 (8-wide float32)"
-    elif flags:
-        simd = "SSE (4-wide float32)"
-    else:
-        simd = "SIMD width unknown"
-    return f"{model}, {simd}, {os.cpu_count()} logical CPUs"
+    """The CPU model, its count and SIMD width (docs_tables.machine)."""
+    from .. import docs_tables
+    return docs_tables.machine().describe()
 
 
 COLS = [("file", "file", "{}"), ("MB", "mb", "{:.1f}"), ("objects", "objects", "{}"),

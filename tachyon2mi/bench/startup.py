@@ -38,22 +38,9 @@ COLS = [("scene", "scene", "{}"), ("invocation", "kind", "{}"), ("pairs", "n", "
 
 
 def cpu() -> str:
-    """``lscpu``'s model name and the widest float32 SIMD the CPU has."""
-    model, flags = "unknown CPU", set()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                key, _, val = line.partition(":")
-                if key.strip() == "model name" and model == "unknown CPU":
-                    model = val.strip()
-                elif key.strip() == "flags" and not flags:
-                    flags = set(val.split())
-    except OSError:
-        pass
-    simd = ("AVX-512, 16-wide float32" if "avx512f" in flags else
-            "AVX2, 8-wide float32" if "avx2" in flags else
-            "SSE/NEON, 4-wide float32")
-    return f"{model}, {os.cpu_count()} CPUs, {simd}"
+    """The CPU model, its count and SIMD width (docs_tables.machine)."""
+    from .. import docs_tables
+    return docs_tables.machine().describe()
 
 
 def _time(cmd, cwd, env, timeout) -> Optional[float]:
