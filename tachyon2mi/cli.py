@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from . import __version__, batch_flags
-from .errors import RenderSink, SceneError, WarningSink, did_you_mean
+from .errors import RenderSink, SceneError, WarningSink, did_you_mean, from_ctrl_c
 from .cli_values import _choice, _float, _int, _positive_float, _size, _text
 from .options import RenderOptions
 from .overrides import (FOG_FLAGS, HIGHLIGHT_FLAGS, NORMAL_FIXUPS, SHADER_FLAGS,
@@ -735,15 +735,26 @@ def guarded(step: Callable[[], int], prog: str = PROG) -> int:
     """``step()``'s exit status, every failure turned into one line on stderr."""
     try:
         return step()
+    except Exception as e:
+        if not from_ctrl_c(e):
+            return _failure(e, prog)
+        _err(f"{PROG}: interrupted")
+        return EXIT_INTERRUPT
+    except KeyboardInterrupt:
+        _err(f"{PROG}: interrupted")
+        return EXIT_INTERRUPT
+
+
+def _failure(e: Exception, prog: str) -> int:
+    """The one line and exit status of a failure that is not a Ctrl-C."""
+    try:
+        raise e
     except UsageError as e:
         _err(f"{PROG}: error: {e}\nTry '{prog} {'-help' if prog != PROG else '--help'}' for the options.")
         return EXIT_USAGE
     except SceneError as e:
         _err(e.format())
         return EXIT_SCENE
-    except KeyboardInterrupt:
-        _err(f"{PROG}: interrupted")
-        return EXIT_INTERRUPT
     except BrokenPipeError:           # e.g. `tachyon2mi --check big.dat | head`
         try:
             devnull = os.open(os.devnull, os.O_WRONLY)

@@ -167,3 +167,15 @@ class RenderSink(WarningSink):
 
 def stderr_sink() -> WarningSink:
     return WarningSink(echo=sys.stderr)
+
+
+def from_ctrl_c(e: BaseException) -> bool:
+    """Whether ``e`` wraps a Ctrl-C: one that lands while Dr.Jit traces a loop comes back as
+    its RuntimeError, one during an extension's initialisation as an ImportError."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False

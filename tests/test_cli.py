@@ -374,3 +374,24 @@ def test_python_dash_m(tmp_path, cli_env):
     r = subprocess.run([sys.executable, "-m", "tachyon2mi", "--bogus"], capture_output=True,
                        text=True, env=cli_env, timeout=300)
     assert r.returncode == 2 and "unknown option '--bogus'" in r.stderr
+
+
+def test_ctrl_c_inside_a_traced_loop_is_an_interruption(capsys):
+    """A Ctrl-C that lands while Dr.Jit traces a loop reaches us as the loop's RuntimeError
+    (the KeyboardInterrupt is its cause): exit 130 and 'interrupted', not an internal error."""
+    dr = pytest.importorskip("drjit")
+    from drjit.llvm import Int
+
+    def traced():
+        def body(i):
+            raise KeyboardInterrupt
+        dr.while_loop((Int(0, 1),), lambda i: i < 10, body)
+        return 0
+
+    def bug():
+        raise RuntimeError("a plain bug")
+
+    assert cli.guarded(traced) == cli.EXIT_INTERRUPT
+    assert capsys.readouterr().err.strip() == "tachyon2mi: interrupted"
+    assert cli.guarded(bug) == cli.EXIT_SCENE
+    assert "internal error: RuntimeError: a plain bug" in capsys.readouterr().err
