@@ -14,6 +14,7 @@ import pytest
 from tachyon2mi import bulkscan, parser
 from tachyon2mi.errors import SceneError
 from tachyon2mi.numbers import parse_float, short_decimals
+from test_examples_parse import _geometry_arrays
 
 HEAD = """BEGIN_SCENE RESOLUTION 64 64
 CAMERA ZOOM 1 ASPECTRATIO 1 ANTIALIASING 0 RAYDEPTH 4
@@ -123,20 +124,7 @@ def _parse(text, scan, monkeypatch, min_segment=1):
             return e
 
 
-def _model(scene):
-    g = scene.geometry
-    out = {}
-    for kind in ("spheres", "cylinders", "infinite_cylinders", "planes", "rings", "boxes",
-                 "triangles"):
-        obj = getattr(g, kind)
-        for f in obj.__dataclass_fields__:
-            v = getattr(obj, f)
-            if f == "loc":
-                out[f"{kind}.loc.token"] = v.token
-                out[f"{kind}.loc.source"] = v.source
-            else:
-                out[f"{kind}.{f}"] = v
-    return out
+_model = _geometry_arrays     # every geometry array and location, as the example scenes compare
 
 
 def _same(fast, slow):
