@@ -24,21 +24,10 @@ from pathlib import Path
 import pytest
 
 from tachyon2mi import client
+from test_render_cli import SCENE     # the same ball over a plane the CLI tests render
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = Path("/usr/share/doc/tachyon/examples/scenes")
-SCENE = """BEGIN_SCENE
-RESOLUTION {w} {h}
-CAMERA ZOOM 1 ASPECTRATIO 1 ANTIALIASING {aa} RAYDEPTH 4
-  CENTER 0 0 -4 VIEWDIR 0 0 1 UPDIR 0 1 0 END_CAMERA
-BACKGROUND 0.1 0.2 0.4
-LIGHT CENTER 2 2 -3 RAD 0 COLOR 1 1 1
-SPHERE CENTER 0 0 0 RAD 1 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0.2 OPACITY 1
-  PHONG PLASTIC 0.5 PHONG_SIZE 20 COLOR 1 0.5 0.2 TEXFUNC 0
-PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0.1 DIFFUSE 0.9 SPECULAR 0 OPACITY 1
-  COLOR 0.9 0.9 0.9 TEXFUNC 0
-END_SCENE
-"""
 TIMING = re.compile(rb"\(\d+\.\d\d s\)")
 LIMIT = re.compile(rb"\(limit [^)]*\)")       # 80 % of MemAvailable: moves between any two runs
 
