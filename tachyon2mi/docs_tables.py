@@ -14,7 +14,7 @@ page sees how to refresh it.  Measured sections start with :func:`header`, which
 CPU model and the SIMD width its timings depend on (:func:`machine`).
 
 ``python -m tachyon2mi.docs_tables`` regenerates the sections that need no measuring: the option
-table in README.md (from :data:`tachyon2mi.cli.OPTIONS`), the part list of docs/performance.md
+table in docs/options.md and its index in README.md (from :data:`tachyon2mi.cli.OPTIONS`), the part list of docs/performance.md
 (from :data:`tachyon2mi.bench.__main__.PARTS`), and README.md's two summaries, derived from the
 measured tables of docs/accuracy.md and docs/performance.md (so a new measurement is summarised
 by running this after it); ``--check`` only reports which of them are stale (exit status 1).
@@ -160,6 +160,7 @@ def header(command: str, note: str = "") -> str:
 
 OPTIONS_SECTION = "python -m tachyon2mi.docs_tables (the option table of tachyon2mi.cli.OPTIONS)"
 PARTS_SECTION = "python -m tachyon2mi.docs_tables (the parts of tachyon2mi.bench.__main__.PARTS)"
+OPTIONS_INDEX = "python -m tachyon2mi.docs_tables (the option index of tachyon2mi.cli.OPTIONS)"
 
 
 def option_names(table_text: str) -> List[str]:
@@ -212,6 +213,26 @@ def options_table() -> str:
                 text += " (refused: not supported yet)"
             rows.append(f"| {names} | {text.replace('|', '/')} |")
     return "\n".join(_escape_pipes(r) for r in rows) + "\n"
+
+
+def options_index() -> str:
+    """README's short form of the option table: one row per group, the option names only (the
+    meanings are in docs/options.md, which :func:`options_table` writes)."""
+    from . import cli
+    rows = ["| group | options ([meanings](docs/options.md)) |", "|---|---|"]
+    for group in dict.fromkeys(o.group for o in cli.OPTIONS):
+        names = ", ".join(f"`{n}`" for o in cli.OPTIONS if o.group == group for n in o.names)
+        rows.append(f"| {group.split(' (')[0]} | {names} |")
+    return "\n".join(rows) + "\n"
+
+
+def index_names(index_text: str) -> List[str]:
+    """Every option spelling in the second column of :func:`options_index`'s table."""
+    names = []
+    for line in index_text.splitlines()[2:]:
+        if line.startswith("| "):
+            names += re.findall(r"`([^`]+)`", line.split(" | ", 1)[1])
+    return names
 
 
 def _escape_pipes(row: str) -> str:
@@ -354,7 +375,8 @@ def code_sections() -> List[Tuple[Path, str, str]]:
     """(page, section name, text) of every section made from the code, or derived from another
     page's generated table."""
     docs = REPO / "docs"
-    return [(REPO / "README.md", OPTIONS_SECTION, options_table()),
+    return [(docs / "options.md", OPTIONS_SECTION, options_table()),
+            (REPO / "README.md", OPTIONS_INDEX, options_index()),
             (docs / "performance.md", PARTS_SECTION, parts_table()),
             (REPO / "README.md", ACCURACY_SUMMARY, accuracy_summary(docs / "accuracy.md")),
             (REPO / "README.md", SPEED_SUMMARY, speed_summary(docs / "performance.md"))]

@@ -125,9 +125,15 @@ def test_code_made_sections_are_current():
 
 
 def test_option_table_lists_every_option():
-    table = dt.read_section(README, dt.OPTIONS_SECTION)
-    assert table is not None, "README.md has no generated option table"
+    table = dt.read_section(DOCS / "options.md", dt.OPTIONS_SECTION)
+    assert table is not None, "docs/options.md has no generated option table"
     assert sorted(dt.option_names(table)) == sorted(n for o in cli.OPTIONS for n in o.names)
+
+
+def test_readme_option_index_lists_every_option():
+    index = dt.read_section(README, dt.OPTIONS_INDEX)
+    assert index is not None, "README.md has no generated option index"
+    assert sorted(dt.index_names(index)) == sorted(n for o in cli.OPTIONS for n in o.names)
 
 
 def test_part_table_lists_every_bench_part():
@@ -239,7 +245,9 @@ def test_a_new_option_or_part_makes_the_tables_stale(monkeypatch):
     monkeypatch.setattr(bench_main, "PARTS", tuple(PARTS) + ("minimal",))
     stale = dt.stale_sections()
     assert any(dt.OPTIONS_SECTION in s for s in stale) and any(dt.PARTS_SECTION in s for s in stale)
+    assert any(dt.OPTIONS_INDEX in s for s in stale)
     assert "--frobnicate" in dt.option_names(dt.options_table())
+    assert "--frobnicate" in dt.index_names(dt.options_index())
 
 
 def test_readme_python_example_runs(tmp_path):
