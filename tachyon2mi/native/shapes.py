@@ -80,28 +80,75 @@ def cylinder_transform(base, apex, radius, T):
     return T().look_at(origin=base, target=base + a, up=up) @ T().scale(mi.Vector3f(radius, radius, L))
 
 
-def cylinders(scene: model.Scene, bsdf) -> Dict[str, dict]:
+@dataclass(frozen=True)
+class _Ctx:
+    """What the per-primitive builders of :data:`BUILDERS` share."""
+    T: object                   # mi.ScalarTransform4f
+    bsdf: object                # texture index -> BSDF reference
+    ext: float                  # extent of scene and camera
+
+
+def _cylinder(c, i, x: _Ctx):
+    if c.radius[i] <= 0 or np.allclose(c.base[i], c.apex[i]):
+        return None
+    return {"type": "cylinder", "to_world": cylinder_transform(c.base[i], c.apex[i], c.radius[i], x.T),
+            "bsdf": x.bsdf(int(c.texture[i]))}
+
+
+def _infinite_cylinder(ic, i, x: _Ctx):
+    a = _unit(ic.axis[i])
+    if ic.radius[i] <= 0 or not np.any(a):
+        return None
+    half = PLANE_SCALE * x.ext
+    b, e = ic.center[i] - a * half, ic.center[i] + a * half
+    return {"type": "cylinder", "to_world": cylinder_transform(b, e, ic.radius[i], x.T),
+            "bsdf": x.bsdf(int(ic.texture[i]))}
+
+
+def _ring(r, i, x: _Ctx):
+    if r.outer[i] <= r.inner[i] or not np.any(r.normal[i]):
+        return None
+    if r.inner[i] <= 0:
+        return {"type": "disk", "to_world": _frame_z(r.center[i], r.normal[i], x.T, r.outer[i]),
+                "bsdf": x.bsdf(int(r.texture[i]))}
+    V, F = annulus(np.asarray(r.center[i], np.float64), r.normal[i], float(r.inner[i]), float(r.outer[i]))
+    return (make_mesh(f"ring_{i}", V, F), x.bsdf(int(r.texture[i])))
+
+
+def _box(b, i, x: _Ctx):
+    lo, hi = np.minimum(b.min[i], b.max[i]), np.maximum(b.min[i], b.max[i])
+    h = np.maximum((hi - lo) / 2, 1e-12)
+    return {"type": "cube",
+            "to_world": x.T().translate([float(v) for v in (lo + hi) / 2]).scale([float(v) for v in h]),
+            "bsdf": x.bsdf(int(b.texture[i]))}
+
+
+# key prefix -> (the geometry array, the builder of one entry: a dict, an (mi.Mesh, bsdf)
+# pair, or None to skip a degenerate primitive)
+BUILDERS = {
+    "cylinder": ("cylinders", _cylinder),
+    "infcylinder": ("infinite_cylinders", _infinite_cylinder),
+    "ring": ("rings", _ring),
+    "box": ("boxes", _box),
+}
+
+
+def _build(scene: model.Scene, bsdf, prefixes) -> Dict[str, object]:
     import mitsuba as mi
-    T = mi.ScalarTransform4f
-    g = scene.geometry
-    out = {}
-    c = g.cylinders
-    for i in range(len(c)):
-        if c.radius[i] <= 0 or np.allclose(c.base[i], c.apex[i]):
-            continue
-        out[f"cylinder_{i}"] = {"type": "cylinder", "to_world": cylinder_transform(c.base[i], c.apex[i], c.radius[i], T),
-                                "bsdf": bsdf(int(c.texture[i]))}
-    ic = g.infinite_cylinders
-    _, ext = extent(scene)
-    for i in range(len(ic)):
-        a = _unit(ic.axis[i])
-        if ic.radius[i] <= 0 or not np.any(a):
-            continue
-        half = PLANE_SCALE * ext
-        b, e = ic.center[i] - a * half, ic.center[i] + a * half
-        out[f"infcylinder_{i}"] = {"type": "cylinder", "to_world": cylinder_transform(b, e, ic.radius[i], T),
-                                   "bsdf": bsdf(int(ic.texture[i]))}
+    x = _Ctx(mi.ScalarTransform4f, bsdf, extent(scene)[1])
+    out: Dict[str, object] = {}
+    for prefix in prefixes:
+        field_name, make = BUILDERS[prefix]
+        arr = getattr(scene.geometry, field_name)
+        for i in range(len(arr)):
+            v = make(arr, i, x)
+            if v is not None:
+                out[f"{prefix}_{i}"] = v
     return out
+
+
+def cylinders(scene: model.Scene, bsdf) -> Dict[str, dict]:
+    return _build(scene, bsdf, ("cylinder", "infcylinder"))
 
 
 def planes(scene: model.Scene, bsdf) -> Dict[str, dict]:
@@ -146,29 +193,7 @@ def annulus(center, normal, inner, outer, nseg=RING_SEGMENTS):
 
 
 def rings_and_boxes(scene: model.Scene, bsdf) -> Dict[str, object]:
-    import mitsuba as mi
-    T = mi.ScalarTransform4f
-    g = scene.geometry
-    out = {}
-    r = g.rings
-    for i in range(len(r)):
-        if r.outer[i] <= r.inner[i] or not np.any(r.normal[i]):
-            continue
-        if r.inner[i] <= 0:
-            out[f"ring_{i}"] = {"type": "disk", "to_world": _frame_z(r.center[i], r.normal[i], T, r.outer[i]),
-                                "bsdf": bsdf(int(r.texture[i]))}
-        else:
-            V, F = annulus(np.asarray(r.center[i], np.float64), r.normal[i], float(r.inner[i]), float(r.outer[i]))
-            m = make_mesh(f"ring_{i}", V, F)
-            out[f"ring_{i}"] = (m, bsdf(int(r.texture[i])))
-    b = g.boxes
-    for i in range(len(b)):
-        lo, hi = np.minimum(b.min[i], b.max[i]), np.maximum(b.min[i], b.max[i])
-        h = np.maximum((hi - lo) / 2, 1e-12)
-        out[f"box_{i}"] = {"type": "cube",
-                           "to_world": T().translate([float(x) for x in (lo + hi) / 2]).scale([float(x) for x in h]),
-                           "bsdf": bsdf(int(b.texture[i]))}
-    return out
+    return _build(scene, bsdf, ("ring", "box"))
 
 
 def make_mesh(name: str, V: np.ndarray, F: np.ndarray, N=None, colors=None):

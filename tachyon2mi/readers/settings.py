@@ -79,15 +79,28 @@ class SettingsReader(HandlerGroup):
         self.ctx.camera = model.Camera(proj, zoom, aspect, aa, depth, center, viewdir, updir,
                                        frustum, focal, aperture, self.cur.loc(i0))
 
-    def st_shader_mode(self, i0: int) -> None:
+    # statement -> (its table of words, what the word is called, the expected words)
+    CHOICES = {
+        "SHADER_MODE": (grammar.SHADER_MODES, "a shader mode after SHADER_MODE",
+                        "FULL, MEDIUM, LOW, LOWEST or AUTO"),
+        "BACKGROUND_GRADIENT": (grammar.GRADIENTS, "SKY_SPHERE or SKY_ORTHO_PLANE",
+                                "SKY_SPHERE or SKY_ORTHO_PLANE"),
+    }
+
+    def _choice(self, statement: str):
+        """The word after ``statement`` looked up in its table of :data:`CHOICES` (a
+        one-line error naming the expected words otherwise)."""
+        table, what, expected = self.CHOICES[statement]
         self.cur.i += 1
         j = self.cur.i
-        w = self.cur.word("a shader mode after SHADER_MODE").upper()
-        if w not in grammar.SHADER_MODES:
-            self.cur.error(f"expected FULL, MEDIUM, LOW, LOWEST or AUTO after SHADER_MODE, "
-                           f"found {self.cur.found(j)}", j)
+        w = self.cur.word(what).upper()
+        if w not in table:
+            self.cur.error(f"expected {expected} after {statement}, found {self.cur.found(j)}", j)
+        return table[w]
+
+    def st_shader_mode(self, i0: int) -> None:
         s = self.ctx.settings
-        s["shader_mode"] = grammar.SHADER_MODES[w]
+        s["shader_mode"] = self._choice("SHADER_MODE")
         while True:
             j = self.cur.i
             w = self.cur.word("END_SHADER_MODE").upper()
@@ -142,13 +155,7 @@ class SettingsReader(HandlerGroup):
         self.ctx.settings["background"] = self.cur.vec3("BACKGROUND")
 
     def st_background_gradient(self, i0: int) -> None:
-        self.cur.i += 1
-        j = self.cur.i
-        w = self.cur.word("SKY_SPHERE or SKY_ORTHO_PLANE").upper()
-        if w not in grammar.GRADIENTS:
-            self.cur.error(f"expected SKY_SPHERE or SKY_ORTHO_PLANE after BACKGROUND_GRADIENT, "
-                           f"found {self.cur.found(j)}", j)
-        g = model.BackgroundGradient(grammar.GRADIENTS[w], self.cur.kw_vec3("UPDIR"),
+        g = model.BackgroundGradient(self._choice("BACKGROUND_GRADIENT"), self.cur.kw_vec3("UPDIR"),
                                      self.cur.kw_number("TOPVAL"), self.cur.kw_number("BOTTOMVAL"),
                                      self.cur.kw_vec3("TOPCOLOR"), self.cur.kw_vec3("BOTTOMCOLOR"),
                                      self.cur.loc(i0))
