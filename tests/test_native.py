@@ -117,7 +117,8 @@ PLANE CENTER 0 -1 0 NORMAL 0 1 0 {tex(kd=0.7)}
 SPHERE CENTER 0 -0.9 30 RAD 0.1 {tex(kd=0.7)}
 """, cam="CENTER 0 1 -4 VIEWDIR 0 -0.5 1 UPDIR 0 1 0")
     p = _write(tmp_path, txt)
-    b, d, aov = _hits(p, materials=look, lights=look)
+    # the light alone: no sky for the ambient term (test_ambient_sky_... checks that)
+    b, d, aov = _hits(p, materials=look, lights=look, background="film")
     d["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
     img = np.array(mi.render(mi.load_dict(d), spp=1))[..., :3]
     P = aov[..., 1:4]
@@ -151,6 +152,105 @@ SPHERE CENTER 0 -0.9 30 RAD 0.1 {tex(kd=0.7)}
     assert np.count_nonzero(want[floor][:, 0] > 0.05) > 300       # lit, not only dark
     # measured: median 1e-7, max 4e-7 (float32)
     assert np.median(err) < 1e-5 and err.max() < 1e-4, (np.median(err), err.max())
+
+
+def test_ambient_sky_gives_tachyons_ambient_term(tmp_path):
+    """What replaces AMBIENT (lights.ambient_sky): a white sky of radiance AMBIENT/DIFFUSE,
+    under which an open Lambertian floor reflects exactly Tachyon's AMBIENT·C, as the
+    faithful engine draws an unlit floor; BACKGROUND stays behind the geometry."""
+    import tachyon2mi
+    from tachyon2mi.native import lights
+    body = """BACKGROUND 0.1 0.2 0.3
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0.3 DIFFUSE 0.6 SPECULAR 0 OPACITY 1
+ COLOR 1 0.5 0.25 TEXFUNC 0
+"""
+    p = _write(tmp_path, scene_text(body, cam="CENTER 0 1 -4 VIEWDIR 0 -0.3 1 UPDIR 0 1 0"))
+    ts = tachyon2mi.load(p, engine="mitsuba")
+    assert lights.ambient_sky(ts.model) == pytest.approx(0.5)
+    img = np.array(ts.render(spp=64, integrator="path"))
+    f = tachyon2mi.load(p)
+    ref = f.numpy(f.render())[..., :3]
+    floor = ref[..., 0] > 0.2                      # the floor (Tachyon: 0.3·C), not the sky
+    assert floor.sum() > 500 and (~floor).sum() > 200
+    assert np.allclose(ref[floor], [0.3, 0.15, 0.075], atol=1e-6)
+    # measured at 64 spp (seeds 0, 1): mean relative error over the floor -7e-4 and 5e-4
+    # (the noise level; the rectangle's finite size hides a negligible sliver of sky),
+    # median per pixel 0.022
+    err = (img[floor] - ref[floor]) / ref[floor]
+    assert abs(err.mean()) < 3e-3 and np.median(np.abs(err)) < 0.05, (err.mean(), np.median(np.abs(err)))
+    # the sky is hidden from camera rays: BACKGROUND behind the floor, as in Tachyon (rows
+    # clear of the horizon, which the pixel filter blends)
+    rows = [r for r in range(ref.shape[0] - 1) if not floor[r].any() and not floor[r + 1].any()]
+    assert len(rows) >= 3
+    assert np.allclose(img[rows[:-1]], [0.1, 0.2, 0.3], atol=1e-6)
+    # one sky for all: the mean of AMBIENT/DIFFUSE over the primitives
+    two = body + f"SPHERE CENTER 0 0 3 RAD 0.5 {tex(kd=0.5)}\nSPHERE CENTER 1 0 3 RAD 0.5 {tex(kd=0.5)}\n"
+    m = tachyon2mi.load(_write(tmp_path, scene_text(two), "two.dat"), engine="mitsuba").model
+    assert lights.ambient_sky(m) == pytest.approx((0.5 + 0.2 + 0.2) / 3)
+
+
+def _ppm(path, H=48, W=64):
+    """A smooth test picture with a sharp bar (row 0 = the file's top row)."""
+    y, x = np.mgrid[0:H, 0:W]
+    img = np.stack([x / (W - 1), y / (H - 1), 0.5 + 0.5 * np.sin(x * 0.5 + y * 0.3)], -1)
+    img[10:14, 8:40] = [1, 1, 0.2]
+    q = (img * 255 + 0.5).astype(np.uint8)
+    path.write_bytes(b"P6\n%d %d\n255\n" % (W, H) + q.tobytes())
+    return q
+
+
+TEXTURED = {
+    "image": "TEXFUNC 9 t.ppm CENTER 0.2 0 0.1 ROTATE 0.1 0.3 0 SCALE 0.12 0.15 1 UAXIS 1 0 0.2 VAXIS 0 0 1",
+    "checker": "TEXFUNC 1 CENTER 0.1 0 0.05 ROTATE 0 0 0 SCALE 1 1 1",
+}
+
+
+@pytest.mark.parametrize("look", ["physical", "tachyon"])
+@pytest.mark.parametrize("kind", list(TEXTURED))
+def test_textured_plane_matches_the_faithful_engine(tmp_path, kind, look):
+    """A lit floor (DIFFUSE 1, AMBIENT 0, a white directional light straight down) shows
+    Tachyon's texture colour C: against the faithful engine per pixel, and, for the
+    planar image in the physical look, against Tachyon's full-resolution bilinear lookup
+    computed here from the hit points (materials.py: exact but in the last texel spacing
+    of each period, and without Tachyon's MIP blending)."""
+    import tachyon2mi
+    q = _ppm(tmp_path / "t.ppm")
+    body = f"""DIRECTIONAL_LIGHT DIRECTION 0 -1 0 COLOR 1 1 1
+PLANE CENTER 0 0 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1 COLOR 1 1 1
+ {TEXTURED[kind]}
+"""
+    p = _write(tmp_path, scene_text(body, res=(96, 72), cam="CENTER 0.3 3 -1 VIEWDIR 0 -1 0.3 UPDIR 0 0 1"))
+    f = tachyon2mi.load(p)
+    ref = f.numpy(f.render())[..., :3]
+    b, d, aov = _hits(p, materials=look)
+    d["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+    img = np.array(mi.render(mi.load_dict(d), spp=1))[..., :3]
+    assert aov[..., 0].all()
+    P = aov[..., 1:4].astype(np.float64)
+    err = np.abs(img - ref).max(-1)
+    if kind == "checker":
+        # exact but on cell boundaries (cells 1/3 unit, a pixel's centre may fall either side)
+        cell = 3 * (P - np.array([0.1, 0.0, 0.05]))
+        edge = (np.abs(cell - np.round(cell + 0.5) + 0.5) < 0.02)[..., [0, 2]].any(-1)
+        assert err[~edge].max() < 1e-5 and (~edge).sum() > 0.8 * err.size, (err[~edge].max(), edge.sum())
+        return
+    qv = P - np.array([0.2, 0.0, 0.1])
+    u = (qv @ np.array([1, 0, 0.2])) * 0.12 + 0.1
+    v = (qv @ np.array([0, 0, 1.0])) * 0.15 + 0.3
+    H, W = q.shape[:2]
+    x, y = (u - np.floor(u)) * (W - 1), (v - np.floor(v)) * (H - 1)
+    inner = (x < W - 2) & (y < H - 2) & (x > 0.5) & (y > 0.5)        # not the last spacing
+    assert inner.sum() > 0.8 * inner.size
+    # the faithful engine blends MIP levels (spec §8); measured here: median 0.011, max 0.054
+    assert np.median(err[inner]) < 0.02 and err[inner].max() < 0.08, (np.median(err[inner]), err[inner].max())
+    if look == "physical":
+        T = q.astype(np.float64) / 255
+        x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+        fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+        x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+        want = (T[y0, x0] * (1 - fx) + T[y0, x1] * fx) * (1 - fy) + (T[y1, x0] * (1 - fx) + T[y1, x1] * fx) * fy
+        e0 = np.abs(img - want).max(-1)
+        assert e0[inner].max() < 1e-5, e0[inner].max()        # measured 1.9e-6 (float32)
 
 
 SIL = f"""
@@ -281,10 +381,11 @@ SPHERE CENTER 0 0 0 RAD 1.5 {texture}
 
 def test_tachyon_look_samples_what_it_evaluates(tmp_path):
     """The registered BSDF's sample() agrees with eval()/pdf(): under a white sky, `direct`
-    with BSDF samples only and with emitter samples only estimate the same image."""
+    with BSDF samples only and with emitter samples only estimate the same image (BACKGROUND
+    made the sky: ``background="emitter"``)."""
     from tachyon2mi.native import build
     p = _look_scene(tmp_path, tex(kd=0.6, c="0.9 0.6 0.3", extra="PHONG PLASTIC 0.5 PHONG_SIZE 20"))
-    b = build(p, materials="tachyon")
+    b = build(p, materials="tachyon", background="emitter")
     out = []
     for es, bs in ((64, 0), (0, 64)):
         d = b.load_dict({"type": "direct", "emitter_samples": es, "bsdf_samples": bs})
@@ -300,10 +401,11 @@ def test_tachyon_look_mirror_and_transparency(tmp_path):
     """Delta lobes through `path`: a sphere of SPECULAR 0.5, OPACITY 0.6, DIFFUSE 0 under a
     white sky. A crossing shows 0.6·0.5·(reflected) + 0.4·(through). Outside, the reflection
     sees the sky; inside it meets the sphere again: L_in = 0.3·L_in + 0.4 → 4/7, and the
-    front surface shows 0.3 + 0.4·4/7 = 0.5286."""
+    front surface shows 0.3 + 0.4·4/7 = 0.5286 (BACKGROUND made the sky:
+    ``background="emitter"``)."""
     from tachyon2mi.native import build
     p = _look_scene(tmp_path, tex(kd=0.0, ks=0.5, op=0.6))
-    b = build(p, materials="tachyon")
+    b = build(p, materials="tachyon", background="emitter")
     img = np.array(mi.render(mi.load_dict(b.load_dict({"type": "path", "max_depth": 24})), spp=64, seed=2))[..., :3]
     ball = np.array(mi.render(mi.load_dict(b.load_dict({"type": "aov", "aovs": "dd.y:depth"})), spp=1))[..., 0] > 0
     inner = ball.copy()                      # pixels wholly on the sphere

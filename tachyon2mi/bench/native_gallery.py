@@ -2,11 +2,12 @@
 
 ``python -m tachyon2mi.bench.native_gallery [--width 320] [--spp 64] [--out docs/native_gallery]``
 renders each scene of :data:`SCENES` three times through the command lines a user would type
-(``tachyon-nox``; ``tachyon2mi``; ``tachyon2mi --engine mitsuba --integrator path --spp N
---srgb``) at ``-res`` width × (width scaled by the scene's aspect), times each process, and
-writes ``<out>/<scene>.png`` (the three side by side) and ``<out>.md`` (the table). The
-path-traced panel gets the sRGB curve (a physically based render is made for a display
-transform; Tachyon's and the faithful engine's are linear as Tachyon writes them).
+(``tachyon-nox``; ``tachyon2mi``; ``tachyon2mi --engine mitsuba --integrator path --spp N``)
+at ``-res`` width × (width scaled by the scene's aspect), times each process, and writes
+``<out>/<scene>.png`` (the three side by side) and ``<out>.md`` (the table). All three
+panels are written as Tachyon writes its images, linear values without the sRGB curve: the
+native scene's lights are calibrated to give Tachyon's pixel values for direct light
+(docs/native.md, Lights), and the curve on top would lift every mid-tone (0.2 -> 0.48).
 """
 from __future__ import annotations
 
@@ -80,7 +81,7 @@ def main(argv=None):
         t, r = _run(base + ["-o", f"{tmp}/f.png"], cwd)
         times["faithful"] = t if r.returncode == 0 else None
         panels.append(Image.open(f"{tmp}/f.png").convert("RGB") if r.returncode == 0 else Image.new("RGB", (W, H)))
-        t, r = _run(base + ["--engine", "mitsuba", "--integrator", "path", "--spp", str(a.spp), "--srgb",
+        t, r = _run(base + ["--engine", "mitsuba", "--integrator", "path", "--spp", str(a.spp),
                             "-o", f"{tmp}/p.png"], cwd)
         times["path"] = t if r.returncode == 0 else None
         if r.returncode != 0:
@@ -99,7 +100,7 @@ def main(argv=None):
     lines = [f"Command: `{cmd}`; CPU: {_cpu()} (shared with other work while it ran: the times are "
              "whole processes, start-up and JIT compilation included, and only indicative).",
              "", "Panels: tachyon-nox | tachyon2mi (faithful) | tachyon2mi --engine mitsuba --integrator path "
-             f"--spp {a.spp} --srgb.", ""]
+             f"--spp {a.spp} (all three linear, as Tachyon writes images).", ""]
     fmt = lambda v: "failed" if v is None else f"{v:.1f} s"
     for name, what, W, H, times, png in rows:
         rel = os.path.relpath(png, os.path.dirname(os.path.abspath(a.out + ".md")))

@@ -18,7 +18,7 @@ from . import camera as cammod, lights as lightmod, materials as matmod, shapes 
 
 MATERIALS = ("physical", "tachyon")
 LIGHTS = ("physical", "tachyon")
-BACKGROUNDS = ("auto", "emitter", "film")
+BACKGROUNDS = ("auto", "ambient", "emitter", "film")
 
 
 @dataclass(frozen=True)
@@ -29,7 +29,8 @@ class NativeOptions:
     ``tachyon_look`` BSDF). ``lights``: physical (built-in emitters, 1/d²) or tachyon
     (registered falloff-free ones). ``gradients``: build for visibility-aware gradients
     (small area lights, film background; :mod:`.lights`). ``background``: auto (film
-    with ``gradients``, else emitter), emitter or film. ``spp``: sampler count (default
+    with ``gradients``, else ambient), ambient (a white sky for Tachyon's ambient term,
+    BACKGROUND behind), emitter or film (:func:`.lights.environment`). ``spp``: sampler count (default
     ANTIALIASING + 1, at least 16). ``fog``: medium (a homogeneous medium around the
     camera, volpath) or off.
     """
@@ -190,8 +191,7 @@ def _self_lit(scene: model.Scene, shapes: Dict[str, dict], meshes: Dict[str, tup
         t = b.pop("_tex")
         tex = scene.textures[t]
         if self_lit(tex):
-            v["emitter"] = {"type": "area", "radiance": {
-                "type": "rgb", "value": [float(tex.ambient * c) for c in tex.color]}}
+            v["emitter"] = {"type": "area", "radiance": matmod.emission(tex, scene.images)}
     for k, (m, ref) in meshes.items():
         ref.pop("_tex", None)
 
@@ -241,7 +241,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
         plugins.append(plug.BSDF_NAME)
     else:
         make = matmod.physical_bsdf
-    table = matmod.BSDFTable(make)
+    table = matmod.BSDFTable(make, images=scene.images)
     colour_table = matmod.BSDFTable(
         matmod.vertex_colour_bsdf if options.materials != "tachyon" else plug.tachyon_look_vertex_dict,
         prefix="bsdf_vc")
@@ -254,7 +254,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
                     if any(isinstance(l, k) for l in scene.lights for k in plug.EMITTER_KINDS[n])]
     bg_mode = options.background
     if bg_mode == "auto":
-        bg_mode = "film" if options.gradients else "emitter"
+        bg_mode = "film" if options.gradients else "ambient"
     emit, linfo = lightmod.emitters(scene, options.lights, options.gradients)
     env, film_bg = lightmod.environment(scene, bg_mode)
     emit.update(env)

@@ -135,6 +135,36 @@ def _meshes_as_ply(built, path: str, d: dict) -> List[str]:
     return files
 
 
+def _grids_as_vol(path: str, d: dict) -> List[str]:
+    """Grid textures (image and checker TEXFUNCs, :mod:`.materials`) hold their data in
+    memory: write each as ``<stem>.grid<k>.vol`` (Mitsuba's volume format) and name the
+    file instead. Rebuilds the dicts on the way (the built scene's own stay as they are)."""
+    import mitsuba as mi
+    stem = os.path.splitext(os.path.basename(path))[0]
+    folder = os.path.dirname(os.path.abspath(path))
+    files: List[str] = []
+    done: Dict[int, str] = {}
+
+    def walk(v):
+        if not isinstance(v, dict):
+            return v
+        v = {k: walk(x) for k, x in v.items()}
+        if v.get("type") == "gridvolume" and "data" in v:
+            data = v.pop("data")
+            name = done.get(id(data))
+            if name is None:
+                name = f"{stem}.grid{len(done)}.vol"
+                mi.VolumeGrid(np.asarray(data, np.float32)).write(os.path.join(folder, name))
+                files.append(os.path.join(folder, name))
+                done[id(data)] = name
+            v["filename"] = name
+        return v
+    for k in list(d):
+        if isinstance(d[k], dict):
+            d[k] = walk(d[k])
+    return files
+
+
 def export(built, path: str, integrator=None, warn=None) -> List[str]:
     """Write ``built`` (a :class:`~.compiler.Built`) as XML at ``path``; returns the files
     written."""
@@ -146,6 +176,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
         raise SceneError("export: the folder does not exist", file=path)
     d = built.abstract_dict(integrator)
     files = _meshes_as_ply(built, path, d)
+    files += _grids_as_vol(path, d)
     custom = {}
     for k, v in list(d.items()):
         if isinstance(v, dict) and v.get("type") in BUILTIN_NEAREST:

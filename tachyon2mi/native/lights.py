@@ -1,4 +1,5 @@
-"""Tachyon's lights, BACKGROUND and SKY_LIGHT / AMBIENT_OCCLUSION as Mitsuba emitters.
+"""Tachyon's lights, BACKGROUND, SKY_LIGHT / AMBIENT_OCCLUSION and the ambient term as
+Mitsuba emitters (the ambient term: :func:`ambient_sky`; BACKGROUND: :func:`environment`).
 
 Tachyon's point and spot lights do not fall off with distance (spec §6.2), Mitsuba's
 ``point`` and ``spot`` fall off as 1/d² and cannot be told otherwise. The native scene
@@ -9,7 +10,7 @@ There a Lambertian surface of albedo Kd·C receives what Tachyon gives it (the �
 the BSDF's 1/π); nearer surfaces are brighter, farther ones darker, as under a real lamp.
 A directional light gets irradiance π · COLOR. A light with RAD > 0, which Tachyon draws
 as a visible sphere, becomes a spherical ``area`` emitter of that radius and the same
-power (soft shadows). ``lights="tachyon"`` asks for registered falloff-free emitters
+power (soft shadows), unless it subtends less than ``MIN_SPHERE_ANGLE`` (then a point). ``lights="tachyon"`` asks for registered falloff-free emitters
 (:mod:`tachyon2mi.native.plugins`) instead.
 
 With ``gradients=True`` every light becomes a small area emitter of the same power, so
@@ -33,6 +34,11 @@ from .. import model
 GRAD_LIGHT_RADIUS = 0.05        # of the scene's bounding-box diagonal
 GRAD_SUN_DISTANCE = 20.0        # bounding-box diagonals
 GRAD_SUN_ANGLE = 1.0            # angular diameter, degrees
+# a RAD > 0 light smaller than this (its radius over its distance to the scene centre) is
+# a point light: Mitsuba samples a sphere emitter within its cone, whose 1 − cos θ_max
+# (≈ ½ (r/d)²) vanishes in float32 below about 3·10⁻⁴ rad, and the light goes dark
+# (teapot.dat's RAD 0.002 lights, 15 units away)
+MIN_SPHERE_ANGLE = 1e-3
 
 
 @dataclass
@@ -132,7 +138,7 @@ def emitters(scene: model.Scene, mode: str, gradients: bool) -> Tuple[Dict[str, 
             info.append(LightInfo(i, "tachyon_point", key, math.pi, position=pos,
                                   direction=None if not spot else np.asarray(l.spot_direction, np.float64)))
             continue
-        a = float(l.rad) if l.rad > 0 else (GRAD_LIGHT_RADIUS * diag if gradients else 0.0)
+        a = float(l.rad) if l.rad > MIN_SPHERE_ANGLE * dref else (GRAD_LIGHT_RADIUS * diag if gradients else 0.0)
         if spot and gradients:
             # a Lambertian disk of on-axis intensity L·π a² facing the spot's direction
             k = k_int / (math.pi * a * a)
@@ -158,13 +164,46 @@ def emitters(scene: model.Scene, mode: str, gradients: bool) -> Tuple[Dict[str, 
     return out, info
 
 
+def texture_use(scene: model.Scene) -> np.ndarray:
+    """How many primitives use each texture (index: texture number)."""
+    g = scene.geometry
+    idx = [np.asarray(getattr(g, f).texture, np.int64).ravel()
+           for f in ("spheres", "cylinders", "infinite_cylinders", "planes", "rings", "boxes", "triangles")]
+    idx.append(np.array([int(s.texture) for s in g.scapes], np.int64))
+    idx = np.concatenate(idx) if idx else np.zeros(0, np.int64)
+    return np.bincount(idx, minlength=len(scene.textures))
+
+
+def ambient_sky(scene: model.Scene) -> float:
+    """Radiance of the white sky that replaces Tachyon's ambient term.
+
+    Tachyon adds AMBIENT·C to every surface whatever surrounds it (spec §6.1). A
+    Lambertian surface of albedo DIFFUSE·C under a uniform white sky of radiance
+    L = AMBIENT / DIFFUSE reflects exactly AMBIENT·C where nothing hides the sky, less
+    where something does (the occlusion Tachyon's ambient lacks), and nothing inside a
+    closed room (where interreflection takes its place). One sky serves every surface, so
+    L is the mean of AMBIENT / DIFFUSE over the primitives, each counted once, of
+    textures that are lit (DIFFUSE > 0; self-lit textures are emitters instead)."""
+    use = texture_use(scene)
+    num = den = 0.0
+    for t, n in zip(scene.textures, use):
+        if n and t.diffuse > 0:
+            num += n * t.ambient / t.diffuse
+            den += n
+    return float(num / den) if den else 0.0
+
+
 def environment(scene: model.Scene, background: str) -> Tuple[Dict[str, dict], Optional[np.ndarray]]:
     """The ``constant`` environment and the film colour composited after rendering.
 
-    ``background="emitter"``: BACKGROUND is a constant environment (it lights the scene
-    and is what a ray that leaves sees). ``"film"``: BACKGROUND is only painted behind
-    the geometry (through the alpha channel). SKY_LIGHT / AMBIENT_OCCLUSION make the
-    environment the AO colour, and BACKGROUND a film colour.
+    ``background="ambient"`` (the default): the environment is the white sky of
+    :func:`ambient_sky` (none when every AMBIENT is 0) and BACKGROUND is painted behind
+    the geometry (through the alpha channel; the integrator hides the sky from camera
+    rays), as in Tachyon, where BACKGROUND lights nothing. ``"emitter"``: BACKGROUND is a
+    constant environment (it lights the scene as a sky of that colour and is what a ray
+    that leaves sees). ``"film"``: BACKGROUND is only painted behind the geometry, no
+    environment. SKY_LIGHT / AMBIENT_OCCLUSION make the environment the AO colour, and
+    BACKGROUND a film colour.
     """
     s = scene.settings
     bg = np.asarray(s.background, np.float64)
@@ -175,6 +214,15 @@ def environment(scene: model.Scene, background: str) -> Tuple[Dict[str, dict], O
         return {"environment": {"type": "constant", "radiance": _rgb(s.ao.color)}}, bg
     if background == "film":
         return {}, bg
+    if background == "ambient":
+        from .compiler import self_lit
+        # Mitsuba's integrators hide directly seen emitters all together or not at all:
+        # a self-lit surface (a picture, Sage's backdrop) must stay visible, so such a
+        # scene gets no sky (its self-lit surfaces light it instead)
+        use = texture_use(scene)
+        shown = any(n and self_lit(t) for t, n in zip(scene.textures, use))
+        sky = 0.0 if shown else ambient_sky(scene)
+        return ({"environment": {"type": "constant", "radiance": _rgb((sky, sky, sky))}} if sky > 0 else {}), bg
     if np.any(bg > 0):
         return {"environment": {"type": "constant", "radiance": _rgb(bg)}}, None
     return {}, None

@@ -14,8 +14,18 @@ def _warn_fn(warn):
 INTEGRATOR_DEFAULTS = {"aov": {"aovs": "nn:sh_normal"}}
 
 
-def integrator_dict(name: str) -> dict:
-    return {"type": name, **INTEGRATOR_DEFAULTS.get(name, {})}
+# integrators that take ``hide_emitters``: set where the environment lights the scene
+# but the film background is what camera rays must show (docs/native.md, Ambient)
+HIDES_EMITTERS = frozenset({"path", "volpath", "volpathmis", "direct", "prb", "prb_basic",
+                            "direct_projective", "prb_projective"})
+
+
+def integrator_dict(name: str, built=None) -> dict:
+    d = {"type": name, **INTEGRATOR_DEFAULTS.get(name, {})}
+    if built is not None and name in HIDES_EMITTERS and built.film_background is not None \
+            and "environment" in built.emitters:
+        d["hide_emitters"] = True
+    return d
 
 
 def render_native(scene, options, *, warn=None):
@@ -32,7 +42,7 @@ def render_native(scene, options, *, warn=None):
     b = build(scene, opts, _warn_fn(warn))
     integ = b.default_integrator(False)
     if options.integrator:
-        integ = integrator_dict(options.integrator)
+        integ = integrator_dict(options.integrator, b)
     t1 = time.perf_counter()
     try:
         ms = mi.load_dict(b.load_dict(integ))

@@ -61,7 +61,8 @@ class NativeScene:
             grads = any(k.startswith(GRADIENT_KINDS) for k in self.params.grad_keys())
             d = self.built.default_integrator(grads)
         elif isinstance(integrator, str):
-            d = {"type": integrator}
+            from .render import integrator_dict
+            d = integrator_dict(integrator, self.built)
         else:
             d = dict(integrator)
         key = repr(sorted(d.items()))
