@@ -273,10 +273,10 @@ def test_export_with_registered_plugins(tmp_path):
     assert np.abs(a2 - c2).mean() <= 1 / 255
 
 
-def _look_scene(tmp_path, texture):
+def _look_scene(tmp_path, texture, extra=""):
     return _write(tmp_path, scene_text(f"""BACKGROUND 1 1 1
 SPHERE CENTER 0 0 0 RAD 1.5 {texture}
-""", res=(32, 24)))
+""", res=(32, 24), extra=extra))
 
 
 def test_tachyon_look_samples_what_it_evaluates(tmp_path):
@@ -296,20 +296,22 @@ def test_tachyon_look_samples_what_it_evaluates(tmp_path):
     assert np.all(np.abs(a - c) / a < 0.01), (a, c)
 
 
-def test_tachyon_look_mirror_and_transparency(tmp_path):
+@pytest.mark.parametrize("mode,mirror", [("", 0.5), ("SHADER_MODE FULL TRANS_VMD END_SHADER_MODE", 0.3)])
+def test_tachyon_look_mirror_and_transparency(tmp_path, mode, mirror):
     """Delta lobes through `path`: a sphere of SPECULAR 0.5, OPACITY 0.6, DIFFUSE 0 under a
-    white sky. A crossing shows 0.6·0.5·(reflected) + 0.4·(through). Outside, the reflection
-    sees the sky; inside it meets the sphere again: L_in = 0.3·L_in + 0.4 → 4/7, and the
-    front surface shows 0.3 + 0.4·4/7 = 0.5286."""
+    white sky. A crossing shows m·(reflected) + 0.4·(through), m = 0.5 in Tachyon's default
+    transparency mode, 0.6·0.5 = 0.3 with TRANS_VMD (spec §6.1, §6.5). Outside, the
+    reflection sees the sky; inside it meets the sphere again: L_in = m·L_in + 0.4, and the
+    front surface shows m + 0.4·0.4/(1 − m) (0.82 and 0.5286)."""
     from tachyon2mi.native import build
-    p = _look_scene(tmp_path, tex(kd=0.0, ks=0.5, op=0.6))
+    p = _look_scene(tmp_path, tex(kd=0.0, ks=0.5, op=0.6), extra=mode)
     b = build(p, materials="tachyon")
     img = np.array(mi.render(mi.load_dict(b.load_dict({"type": "path", "max_depth": 24})), spp=64, seed=2))[..., :3]
     ball = np.array(mi.render(mi.load_dict(b.load_dict({"type": "aov", "aovs": "dd.y:depth"})), spp=1))[..., 0] > 0
     inner = ball.copy()                      # pixels wholly on the sphere
     inner[1:-1, 1:-1] &= ball[:-2, 1:-1] & ball[2:, 1:-1] & ball[1:-1, :-2] & ball[1:-1, 2:]
     v = img[inner]
-    want = 0.3 + 0.4 * (0.4 / 0.7)
+    want = mirror + 0.4 * (0.4 / (1.0 - mirror))
     assert inner.sum() > 100
     assert abs(v.mean() - want) < 0.01, (v.mean(), want)
 

@@ -14,7 +14,8 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import model
-from . import camera as cammod, lights as lightmod, materials as matmod, shapes as shapemod
+from . import camera as cammod, clipping, lights as lightmod, materials as matmod, shapes as shapemod
+from . import transparency
 
 MATERIALS = ("physical", "tachyon")
 LIGHTS = ("physical", "tachyon")
@@ -79,7 +80,9 @@ class Built:
 
     @property
     def transparent(self) -> bool:
-        return any(d.get("type") == "mask" for d in self.bsdfs.values())
+        """A surface lets light through (a ``mask``: OPACITY < 1 or a clip group; a
+        transparent ``tachyon_look``): shadow rays must pass it, which ``volpath`` does."""
+        return any(transparency.lets_light_through(d) for d in self.bsdfs.values())
 
     @property
     def needs_medium(self) -> bool:
@@ -234,17 +237,21 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     W, H = scene.resolution
     spp = options.spp or max(16, scene.camera.antialiasing + 1)
     plugins = []
+    scene = clipping.split_textures(scene, warn)      # one texture per (texture, clip group)
     if options.materials == "tachyon":
         from . import plugins as plug
         plug.register()
-        make = plug.tachyon_look_dict
+        make = lambda t: plug.tachyon_look_dict(t, settings=scene.settings)
+        make_vc = lambda t: plug.tachyon_look_vertex_dict(t, settings=scene.settings)
         plugins.append(plug.BSDF_NAME)
     else:
-        make = matmod.physical_bsdf
+        make, make_vc = matmod.physical_bsdf, matmod.vertex_colour_bsdf
+    if scene.clip_groups and clipping.is_clipped(scene):
+        clipping.register()
+        make, make_vc = clipping.wrap_maker(make), clipping.wrap_maker(make_vc)
+        plugins.append(clipping.TEXTURE_NAME)
     table = matmod.BSDFTable(make)
-    colour_table = matmod.BSDFTable(
-        matmod.vertex_colour_bsdf if options.materials != "tachyon" else plug.tachyon_look_vertex_dict,
-        prefix="bsdf_vc")
+    colour_table = matmod.BSDFTable(make_vc, prefix="bsdf_vc")
     bsdf_ref = lambda t: dict(table.ref(scene.textures, t, warn), _tex=int(t))
     vc_ref = lambda t: colour_table.ref(scene.textures, t, warn)
     if options.lights == "tachyon" and not options.gradients:
@@ -290,6 +297,12 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
             built.nearest[k] = matmod.physical_bsdf(scene.textures[t])
         for k, t in colour_table.texture_of.items():
             built.nearest[k] = matmod.vertex_colour_bsdf(scene.textures[t])
+    else:
+        for k, d in built.bsdfs.items():
+            if clipping.unclipped(d) is not d:
+                built.nearest[k] = clipping.unclipped(d)
+    transparency.warn_unrepresented(scene, [*table.texture_of.values(), *colour_table.texture_of.values()],
+                                    options.materials, warn)
     if any(v.get("type", "").startswith("tachyon_") for v in emit.values()):
         phys, _ = lightmod.emitters(scene, "physical", False)
         built.nearest.update({k: v for k, v in phys.items() if emit[k]["type"].startswith("tachyon_")})

@@ -30,13 +30,25 @@ BUILTIN_NEAREST = {
     "tachyon_look": "the physical BSDF of the same texture (materials='physical')",
     "tachyon_point": "a built-in point/spot light (1/d² falloff, intensity matched at the scene centre)",
     "tachyon_directional": "a built-in directional light",
+    "tachyon_clip": "the unclipped BSDF (clip groups are not drawn)",
 }
+REGISTERED = tuple(BUILTIN_NEAREST)
+
+
+def _registered_in(v) -> List[str]:
+    """The registered plugin types named anywhere inside the dict ``v``."""
+    if not isinstance(v, dict):
+        return []
+    out = [v["type"]] if v.get("type") in REGISTERED else []
+    for x in v.values():
+        out += _registered_in(x)
+    return out
 
 
 def _placeholder(d: dict, kind: str) -> dict:
     """A built-in stand-in of the same object class, so Mitsuba's writer knows the XML tag;
     its type is renamed in the text afterwards."""
-    return {"type": {"bsdf": "diffuse", "emitter": "point"}[kind]}
+    return {"type": {"bsdf": "diffuse", "emitter": "point", "texture": "checkerboard"}[kind]}
 
 
 def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
@@ -55,7 +67,7 @@ def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
         for cid, (kind, ptype, body) in custom.items():
             text = _replace_element(text, kind, cid, _element(kind, ptype, cid, body))
         if custom:
-            names = sorted({v[1] for v in custom.values()})
+            names = sorted({n for v in custom.values() for n in _registered_in(v[2])})
             head = ("<!-- This scene names plugins registered from Python ("
                     + ", ".join(names) + "). Before mi.load_file: "
                     "import tachyon2mi.native.plugins as p; p.register() -->\n")
@@ -113,12 +125,20 @@ def _value_xml(name: str, v) -> str:
     raise SceneError(f"export: cannot write property {name}={v!r}")
 
 
-def _element(kind: str, ptype: str, cid: str, body: dict) -> str:
-    lines = [f'<{kind} type="{ptype}" id="{cid}">']
+def _element(kind: str, ptype: str, cid: str, body: dict, attr: str = "id") -> str:
+    """A plugin element written by hand; nested plugins (a ``mask``'s ``bsdf`` and
+    ``opacity``, a ``mesh_attribute`` colour) and references are written inside it."""
+    lines = [f'<{kind} type="{ptype}" {attr}="{cid}">']
     for k, v in body.items():
         if k == "type":
             continue
-        lines.append("    " + _value_xml(k, v))
+        if isinstance(v, dict) and v.get("type") == "ref":
+            lines.append(f'    <ref name="{k}" id="{v["id"]}"/>')
+        elif isinstance(v, dict) and v.get("type") not in (None, "rgb"):
+            sub = _element("bsdf" if k.startswith("bsdf") else "texture", v["type"], k, v, "name")
+            lines.append("    " + sub.replace("\n", "\n    "))
+        else:
+            lines.append("    " + _value_xml(k, v))
     lines.append(f"</{kind}>")
     return "\n".join(lines)
 
@@ -144,22 +164,30 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise SceneError("export: the folder does not exist", file=path)
+    from . import clipping
     d = built.abstract_dict(integrator)
     files = _meshes_as_ply(built, path, d)
+    main = dict(d)
+    clips = clipping.hoist_textures(main)        # top-level clip_<k> textures, referenced
+    main.update(clips)
     custom = {}
-    for k, v in list(d.items()):
-        if isinstance(v, dict) and v.get("type") in BUILTIN_NEAREST:
-            kind = "bsdf" if k in built.bsdfs else "emitter"
+    for k, v in list(main.items()):
+        names = _registered_in(v) if isinstance(v, dict) and k != "type" else []
+        if names:
+            kind = "texture" if k in clips else "bsdf" if k in built.bsdfs else "emitter"
             custom[k] = (kind, v["type"], v)
-    _write_xml(d, path, custom)
+    _write_xml(main, path, custom)
     files.insert(0, path)
-    if custom:
+    replaced = [k for k in custom if k not in clips]
+    if replaced:
         alt = os.path.splitext(path)[0] + ".builtin.xml"
         d2 = dict(d)
-        for k, (kind, ptype, body) in custom.items():
+        for k in replaced:
             d2[k] = built.nearest_builtin(k)
             if warn is not None:
-                warn(f"export: {os.path.basename(alt)} replaces {ptype} '{k}' by {BUILTIN_NEAREST[ptype]}", None)
+                for ptype in sorted(set(_registered_in(d[k]))):
+                    warn(f"export: {os.path.basename(alt)} replaces {ptype} in '{k}' by {BUILTIN_NEAREST[ptype]}",
+                         None)
         _write_xml(d2, alt, {})
         files.insert(1, alt)
     return files

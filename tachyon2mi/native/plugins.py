@@ -46,11 +46,16 @@ def _rgb(c):
     return {"type": "rgb", "value": [float(x) for x in c]}
 
 
-def tachyon_look_dict(tex, colour=None) -> dict:
+def tachyon_look_dict(tex, colour=None, settings=None) -> dict:
+    """``settings``: the scene's :class:`~tachyon2mi.model.Settings` (transparency modes,
+    shadow filtering; :mod:`.transparency`)."""
+    from .. import model
+    from .transparency import look_properties
     d = {"type": BSDF_NAME, "color": colour if colour is not None else _rgb(tex.color),
          "diffuse": float(tex.diffuse), "specular": float(tex.specular), "opacity": float(tex.opacity),
          "phong": float(tex.phong), "phong_size": float(tex.phong_size),
          "metal": tex.phong_type == "metal"}
+    d.update(look_properties(tex, settings if settings is not None else model.Settings()))
     if tex.texfunc and colour is None and tex.texfunc in range(1, 10):
         d.update(texfunc=int(tex.texfunc), tex_center=list(map(float, tex.center)),
                  tex_rotate=list(map(float, tex.rotate)), tex_scale=list(map(float, tex.scale)),
@@ -61,8 +66,8 @@ def tachyon_look_dict(tex, colour=None) -> dict:
     return d
 
 
-def tachyon_look_vertex_dict(tex) -> dict:
-    d = tachyon_look_dict(tex, {"type": "mesh_attribute", "name": "vertex_color"})
+def tachyon_look_vertex_dict(tex, settings=None) -> dict:
+    d = tachyon_look_dict(tex, {"type": "mesh_attribute", "name": "vertex_color"}, settings)
     d["diffuse"] = 1.0          # the vertex colours carry COLOR × DIFFUSE
     return d
 
@@ -88,6 +93,8 @@ def _texfunc_of(props):
 def _classes():
     import drjit as dr
     import mitsuba as mi
+    from . import outline as _outline
+    from .transparency import MINCONTRIB as _MINCONTRIB, SHADOW_OPAQUE as _SHADOW_OPAQUE
 
     two = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
 
@@ -102,9 +109,18 @@ def _classes():
             self.phong = f("phong", 0.0)
             self.phong_size = f("phong_size", 100.0)
             self.metal = bool(props.get("metal", False))
+            # transparency modes and outline (tachyon2mi/native/transparency.py, outline.py)
+            self.vmd = bool(props.get("vmd", False))
+            self.r3d = bool(props.get("r3d", False))
+            self.skip = bool(props.get("skip", False))
+            self.shadow_filter = bool(props.get("shadow_filter", True))
+            self.outline = float(props.get("outline", 0.0))
+            self.outline_width = float(props.get("outline_width", 0.0))
             self.texfunc = _texfunc_of(props)
+            # straight-through is a null interaction (as ``mask``'s): volpath counts no
+            # bounce for it and lets its shadow rays through eval_null_transmission
             self.m_components = [mi.BSDFFlags.DiffuseReflection | two, mi.BSDFFlags.GlossyReflection | two,
-                                 mi.BSDFFlags.DeltaReflection | two, mi.BSDFFlags.DeltaTransmission | two]
+                                 mi.BSDFFlags.DeltaReflection | two, mi.BSDFFlags.Null | two]
             self.m_flags = (self.m_components[0] | self.m_components[1] | self.m_components[2]
                             | self.m_components[3])
 
@@ -114,24 +130,41 @@ def _classes():
                 c = self.texfunc.eval(si.p, si.t, mi.Color3f(c), active)
             return mi.Color3f(c)
 
+        def _mix(self, si):
+            """(s, t, o): the scale of what the surface shows itself (lobes, mirror), the
+            straight-through weight 1 − α' and the outline factor of the diffuse lobe
+            (spec §6.1, §6.4, §6.5; tachyon2mi/native/transparency.py)."""
+            cos_v = dr.abs(si.wi.z)
+            o = _outline.drjit_factor(cos_v, self.outline, self.outline_width)
+            a = self.opacity
+            if self.r3d:
+                a = 0.25 * dr.square(1.0 + dr.cos(dr.pi * (1.0 - self.opacity) * cos_v))
+            shows_t = self.opacity < 1.0 - _MINCONTRIB
+            t = dr.select(shows_t, 1.0 - a, 0.0)
+            s = dr.select(shows_t, a, 1.0) if self.vmd else mi.Float(1.0)
+            if self.skip:               # -trans_max_surfaces 0: the surface is passed by
+                s, t = mi.Float(0.0), mi.Float(1.0)
+            return s, t, o
+
         def _weights(self, si, active):
             c = self._col(si, active)
+            s, t, o = self._mix(si)
             lum = mi.luminance(c)
-            wd = self.opacity * (self.diffuse * lum + self.phong)
-            wm = self.opacity * self.specular
-            wt = 1.0 - self.opacity
+            wd = s * (self.diffuse * lum * o + self.phong)
+            wm = s * self.specular
+            wt = t
             tot = dr.maximum(wd + wm + wt, 1e-8)
-            return c, wd / tot, wm / tot, wt / tot
+            return c, wd / tot, wm / tot, wt / tot, s, t, o
 
-        def _smooth(self, si, c, wi, wo):
+        def _smooth(self, si, c, wi, wo, s, o):
             """f · cosθo of the two smooth lobes, in the local frame with wi.z > 0."""
             cos_o = wo.z
-            fd = c * (self.diffuse / dr.pi)
+            fd = c * (self.diffuse / dr.pi) * o
             h = dr.normalize(wi + wo)
             nh = dr.maximum(h.z, 0.0)
             spec = self.phong * dr.power(nh, self.phong_size) / dr.pi
             fp = (c * spec) if self.metal else mi.Color3f(spec)
-            val = (fd * cos_o + fp) * self.opacity
+            val = (fd * cos_o + fp) * s
             return dr.select(cos_o > 0, val, 0.0)
 
         @staticmethod
@@ -141,11 +174,11 @@ def _classes():
             return flip, wi
 
         def sample(self, ctx, si, sample1, sample2, active=True):
-            c, pd, pm, pt = self._weights(si, active)
+            c, pd, pm, pt, s, t, o = self._weights(si, active)
             flip, wi = self._side(si)
             en_s = ctx.is_enabled(mi.BSDFFlags.DiffuseReflection) or ctx.is_enabled(mi.BSDFFlags.GlossyReflection)
             en_m = ctx.is_enabled(mi.BSDFFlags.DeltaReflection)
-            en_t = ctx.is_enabled(mi.BSDFFlags.DeltaTransmission)
+            en_t = ctx.is_enabled(mi.BSDFFlags.Null)
             pd = pd if en_s else mi.Float(0.0)
             pm = pm if en_m else mi.Float(0.0)
             pt = pt if en_t else mi.Float(0.0)
@@ -165,11 +198,11 @@ def _classes():
             bs.sampled_component = dr.select(pick_s, mi.UInt32(0), dr.select(pick_m, mi.UInt32(2), mi.UInt32(3)))
             bs.sampled_type = dr.select(pick_s, mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
                                         dr.select(pick_m, mi.UInt32(+mi.BSDFFlags.DeltaReflection),
-                                                  mi.UInt32(+mi.BSDFFlags.DeltaTransmission)))
-            f_s = self._smooth(si, c, wi, wo_s)
+                                                  mi.UInt32(+mi.BSDFFlags.Null)))
+            f_s = self._smooth(si, c, wi, wo_s, s, o)
             w = dr.select(pick_s, f_s / dr.maximum(pdf_s, 1e-12),
-                          dr.select(pick_m, mi.Color3f(self.opacity * self.specular / dr.maximum(pm, 1e-12)),
-                                    mi.Color3f((1.0 - self.opacity) / dr.maximum(pt, 1e-12))))
+                          dr.select(pick_m, mi.Color3f(s * self.specular / dr.maximum(pm, 1e-12)),
+                                    mi.Color3f(t / dr.maximum(pt, 1e-12))))
             bs.wo = mi.Vector3f(wo.x, wo.y, dr.select(flip, -wo.z, wo.z))
             ok = active & (bs.pdf > 0)
             return bs, dr.select(ok, w, 0.0)
@@ -178,16 +211,17 @@ def _classes():
             if not (ctx.is_enabled(mi.BSDFFlags.DiffuseReflection) or ctx.is_enabled(mi.BSDFFlags.GlossyReflection)):
                 return mi.Color3f(0.0)
             c = self._col(si, active)
+            s, _, o = self._mix(si)
             flip, wi = self._side(si)
             wo_l = mi.Vector3f(wo.x, wo.y, dr.select(flip, -wo.z, wo.z))
-            return dr.select(active, self._smooth(si, c, wi, wo_l), 0.0)
+            return dr.select(active, self._smooth(si, c, wi, wo_l, s, o), 0.0)
 
         def pdf(self, ctx, si, wo, active=True):
             if not (ctx.is_enabled(mi.BSDFFlags.DiffuseReflection) or ctx.is_enabled(mi.BSDFFlags.GlossyReflection)):
                 return mi.Float(0.0)
-            _, pd, pm, pt = self._weights(si, active)
+            _, pd, pm, pt, _, _, _ = self._weights(si, active)
             en_m = ctx.is_enabled(mi.BSDFFlags.DeltaReflection)
-            en_t = ctx.is_enabled(mi.BSDFFlags.DeltaTransmission)
+            en_t = ctx.is_enabled(mi.BSDFFlags.Null)
             tot = dr.maximum(pd + (pm if en_m else 0.0) + (pt if en_t else 0.0), 1e-8)
             flip, _ = self._side(si)
             z = dr.select(flip, -wo.z, wo.z)
@@ -198,7 +232,11 @@ def _classes():
             return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
 
         def eval_null_transmission(self, si, active=True):
-            return mi.Color3f(1.0 - self.opacity)
+            """What a shadow ray keeps crossing this surface (volpath): Tachyon's shadow
+            factor, 1 − OPACITY below 0.99999 with filtering on, whatever the shading mode
+            (spec §6.5)."""
+            through = (1.0 - self.opacity) if self.shadow_filter else mi.Float(1.0)
+            return mi.Color3f(dr.select(self.opacity >= _SHADOW_OPAQUE, 0.0, through))
 
         def traverse(self, cb):
             cb.put("color", self.color, mi.ParamFlags.Differentiable)
@@ -296,8 +334,8 @@ def _classes():
 
 
 def register() -> None:
-    """Register ``tachyon_look``, ``tachyon_point`` and ``tachyon_directional`` for the
-    active Mitsuba variant (idempotent)."""
+    """Register ``tachyon_look``, ``tachyon_point``, ``tachyon_directional`` and
+    ``tachyon_clip`` (:mod:`.clipping`) for the active Mitsuba variant (idempotent)."""
     import mitsuba as mi
     v = mi.variant()
     if v is None:
@@ -316,4 +354,6 @@ def register() -> None:
                 d[n] = props.get(n)
         return mi.load_dict(d)
     mi.register_emitter("tachyon_directional", directional)
+    from . import clipping
+    clipping.register()                 # tachyon_clip (clip groups), so one call registers all
     _registered[v] = (look, point)
