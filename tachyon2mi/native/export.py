@@ -178,7 +178,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
             custom[k] = (kind, v["type"], v)
     _write_xml(main, path, custom)
     files.insert(0, path)
-    replaced = [k for k in custom if k not in clips]
+    replaced = [k for k, v in d.items() if k != "type" and _registered_in(v)]
     if replaced:
         alt = os.path.splitext(path)[0] + ".builtin.xml"
         d2 = dict(d)
