@@ -37,3 +37,4 @@ class RenderOptions:
     integrator: Optional[str] = None  # mitsuba engine: any Mitsuba integrator name (default path/volpath)
     materials: str = "physical"      # mitsuba engine: physical | tachyon
     lights: str = "physical"         # mitsuba engine: physical | tachyon
+    sensor: str = "builtin"          # mitsuba engine: builtin | tachyon (native/sensors.py)

@@ -11,10 +11,19 @@ Tachyon's without flipping pixels. The half-pixel offset of Tachyon's sample lat
 reproduced with the principal point (perspective/thinlens) or a shifted frame
 (orthographic).
 
-Mitsuba has no sensor for FISHEYE (latitude/longitude), an off-centre FRUSTUM or
-ASPECTRATIO ≠ 1 (non-square pixels): those get the nearest built-in (a perspective
-with Tachyon's vertical field of view, the frustum's centre as principal point) and
-a warning.
+Where no built-in is exact -- FISHEYE (latitude/longitude), ASPECTRATIO ≠ 1 or a FRUSTUM
+whose pixels are not square (non-square pixels), PERSPECTIVE_DOF with antialiasing
+(Tachyon's lens is a rectangle and its lattice has the half-pixel shift, ``thinlens`` has
+a disc and no principal point) -- ``sensor="tachyon"`` gives the registered sensor
+``tachyon_camera`` (:mod:`.sensors`), exact; the default ``sensor="builtin"`` keeps the
+scene to plugins that ship with Mitsuba and draws the nearest built-in (a perspective
+with Tachyon's vertical field of view, the frustum's centre as principal point) with a
+warning. An off-centre FRUSTUM with square pixels is exact with the built-ins (principal
+point, or a shifted orthographic frame).
+
+``scale`` (the compiler's world scale k, positions × k): the camera's position, the
+orthographic window, the focus distance and the lens are lengths and are multiplied by
+it; angles (fields of view, the fisheye window) are not.
 """
 from __future__ import annotations
 
@@ -68,59 +77,110 @@ def fov_y(zoom: float, frustum=None) -> float:
     return 2.0 * math.degrees(math.atan(0.5 / zoom))
 
 
-def sensor_dict(scene, width: int, height: int, spp: int, warn=None) -> dict:
-    """The ``sensor`` entry of the scene dict."""
+SENSORS = ("builtin", "tachyon")
+
+
+def window(cam, width: int, height: int):
+    """Tachyon's window (l, r, b, t) and lens extents (px, py) of spec §5."""
+    px = (width / height) / cam.aspect / cam.zoom
+    py = 1.0 / cam.zoom
+    if cam.frustum is not None:
+        return tuple(float(x) for x in cam.frustum), px, py
+    return (-px / 2, px / 2, -py / 2, py / 2), px, py
+
+
+def inexact(cam, width: int, height: int) -> list:
+    """Why no built-in sensor draws this camera exactly (empty: one does)."""
+    (l, r, b, t), _, _ = window(cam, width, height)
+    why = []
+    if cam.projection == "fisheye":
+        why.append("FISHEYE (latitude/longitude) has no built-in Mitsuba sensor")
+    elif cam.projection != "orthographic" and abs(abs(r - l) / width - abs(t - b) / height) > 1e-6 * abs(t - b) / height:
+        # the perspective built-ins assume square pixels (ASPECTRATIO, or a FRUSTUM of
+        # another shape); the orthographic one takes each half-extent on its own
+        why.append(f"non-square pixels (ASPECTRATIO {cam.aspect:g} or the FRUSTUM's shape) have no "
+                   "built-in sensor; pixels are square here")
+    if cam.projection == "perspective_dof" and cam.aperture > 0 and cam.antialiasing > 0:
+        why.append("PERSPECTIVE_DOF's rectangular lens and half-pixel lattice are drawn by thinlens "
+                   "(a disc of the same area, pixel centres)")
+    return why
+
+
+def registered_dict(scene, width: int, height: int, scale: float = 1.0) -> dict:
+    """The ``tachyon_camera`` sensor (no film/sampler) for ``scene.camera``."""
+    import mitsuba as mi
+    cam = scene.camera
+    (l, r, b, t), px, py = window(cam, width, height)
+    proj = cam.projection
+    if proj == "perspective_dof" and not (cam.aperture > 0 and cam.antialiasing > 0):
+        proj = "perspective"         # Tachyon blurs only with antialiasing (spec §5)
+    k = float(scale)
+    wk = k if proj == "orthographic" else 1.0
+    s = {"type": "tachyon_camera", "projection": proj,
+         "to_world": to_world(np.asarray(cam.center, np.float64) * k, cam.viewdir, cam.updir,
+                              mi.ScalarTransform4f),
+         "left": l * wk, "right": r * wk, "bottom": b * wk, "top": t * wk, "far_clip": 1e7 * k}
+    if proj == "perspective_dof":
+        s.update(lens_x=cam.aperture * px * k, lens_y=cam.aperture * py * k, focus_distance=k)
+    return s
+
+
+def sensor_dict(scene, width: int, height: int, spp: int, warn=None, sensor: str = "builtin",
+                scale: float = 1.0) -> dict:
+    """The ``sensor`` entry of the scene dict: ``sensor="tachyon"`` gives the registered
+    sensor where no built-in is exact (:func:`inexact`), built-ins otherwise."""
+    film = {"type": "hdrfilm", "width": int(width), "height": int(height),
+            "pixel_format": "rgba", "rfilter": {"type": "box"}, "sample_border": False}
+    if sensor == "tachyon" and inexact(scene.camera, width, height):
+        from . import sensors
+        sensors.register()
+        s = registered_dict(scene, width, height, scale)
+    else:
+        s = builtin_dict(scene, width, height, warn, scale)
+    s["film"] = film
+    s["sampler"] = {"type": "independent", "sample_count": int(spp)}
+    return s
+
+
+def builtin_dict(scene, width: int, height: int, warn=None, scale: float = 1.0) -> dict:
+    """The nearest built-in sensor (no film/sampler), with a warning where it is not exact."""
     import mitsuba as mi
     cam = scene.camera
     T = mi.ScalarTransform4f
-    film = {"type": "hdrfilm", "width": int(width), "height": int(height),
-            "pixel_format": "rgba", "rfilter": {"type": "box"}, "sample_border": False}
+    k = float(scale)
     view, up = frame(cam.viewdir, cam.updir)
     right = np.cross(up, view)
-    px = (width / height) / cam.aspect / cam.zoom
-    py = 1.0 / cam.zoom
-    proj = cam.projection
-    nearest = []
-    if proj == "fisheye":
-        nearest.append("FISHEYE (latitude/longitude) has no built-in Mitsuba sensor")
-        proj = "perspective"
-    if abs(cam.aspect - 1.0) > 1e-6:
-        nearest.append(f"ASPECTRATIO {cam.aspect:g} (non-square pixels) has no built-in sensor; "
-                       "pixels are square here")
+    (l, r, b, t), px, py = window(cam, width, height)
+    proj = "perspective" if cam.projection == "fisheye" else cam.projection
+    nearest = inexact(cam, width, height)
     frustum = cam.frustum
     ppx, ppy = 0.5 / width, -0.5 / height      # Tachyon's samples sit +½ px right and up
     if frustum is not None:
-        l, r, b, t = frustum
-        if abs(l + r) > 1e-9 or abs(b + t) > 1e-9:
-            # off-centre window: the principal point moves to the window's centre; the
-            # horizontal extent follows the vertical one (square pixels)
-            nearest.append("an off-centre FRUSTUM is drawn with a shifted principal point "
-                           "and square pixels")
-            ppx += (l + r) / 2 / max(abs(r - l), 1e-30)
-            ppy -= (b + t) / 2 / max(abs(t - b), 1e-30)
+        # off-centre window: the principal point moves to the window's centre; the
+        # horizontal extent follows the vertical one (square pixels)
+        ppx += (l + r) / 2 / max(abs(r - l), 1e-30)
+        ppy -= (b + t) / 2 / max(abs(t - b), 1e-30)
     if nearest and warn is not None:
-        warn("native engine: " + "; ".join(nearest) + " (nearest built-in sensor used)", cam.loc)
-    tw = to_world(cam.center, cam.viewdir, cam.updir, T)
+        warn("native engine: " + "; ".join(nearest) + " (nearest built-in sensor used; "
+             "sensor='tachyon' draws it exactly)", cam.loc)
+    tw = to_world(np.asarray(cam.center, np.float64) * k, cam.viewdir, cam.updir, T)
     if proj == "orthographic":
         # Mitsuba's orthographic film spans [-1,1] × [-1/aspect, 1/aspect] before to_world
-        hx = px / 2 if frustum is None else abs(frustum[1] - frustum[0]) / 2
-        hy = py / 2 if frustum is None else abs(frustum[3] - frustum[2]) / 2
+        hx, hy = abs(r - l) / 2 * k, abs(t - b) / 2 * k
         hy_film = hy * (width / height)
-        shift = right * (hx / width) + up * (hy / height)      # half a pixel right and up
-        s = {"type": "orthographic",
-             "to_world": T().translate([float(x) for x in shift]) @ tw @ T().scale([hx, hy_film, 1.0]),
-             "near_clip": 1e-6, "far_clip": 1e7}
-    else:
-        s = {"type": "perspective", "to_world": tw, "fov": fov_y(cam.zoom, frustum), "fov_axis": "y",
-             "near_clip": 1e-4, "far_clip": 1e7,
-             "principal_point_offset_x": ppx, "principal_point_offset_y": ppy}
-        if proj == "perspective_dof" and cam.aperture > 0 and cam.antialiasing > 0:
-            s["type"] = "thinlens"
-            s["aperture_radius"] = math.sqrt(cam.aperture ** 2 * px * py / math.pi)
-            s["focus_distance"] = 1.0
-            del s["principal_point_offset_x"], s["principal_point_offset_y"]
-    s["film"] = film
-    s["sampler"] = {"type": "independent", "sample_count": int(spp)}
+        # half a pixel right and up, plus the window's centre (an off-centre FRUSTUM)
+        shift = right * (hx / width + (l + r) / 2 * k) + up * (hy / height + (b + t) / 2 * k)
+        return {"type": "orthographic",
+                "to_world": T().translate([float(x) for x in shift]) @ tw @ T().scale([hx, hy_film, 1.0]),
+                "near_clip": 1e-6 * k, "far_clip": 1e7 * k}
+    s = {"type": "perspective", "to_world": tw, "fov": fov_y(cam.zoom, frustum), "fov_axis": "y",
+         "near_clip": 1e-4 * k, "far_clip": 1e7 * k,
+         "principal_point_offset_x": ppx, "principal_point_offset_y": ppy}
+    if proj == "perspective_dof" and cam.aperture > 0 and cam.antialiasing > 0:
+        s["type"] = "thinlens"
+        s["aperture_radius"] = math.sqrt(cam.aperture ** 2 * px * py / math.pi) * k
+        s["focus_distance"] = k
+        del s["principal_point_offset_x"], s["principal_point_offset_y"]
     return s
 
 

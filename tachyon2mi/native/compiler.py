@@ -19,6 +19,7 @@ from . import camera as cammod, lights as lightmod, materials as matmod, shapes 
 MATERIALS = ("physical", "tachyon")
 LIGHTS = ("physical", "tachyon")
 BACKGROUNDS = ("auto", "emitter", "film")
+SENSORS = cammod.SENSORS
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,10 @@ class NativeOptions:
     (small area lights, film background; :mod:`.lights`). ``background``: auto (film
     with ``gradients``, else emitter), emitter or film. ``spp``: sampler count (default
     ANTIALIASING + 1, at least 16). ``fog``: medium (a homogeneous medium around the
-    camera, volpath) or off.
+    camera, volpath) or off. ``sensor``: builtin (Mitsuba's own sensors, the nearest one
+    with a warning where none is exact) or tachyon (the registered ``tachyon_camera``
+    where no built-in is exact: FISHEYE, non-square pixels, PERSPECTIVE_DOF's lens;
+    :mod:`.sensors`).
     """
     materials: str = "physical"
     lights: str = "physical"
@@ -39,11 +43,12 @@ class NativeOptions:
     background: str = "auto"
     spp: Optional[int] = None
     fog: str = "medium"
+    sensor: str = "builtin"
 
     def check(self):
         from ..errors import SceneError
         for name, allowed in (("materials", MATERIALS), ("lights", LIGHTS), ("background", BACKGROUNDS),
-                              ("fog", ("medium", "off"))):
+                              ("fog", ("medium", "off")), ("sensor", SENSORS)):
             v = getattr(self, name)
             if v not in allowed:
                 raise SceneError(f"native engine: {name}={v!r} is not one of {', '.join(allowed)}")
@@ -258,12 +263,18 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     emit, linfo = lightmod.emitters(scene, options.lights, options.gradients)
     env, film_bg = lightmod.environment(scene, bg_mode)
     emit.update(env)
-    sensor = cammod.sensor_dict(scene, W, H, spp, warn)
+    sensor = cammod.sensor_dict(scene, W, H, spp, warn, options.sensor)
     # shapes that move may enter the view from outside it (Mitsuba's projective integrators)
     sensor["film"]["sample_border"] = bool(options.gradients)
     medium = _fog(scene, options, warn)
     if medium is not None:
         sensor["medium"] = medium
+    sensor_nearest = None
+    if sensor["type"] == "tachyon_camera":
+        from . import sensors as sensmod
+        plugins.append(sensmod.SENSOR_NAME)
+        sensor_nearest = {**cammod.builtin_dict(scene, W, H), **{k: sensor[k] for k in ("film", "sampler", "medium")
+                                                                  if k in sensor}}
     built = Built(scene, options, {}, {}, {}, emit, sensor, medium, film_bg, width=W, height=H, spp=spp)
     shapes: Dict[str, dict] = {}
     shapes.update(_spheres(scene, bsdf_ref, mi.variant(), built))
@@ -293,5 +304,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     if any(v.get("type", "").startswith("tachyon_") for v in emit.values()):
         phys, _ = lightmod.emitters(scene, "physical", False)
         built.nearest.update({k: v for k, v in phys.items() if emit[k]["type"].startswith("tachyon_")})
+    if sensor_nearest is not None:
+        built.nearest["sensor"] = sensor_nearest
     built.plugins = tuple(plugins)
     return built

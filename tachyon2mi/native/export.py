@@ -11,7 +11,9 @@ With the default options the file names only plugins that ship with Mitsuba, so
 (``tachyon_look``, ``tachyon_point``, ``tachyon_directional``) and starts with a comment
 saying what to import first (``import tachyon2mi.native.plugins as p; p.register()``); a
 second file ``<name>.builtin.xml`` beside it replaces each by its nearest built-in (with
-a warning) for Mitsuba's command-line renderer.
+a warning) for Mitsuba's command-line renderer. With ``sensor="tachyon"`` the registered
+sensor ``tachyon_camera`` is named the same way (``import tachyon2mi.native.sensors as s;
+s.register()``).
 """
 from __future__ import annotations
 
@@ -30,13 +32,36 @@ BUILTIN_NEAREST = {
     "tachyon_look": "the physical BSDF of the same texture (materials='physical')",
     "tachyon_point": "a built-in point/spot light (1/d² falloff, intensity matched at the scene centre)",
     "tachyon_directional": "a built-in directional light",
+    "tachyon_camera": "the nearest built-in sensor (perspective with square pixels, thinlens)",
 }
+
+# what to import before mi.load_file, per registered plugin
+IMPORTS = {"tachyon_camera": "import tachyon2mi.native.sensors as s; s.register()"}
+PLUGINS_IMPORT = "import tachyon2mi.native.plugins as p; p.register()"
 
 
 def _placeholder(d: dict, kind: str) -> dict:
     """A built-in stand-in of the same object class, so Mitsuba's writer knows the XML tag;
     its type is renamed in the text afterwards."""
+    if kind == "sensor":
+        # a perspective with the same frame, film and sampler; its type and the sensor's own
+        # properties are put in afterwards (:func:`_sensor_element`)
+        return {"type": "perspective", **{k: d[k] for k in ("to_world", "film", "sampler", "medium") if k in d}}
     return {"type": {"bsdf": "diffuse", "emitter": "point"}[kind]}
+
+
+def _sensor_element(text: str, cid: str, ptype: str, body: dict) -> str:
+    """Rename the placeholder sensor's type and add the registered sensor's scalar
+    properties after its opening tag (the frame, film and sampler stay as written)."""
+    import re
+    m = re.search(rf'<sensor type="perspective" (?:id|name)="{re.escape(cid)}"[^>]*>', text)
+    if m is None:
+        raise SceneError(f"export: cannot find sensor '{cid}' in the written XML")
+    indent = text[text.rfind("\n", 0, m.start()) + 1:m.start()] + "    "
+    props = [_value_xml(k, v) for k, v in body.items()
+             if k not in ("type", "to_world", "film", "sampler", "medium")]
+    head = m.group(0).replace('type="perspective"', f'type="{ptype}"', 1)
+    return text[:m.start()] + head + "".join("\n" + indent + p for p in props) + text[m.end():]
 
 
 def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
@@ -53,12 +78,16 @@ def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
         mi.parser.write_file(state, tmp)
         text = open(tmp, encoding="utf-8").read()
         for cid, (kind, ptype, body) in custom.items():
-            text = _replace_element(text, kind, cid, _element(kind, ptype, cid, body))
+            if kind == "sensor":
+                text = _sensor_element(text, cid, ptype, body)
+            else:
+                text = _replace_element(text, kind, cid, _element(kind, ptype, cid, body))
         if custom:
             names = sorted({v[1] for v in custom.values()})
+            imports = sorted({IMPORTS.get(n, PLUGINS_IMPORT) for n in names})
             head = ("<!-- This scene names plugins registered from Python ("
                     + ", ".join(names) + "). Before mi.load_file: "
-                    "import tachyon2mi.native.plugins as p; p.register() -->\n")
+                    + "; ".join(imports) + " -->\n")
             i = text.index("<scene")
             text = text[:i] + head + text[i:]
         with open(tmp, "w", encoding="utf-8") as f:
@@ -149,7 +178,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
     custom = {}
     for k, v in list(d.items()):
         if isinstance(v, dict) and v.get("type") in BUILTIN_NEAREST:
-            kind = "bsdf" if k in built.bsdfs else "emitter"
+            kind = "sensor" if k == "sensor" else "bsdf" if k in built.bsdfs else "emitter"
             custom[k] = (kind, v["type"], v)
     _write_xml(d, path, custom)
     files.insert(0, path)
@@ -178,7 +207,8 @@ def export_command(args, ov, opts, verbose) -> int:
     sink = WarningSink(echo=sys.stderr)
     scene = apply(parse(args.scenes[0], warn=sink), ov)
     select_variant(opts.variant)
-    nopts = NativeOptions(materials=opts.materials, lights=opts.lights, spp=opts.spp).check()
+    nopts = NativeOptions(materials=opts.materials, lights=opts.lights, spp=opts.spp,
+                          sensor=opts.sensor).check()
     w = sink.warn
     b = build(scene, nopts, w)
     integ = {"type": opts.integrator} if opts.integrator else None

@@ -28,7 +28,8 @@ def render_native(scene, options, *, warn=None):
     if options.threads:
         dr.set_thread_count(int(options.threads))
     from .compiler import NativeOptions, build
-    opts = NativeOptions(materials=options.materials, lights=options.lights, spp=options.spp).check()
+    opts = NativeOptions(materials=options.materials, lights=options.lights, spp=options.spp,
+                          sensor=options.sensor).check()
     b = build(scene, opts, _warn_fn(warn))
     integ = b.default_integrator(False)
     if options.integrator:
