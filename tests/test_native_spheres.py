@@ -213,3 +213,194 @@ def test_colours_render_through_mitsubas_own_integrators(mi):
     # white environment, direct light only: radiance = albedo x (unoccluded sky) <= albedo
     ratio = img[4, 4] / col[0]
     assert np.all(ratio > 0.5) and np.all(ratio < 1.05) and np.ptp(ratio) < 0.2
+
+
+# ----------------------------------------------------------------- wired into the native compiler
+
+def _many(n=300, seed=4, extra="", res=40, transparent=0):
+    """n small random spheres (gen_spheres' radii, 0.001-0.01 x 10) in front of a camera,
+    three textures, the last ``transparent`` of them with OPACITY 0.5."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-1, 1, (n, 3))
+    r = rng.uniform(0.01, 0.1, n)
+    t = rng.integers(0, 3, n)
+    lines = [f"BEGIN_SCENE RESOLUTION {res} {res}",
+             "CAMERA ZOOM 1 ASPECTRATIO 1 ANTIALIASING 0 RAYDEPTH 4 CENTER 0 0 -3 VIEWDIR 0 0 1 "
+             "UPDIR 0 1 0 END_CAMERA",
+             "BACKGROUND 0.1 0.1 0.2 LIGHT CENTER 4 4 -6 RAD 0 COLOR 0.8 0.8 0.8",
+             "DIRECTIONAL_LIGHT DIRECTION 0 -1 1 COLOR 0.3 0.3 0.3"]
+    for k, col in enumerate(("0.9 0.2 0.2", "0.2 0.9 0.2", "0.2 0.2 0.9")):
+        lines.append(f"TEXDEF tex{k} AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 "
+                     f"PHONG PLASTIC 0.4 PHONG_SIZE 30 COLOR {col} TEXFUNC 0")
+    lines.append("TEXDEF glass AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 0.5 COLOR 1 1 1 TEXFUNC 0")
+    for j in range(n):
+        name = "glass" if j >= n - transparent else f"tex{t[j]}"
+        lines.append(f"SPHERE CENTER {c[j, 0]:.5f} {c[j, 1]:.5f} {c[j, 2]:.5f} RAD {r[j]:.5f} {name}")
+    lines += [extra, "END_SCENE"]
+    return "\n".join(lines)
+
+
+def _native(text, **opts):
+    import tachyon2mi
+    return tachyon2mi.load_string(text, engine="mitsuba", **opts)
+
+
+def _img(ts, seed, spp=16, integrator="path"):
+    return ts.numpy(ts.render(spp=spp, seed=seed, integrator=integrator))
+
+
+def test_many_opaque_spheres_become_curves_with_the_built_in_image(mi):
+    """300 opaque spheres: curves in a world scaled by a power of two (one per BSDF), and the
+    image equals the one-`sphere`-each image: same seed, the mean difference is under a
+    quarter of the built-in image's own seed-to-seed difference (measured 8e-5 against 3e-3
+    for gen_spheres' 2000-sphere scene at 512², 16 spp)."""
+    text = _many()
+    a = _native(text)
+    b = _native(text, sphere_shapes="builtin")
+    assert len(a.built.curves) == 3 and not a.built.sphere_keys
+    assert a.built.world_scale == 2.0 ** np.ceil(np.log2(S.CURVE_RADIUS / a.model.geometry.spheres.radius.min()))
+    assert b.built.world_scale == 1.0 and len(b.built.sphere_keys) == 300
+    assert sum("LinearCurve" in str(type(s)) or str(s).startswith("LinearCurve") for s in a.scene.shapes()) == 3
+    ia, ib, ib2 = _img(a, 1), _img(b, 1), _img(b, 2)
+    spread = np.abs(ib - ib2).mean()
+    assert spread > 0
+    assert np.abs(ia - ib).mean() < 0.25 * spread, (np.abs(ia - ib).mean(), spread)
+    # fewer than FEW opaque spheres: built-in spheres and no scale
+    few = _native(_many(n=S.FEW - 1))
+    assert few.built.world_scale == 1.0 and not few.built.curves
+
+
+def test_mixed_transparent_and_opaque(mi):
+    """Transparent spheres stay built-in `sphere` shapes (a curve misses rays starting inside
+    it) beside the opaque ones' curves; the image equals the all-built-in one."""
+    text = _many(n=260, transparent=20)
+    a = _native(text)
+    b = _native(text, sphere_shapes="builtin")
+    assert sorted(a.built.sphere_keys) == list(range(240, 260))
+    assert int((a.built.sphere_curve >= 0).sum()) == 240
+    ia, ib, ib2 = _img(a, 1, integrator="volpath"), _img(b, 1, integrator="volpath"), _img(b, 2, integrator="volpath")
+    assert np.abs(ia - ib).mean() < 0.25 * np.abs(ib - ib2).mean()
+
+
+def test_sphere_keys_stay_in_model_units_on_the_curve(mi):
+    """sphere.<i>.center|radius read the model's values as Dr.Jit variables; assigning and
+    p.update() rewrite that sphere's two control points: k·(centre ∓ half a segment along
+    its axis), radius k·r, every other control point unchanged."""
+    import drjit as dr
+    ts = _native(_many())
+    p = ts.params
+    k = ts.built.world_scale
+    s = ts.model.geometry.spheres
+    i = 17
+    assert "sphere.17.center" in p and "sphere.17.radius" in p and "sphere.300.center" not in p
+    c0 = np.array(p["sphere.17.center"]).ravel()
+    assert np.allclose(c0, s.center[i], atol=1e-6) and abs(float(p["sphere.17.radius"][0]) - s.radius[i]) < 1e-7
+    g = int(ts.built.sphere_curve[i])
+    j = int(ts.built.sphere_segment[i])
+    key = f"{ts.built.curves[g].key}.control_points"
+    before = np.array(mi.traverse(ts.scene)[key]).reshape(-1, 4)
+    p["sphere.17.center"] = mi.Point3f(0.25, -0.5, 0.125)
+    p["sphere.17.radius"] = 0.0625
+    p.update()
+    after = np.array(mi.traverse(ts.scene)[key]).reshape(-1, 4)
+    want = S.control_points(np.array([[0.25, -0.5, 0.125]]) * k, np.array([0.0625 * k])).reshape(2, 4)
+    assert np.allclose(after[2 * j:2 * j + 2], want, rtol=1e-6, atol=1e-6 * k)
+    rest = np.ones(len(after), bool)
+    rest[2 * j:2 * j + 2] = False
+    assert np.array_equal(after[rest], before[rest])
+    # a moved sphere shows where the built-in one does
+    b = _native(_many(), sphere_shapes="builtin")
+    b.params["sphere.17.center"] = mi.Point3f(0.25, -0.5, 0.125)
+    b.params["sphere.17.radius"] = 0.0625
+    b.params.update()
+    d = _img(ts, 1, integrator="direct") - _img(b, 1, integrator="direct")
+    assert np.abs(d).mean() < 0.01
+    # gradient requests on curve spheres: a warning, and the key says it has none
+    info = {q.key: q for q in ts.param_names()}
+    assert info["sphere.17.center"].gradient == "none"
+    dr.enable_grad(p["sphere.3.center"])
+    with pytest.warns(UserWarning, match="linearcurve"):
+        p.update()
+
+
+def test_export_round_trip_with_curves(mi, tmp_path):
+    """--export writes each curve as Mitsuba's curve text file beside the XML; mi.load_file
+    renders the in-process image (same spp, seed): mean abs error <= 1/255."""
+    import subprocess
+    import sys
+    import os
+    from pathlib import Path
+    repo = Path(__file__).resolve().parent.parent
+    src = tmp_path / "many.dat"
+    src.write_text(_many(transparent=10))
+    out = tmp_path / "out"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(src), "--export", str(out / "scene.xml")],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(repo)})
+    assert r.returncode == 0, r.stderr
+    names = sorted(os.listdir(out))
+    assert sum(n.endswith(".txt") for n in names) == 3, names
+    ts = _native(src.read_text())
+    a = np.array(mi.render(ts.scene, spp=16, seed=7))
+    c = np.array(mi.render(mi.load_file(str(out / "scene.xml")), spp=16, seed=7))
+    assert a.shape == c.shape
+    assert np.abs(a - c).mean() <= 1 / 255, np.abs(a - c).mean() * 255
+
+
+EVERYTHING = """
+BACKGROUND 0.05 0.05 0.1
+LIGHT CENTER 2 3 -4 RAD 0 COLOR 0.6 0.6 0.6
+LIGHT CENTER -2 2 -3 RAD 0.3 COLOR 0.3 0.3 0.4
+LIGHT CENTER 0 3 -1 RAD 0 ATTENUATION CONSTANT 1 LINEAR 0.2 QUADRATIC 0.05 COLOR 0.4 0.4 0.4
+SPOTLIGHT CENTER 0 4 -2 RAD 0 DIRECTION 0 -1 0.3 FALLOFF_START 20 FALLOFF_END 30 COLOR 0.5 0.5 0.3
+DIRECTIONAL_LIGHT DIRECTION -0.3 -1 0.5 COLOR 0.2 0.2 0.2
+TEXDEF w AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.8 0.8 0.8 TEXFUNC 0
+TEXDEF s AMBIENT 0.1 DIFFUSE 0.6 SPECULAR 0.3 OPACITY 1 PHONG METAL 0.5 PHONG_SIZE 40 COLOR 0.9 0.6 0.3 TEXFUNC 0
+TEXDEF g AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 0.5 COLOR 0.3 0.9 0.9 TEXFUNC 0
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 w
+FCYLINDER BASE -1.5 -1 0.5 APEX -1.5 0.5 0.5 RAD 0.25 s
+CYLINDER CENTER 1.8 0 1 AXIS 0 1 0 RAD 0.1 w
+RING CENTER 0 0.8 1.5 NORMAL 0 0 -1 INNER 0.2 OUTER 0.5 s
+BOX MIN 0.6 -1 0.5 MAX 1.2 -0.4 1.1 s
+TRI V0 -1 -1 -0.5 V1 0 -1 -0.5 V2 -0.5 0 -0.5 s
+STRI V0 0.2 -1 -0.8 V1 0.9 -1 -0.8 V2 0.5 -0.2 -0.8 N0 0 0 -1 N1 0.3 0 -1 N2 0 0.3 -1 w
+SPHERE CENTER 0 -0.5 0 RAD 0.5 s
+SPHERE CENTER -0.6 0.3 -1 RAD 0.3 g
+"""
+
+
+@pytest.mark.parametrize("cam", ["", "ORTHOGRAPHIC", "PERSPECTIVE_DOF"])
+@pytest.mark.parametrize("ka,kb", [(None, 0.125), (16.0, 64.0)])
+def test_world_scale_leaves_the_image_unchanged(mi, cam, ka, kb):
+    """Every light kind (point, RAD > 0, ATTENUATION, spot, directional), a plane, cylinders,
+    a ring, a box, meshes and spheres (opaque, transparent), through the perspective,
+    orthographic and thin-lens sensors: the scene built in worlds of two scales renders the
+    same image (same seed: the mean difference is below 1 % of one image's seed-to-seed
+    difference). (None, 1/8): unscaled against 1/8, all built-in spheres; (16, 64): the
+    opaque sphere in a curve in both, so that only the scale differs (a curve against a
+    built-in sphere decorrelates the paths that reach it)."""
+    proj = {"": "", "ORTHOGRAPHIC": "PROJECTION ORTHOGRAPHIC",
+            "PERSPECTIVE_DOF": "PROJECTION PERSPECTIVE_DOF FOCALLENGTH 1 APERTURE 0.05"}[cam]
+    zoom = "0.3" if cam == "ORTHOGRAPHIC" else "1"
+    aa = "4" if cam == "PERSPECTIVE_DOF" else "0"
+    text = (f"BEGIN_SCENE RESOLUTION 40 32 CAMERA {proj} ZOOM {zoom} ASPECTRATIO 1 ANTIALIASING {aa} "
+            "RAYDEPTH 4 CENTER 0 0.5 -4 VIEWDIR 0 -0.1 1 UPDIR 0 1 0 END_CAMERA" + EVERYTHING + "END_SCENE")
+    a = _native(text) if ka is None else _native(text, sphere_shapes="curve", world_scale=ka)
+    b = _native(text, sphere_shapes="curve", world_scale=kb)
+    for ts, k in ((a, ka or 1.0), (b, kb)):
+        in_curve = ka is not None and 0.5 * k >= S.CURVE_MIN_RADIUS       # the opaque sphere, radius 0.5
+        assert ts.built.world_scale == k and len(ts.built.curves) == int(in_curve)
+        assert sorted(ts.built.sphere_keys) == ([1] if in_curve else [0, 1])
+        if cam == "PERSPECTIVE_DOF":
+            assert ts.built.sensor["type"] == "thinlens"
+    ia, ia2, ib = _img(a, 1, integrator="volpath"), _img(a, 2, integrator="volpath"), _img(b, 1, integrator="volpath")
+    assert ia.mean() > 0.02
+    assert np.abs(ia - ib).mean() < 0.01 * np.abs(ia - ia2).mean(), (np.abs(ia - ib).mean(), np.abs(ia - ia2).mean())
+
+
+def test_world_scale_must_be_a_power_of_two(mi):
+    from tachyon2mi.errors import SceneError
+    with pytest.raises(SceneError, match="power of two"):
+        _native(_many(n=5), sphere_shapes="curve", world_scale=3.0)
+    with pytest.raises(SceneError, match="sphere_shapes"):
+        _native(_many(n=5), sphere_shapes="ellipsoids")

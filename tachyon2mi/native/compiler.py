@@ -39,14 +39,21 @@ class NativeOptions:
     background: str = "auto"
     spp: Optional[int] = None
     fog: str = "medium"
+    #: auto | curve | builtin: many opaque spheres as ``linearcurve`` spheres in a world
+    #: scaled by ``world_scale`` (default: chosen, :mod:`.sphere_groups`)
+    sphere_shapes: str = "auto"
+    world_scale: Optional[float] = None
 
     def check(self):
         from ..errors import SceneError
+        from .sphere_groups import SPHERE_SHAPES, check_power_of_two
         for name, allowed in (("materials", MATERIALS), ("lights", LIGHTS), ("background", BACKGROUNDS),
-                              ("fog", ("medium", "off"))):
+                              ("fog", ("medium", "off")), ("sphere_shapes", SPHERE_SHAPES)):
             v = getattr(self, name)
             if v not in allowed:
                 raise SceneError(f"native engine: {name}={v!r} is not one of {', '.join(allowed)}")
+        if self.world_scale is not None:
+            check_power_of_two(self.world_scale)
         return self
 
 
@@ -69,6 +76,12 @@ class Built:
     texture_bsdf: Dict[int, str] = field(default_factory=dict)   # texture index -> BSDF id
     objects: Dict[str, object] = field(default_factory=dict)     # BSDF id -> object (load_dict)
     nearest: Dict[str, dict] = field(default_factory=dict)       # registered entry -> nearest built-in
+    # many-sphere curves (:mod:`.sphere_groups`): the world is ``world_scale`` times the model's
+    world_scale: float = 1.0
+    curves: List[object] = field(default_factory=list)           # sphere_groups.CurveGroup
+    sphere_curve: Optional[np.ndarray] = None                    # (N,) curve number or -1
+    sphere_segment: Optional[np.ndarray] = None                  # (N,) segment in that curve
+    curve_objects: Dict[str, object] = field(default_factory=dict)   # curve key -> mi.Shape (load_dict)
 
     def nearest_builtin(self, key: str) -> dict:
         """The built-in plugin that replaces a registered one (export for Mitsuba's CLI)."""
@@ -136,41 +149,47 @@ class Built:
         for k, (m, ref) in self.meshes.items():
             m.set_bsdf(objs[ref["id"]])
             d[k] = m
+        from .spheres import curve_shape
+        self.curve_objects = {g.key: curve_shape(g.centers, g.radii, objs[g.bsdf_id], name=g.key)
+                              for g in self.curves}
+        d.update(self.curve_objects)
         return d
 
 
-def _sphere_function():
-    """One built-in ``sphere`` per SPHERE: exact, and each keeps its ``sphere.<i>.*`` keys.
-    The many-sphere representation (:mod:`.spheres`: one ``linearcurve`` in a world scaled
-    by a power of two) is not used here yet: it needs the whole scene scaled by
-    :func:`.spheres.scene_scale` (shapes, camera, lights, media) and the parameter keys
-    remapped onto its control points, which this compiler does not do (docs/native.md)."""
+def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built, curve: np.ndarray) -> Dict[str, dict]:
+    """Built-in ``sphere`` shapes (keys ``sphere_<i>``) for the spheres not in ``curve``;
+    one :class:`.sphere_groups.CurveGroup` per BSDF for those in it (``built.curves``)."""
     from .builtin_spheres import sphere_shapes
-    return sphere_shapes, True
-
-
-def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built) -> Dict[str, dict]:
+    from .sphere_groups import CurveGroup
     s = scene.geometry.spheres
     out: Dict[str, dict] = {}
     if not len(s):
         return out
-    fn, builtin = _sphere_function()
     ok = s.radius > 0
     tex = s.texture.astype(np.int64)
+    n = len(s)
+    built.sphere_curve = np.full(n, -1, np.int32)
+    built.sphere_segment = np.full(n, -1, np.int64)
+    by_bsdf: Dict[str, list] = {}
     for t in np.unique(tex[ok]):
-        sel = np.nonzero(ok & (tex == t))[0]
+        mask = ok & (tex == t)
         ref = bsdf_ref(int(t))
         ref.pop("_tex", None)
-        opaque = scene.textures[int(t)].opacity >= 1.0
-        c = s.center[sel].astype(np.float32)
-        r = s.radius[sel].astype(np.float32)
-        if builtin:
+        sel = np.nonzero(mask & ~curve)[0]
+        if len(sel):
             keys = [f"sphere_{i}" for i in sel]
-            out.update(fn(c, r, None, bsdf=ref, opaque=opaque, variant=variant, keys=keys))
+            out.update(sphere_shapes(s.center[sel].astype(np.float32), s.radius[sel].astype(np.float32),
+                                     None, bsdf=ref, variant=variant, keys=keys))
             built.sphere_keys.update({int(i): f"sphere_{i}" for i in sel})
-        else:
-            part = fn(c, r, None, bsdf=ref, opaque=opaque, variant=variant)
-            out.update({f"spheres_t{t}_{k}": v for k, v in part.items()})
+        csel = np.nonzero(mask & curve)[0]
+        if len(csel):
+            by_bsdf.setdefault(ref["id"], []).append(csel)
+    for bid, parts in by_bsdf.items():
+        idx = np.sort(np.concatenate(parts)) if len(parts) > 1 else parts[0]
+        g = len(built.curves)
+        built.curves.append(CurveGroup(f"spheres_{bid}", bid, idx, s.center[idx], s.radius[idx]))
+        built.sphere_curve[idx] = g
+        built.sphere_segment[idx] = np.arange(len(idx))
     return out
 
 
@@ -230,7 +249,12 @@ def _volumes(scene: model.Scene, warn) -> Dict[str, dict]:
 def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=None) -> Built:
     """Compile ``scene`` for the native engine. Needs a Mitsuba variant set."""
     import mitsuba as mi
+    from . import sphere_groups, world_scale
     options.check()
+    user = scene
+    k = sphere_groups.scale_for(user, options.sphere_shapes, options.gradients, options.materials,
+                                options.world_scale)
+    scene = world_scale.scaled_scene(user, k or 1.0)
     W, H = scene.resolution
     spp = options.spp or max(16, scene.camera.antialiasing + 1)
     plugins = []
@@ -258,15 +282,18 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     emit, linfo = lightmod.emitters(scene, options.lights, options.gradients)
     env, film_bg = lightmod.environment(scene, bg_mode)
     emit.update(env)
-    sensor = cammod.sensor_dict(scene, W, H, spp, warn)
+    sensor = world_scale.scale_sensor(cammod.sensor_dict(scene, W, H, spp, warn), k or 1.0)
     # shapes that move may enter the view from outside it (Mitsuba's projective integrators)
     sensor["film"]["sample_border"] = bool(options.gradients)
     medium = _fog(scene, options, warn)
     if medium is not None:
         sensor["medium"] = medium
-    built = Built(scene, options, {}, {}, {}, emit, sensor, medium, film_bg, width=W, height=H, spp=spp)
+    built = Built(scene, options, {}, {}, {}, emit, sensor, medium, film_bg, width=W, height=H, spp=spp,
+                  world_scale=k or 1.0)
     shapes: Dict[str, dict] = {}
-    shapes.update(_spheres(scene, bsdf_ref, mi.variant(), built))
+    curve = (sphere_groups.curve_selection(scene, sphere_groups.eligible(scene)) if k is not None
+             else np.zeros(len(scene.geometry.spheres), bool))
+    shapes.update(_spheres(scene, bsdf_ref, mi.variant(), built, curve))
     shapes.update(shapemod.cylinders(scene, bsdf_ref))
     c = scene.geometry.cylinders
     built.cylinder_keys = {i: f"cylinder_{i}" for i in range(len(c)) if f"cylinder_{i}" in shapes}
@@ -276,7 +303,9 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
             built.meshes[k] = v
         else:
             shapes[k] = v
-    meshes, minfo = shapemod.meshes(scene, bsdf_ref, vc_ref)
+    # SCAPE heights do not follow its X/Z scale: built unscaled, then scaled
+    meshes, minfo = shapemod.meshes(world_scale.with_scapes_of(scene, user), bsdf_ref, vc_ref)
+    world_scale.scale_meshes(meshes, [m.key for m in minfo if not len(m.triangles)], k or 1.0)
     built.meshes.update(meshes)
     built.mesh_info = minfo
     shapes.update(_volumes(scene, warn))

@@ -135,6 +135,30 @@ def _meshes_as_ply(built, path: str, d: dict) -> List[str]:
     return files
 
 
+def _curves_as_files(built, path: str, d: dict) -> List[str]:
+    """Each many-sphere ``linearcurve`` (:mod:`.sphere_groups`) as Mitsuba's curve text file
+    beside the XML: the same control points the in-process scene holds."""
+    from .spheres import write_curve_file
+    stem = os.path.splitext(os.path.basename(path))[0]
+    folder = os.path.dirname(os.path.abspath(path))
+    files = []
+    for g in getattr(built, "curves", ()):
+        name = f"{stem}.{g.key}.txt"
+        target = os.path.join(folder, name)
+        fd, tmp = tempfile.mkstemp(suffix=".txt", dir=folder)
+        os.close(fd)
+        try:
+            write_curve_file(tmp, g.centers, g.radii)
+            os.replace(tmp, target)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        files.append(target)
+        d[g.key] = {"type": "linearcurve", "filename": name, "bsdf": {"type": "ref", "id": g.bsdf_id}}
+    return files
+
+
 def export(built, path: str, integrator=None, warn=None) -> List[str]:
     """Write ``built`` (a :class:`~.compiler.Built`) as XML at ``path``; returns the files
     written."""
@@ -145,7 +169,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
     if not os.path.isdir(folder):
         raise SceneError("export: the folder does not exist", file=path)
     d = built.abstract_dict(integrator)
-    files = _meshes_as_ply(built, path, d)
+    files = _meshes_as_ply(built, path, d) + _curves_as_files(built, path, d)
     custom = {}
     for k, v in list(d.items()):
         if isinstance(v, dict) and v.get("type") in BUILTIN_NEAREST:

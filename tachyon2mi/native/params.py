@@ -51,6 +51,11 @@ def _params_class():
             self._vars: Dict[str, object] = {}
             self._seen: Dict[str, tuple] = {}
             self._alias: Dict[str, str] = {}
+            # keys are in the model's units; the Mitsuba scene is k times larger (.world_scale)
+            self._k = float(getattr(ts.built, "world_scale", 1.0))
+            self._curves = _CurveKeys(self, ts.built, ts.model)
+            self._make = _LazyKeys(self._make, self._curves.maker)
+            self._drives = _LazyKeys(self._drives, self._curves.group)
             self._build()
 
         # ---------------------------------------------------------------- keys
@@ -74,24 +79,34 @@ def _params_class():
             V3 = lambda a: (lambda a=np.asarray(a, np.float64): mi.Vector3f(*[float(x) for x in a]))
             F1 = lambda x: (lambda x=float(x): mi.Float(x))
             C3 = lambda a: (lambda a=np.asarray(a, np.float64): mi.Color3f(*[float(x) for x in a]))
+            k = self._k
             for i, key in b.sphere_keys.items():
                 grp = f"sphere.{i}"
 
                 def apply(i=i, key=key):
-                    c = self._var(f"sphere.{i}.center")
-                    r = self._var(f"sphere.{i}.radius")
+                    c = self._var(f"sphere.{i}.center") * k
+                    r = self._var(f"sphere.{i}.radius") * k
                     return [(None, f"{key}.to_world", T().translate(c) @ T().scale(mi.Vector3f(r, r, r)))]
                 self._add(grp, {f"sphere.{i}.center": P3(g.spheres.center[i]),
                                 f"sphere.{i}.radius": F1(g.spheres.radius[i])}, apply)
+            self._groups.update(self._curves.groups())
             for i, key in b.cylinder_keys.items():
                 def apply(i=i, key=key):
-                    v = [self._var(f"cylinder.{i}.{n}") for n in ("base", "apex", "radius")]
+                    v = [self._var(f"cylinder.{i}.{n}") * k for n in ("base", "apex", "radius")]
                     return [(None, f"{key}.to_world", shapemod.cylinder_transform(v[0], v[1], v[2], T))]
                 c = g.cylinders
                 self._add(f"cylinder.{i}", {f"cylinder.{i}.base": P3(c.base[i]), f"cylinder.{i}.apex": P3(c.apex[i]),
                                             f"cylinder.{i}.radius": F1(c.radius[i])}, apply)
-            for k, m in enumerate(b.mesh_info):
-                self._alias[f"mesh.{k}.vertex_positions"] = f"{m.key}.vertex_positions"
+            for j, m in enumerate(b.mesh_info):
+                if k == 1.0:
+                    self._alias[f"mesh.{j}.vertex_positions"] = f"{m.key}.vertex_positions"
+                    continue
+
+                def apply(j=j, key=m.key):
+                    return [(None, f"{key}.vertex_positions", self._var(f"mesh.{j}.vertex_positions") * k)]
+                mk = (lambda key=m.key: mi.Float(dr.detach(mi.SceneParameters.__getitem__(
+                    self, f"{key}.vertex_positions"))) / k)
+                self._add(f"mesh.{j}", {f"mesh.{j}.vertex_positions": mk}, apply)
             for li in b.light_info:
                 self._light(li, P3, V3, C3)
             self._camera(P3, V3, F1)
@@ -101,8 +116,9 @@ def _params_class():
             i, key = li.index, li.key
             l = self._ts.model.lights[i]
             keys = {f"light.{i}.color": C3(l.color)}
+            k = self._k
             if li.position is not None:
-                keys[f"light.{i}.position"] = P3(li.position)
+                keys[f"light.{i}.position"] = P3(np.asarray(li.position, np.float64) / k)
             if li.direction is not None:
                 keys[f"light.{i}.direction"] = V3(li.direction)
             col_key = {"point": "intensity.value", "spot": "intensity.value", "directional": "irradiance.value",
@@ -120,14 +136,14 @@ def _params_class():
                 out = [(None, f"{key}.{col_key}", mi.Color3f(self._var(f"light.{i}.color")) * scale)]
                 kind = li.kind
                 if kind in ("point", "tachyon_point"):
-                    out.append((None, f"{key}.position", mi.Point3f(self._var(f"light.{i}.position"))))
+                    out.append((None, f"{key}.position", mi.Point3f(self._var(f"light.{i}.position") * k)))
                     if kind == "tachyon_point" and li.direction is not None:
                         out.append((None, f"{key}.direction", mi.Vector3f(self._var(f"light.{i}.direction"))))
                 elif kind == "sphere":
                     a = li.radius
-                    out.append((None, f"{key}.to_world", T().translate(self._var(f"light.{i}.position")) @ T().scale(a)))
+                    out.append((None, f"{key}.to_world", T().translate(self._var(f"light.{i}.position") * k) @ T().scale(a)))
                 elif kind in ("spot", "disk"):
-                    tw = look(self._var(f"light.{i}.position"), mi.Vector3f(self._var(f"light.{i}.direction")))
+                    tw = look(self._var(f"light.{i}.position") * k, mi.Vector3f(self._var(f"light.{i}.direction")))
                     if kind == "disk":
                         tw = tw @ T().scale(li.radius)
                     out.append((None, f"{key}.to_world", tw))
@@ -150,7 +166,7 @@ def _params_class():
             W, H = ts.built.width, ts.built.height
 
             def apply():
-                c = self._var("camera.center")
+                c = self._var("camera.center") * self._k
                 v = self._var("camera.viewdir")
                 u = self._var("camera.updir")
                 z = self._var("camera.zoom")
@@ -322,3 +338,133 @@ def params_for(ts):
     if _CLS is None:
         _CLS = _params_class()
     return _CLS(ts)
+
+
+class _LazyKeys(dict):
+    """A dict with more keys answered on demand by ``lookup(key)`` (None: absent) and listed
+    by ``lookup.keys()``: the curve spheres' two keys each, too many to build for 10⁶."""
+
+    def __init__(self, base, lookup):
+        super().__init__(base)
+        self._lookup = lookup
+
+    def __missing__(self, key):
+        v = self._lookup(key)
+        if v is None:
+            raise KeyError(key)
+        return v
+
+    def __contains__(self, key):
+        return dict.__contains__(self, key) or self._lookup(key) is not None
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+    def __iter__(self):
+        yield from dict.__iter__(self)
+        yield from self._lookup.__self__.keys()
+
+    def __len__(self):
+        return dict.__len__(self) + self._lookup.__self__.count()
+
+
+class _CurveKeys:
+    """``sphere.<i>.center|radius`` of the spheres drawn by a ``linearcurve``
+    (:mod:`.sphere_groups`): variables in the model's units; a change rewrites the two control
+    points of the sphere's segment (centre ± half a segment along its axis, radius) in the
+    curve's ``control_points``, k times larger. One group per curve, so several spheres of one
+    curve changed together all land in one write."""
+
+    def __init__(self, params, built, model):
+        self._p = params
+        self._b = built
+        self._model = model
+        self._curve = getattr(built, "sphere_curve", None)
+        if self._curve is not None and not len(getattr(built, "curves", ())):
+            self._curve = None
+        self._base = {}
+        self._axis = {}
+
+    def _parse(self, key):
+        if self._curve is None or not isinstance(key, str) or not key.startswith("sphere."):
+            return None
+        parts = key.split(".")
+        if len(parts) != 3 or parts[2] not in ("center", "radius") or not parts[1].isdigit():
+            return None
+        i = int(parts[1])
+        if i >= len(self._curve) or self._curve[i] < 0:
+            return None
+        return i, parts[2]
+
+    def maker(self, key):
+        r = self._parse(key)
+        if r is None:
+            return None
+        import mitsuba as mi
+        i, f = r
+        s = self._model.geometry.spheres
+        if f == "center":
+            return lambda: mi.Point3f(*[float(x) for x in s.center[i]])
+        return lambda: mi.Float(float(s.radius[i]))
+
+    def group(self, key):
+        r = self._parse(key)
+        return None if r is None else f"curve.{int(self._curve[r[0]])}"
+
+    def keys(self):
+        if self._curve is None:
+            return
+        for i in np.nonzero(self._curve >= 0)[0].tolist():
+            yield f"sphere.{i}.center"
+            yield f"sphere.{i}.radius"
+
+    def count(self) -> int:
+        return 0 if self._curve is None else 2 * int((self._curve >= 0).sum())
+
+    def groups(self):
+        if self._curve is None:
+            return {}
+        return {f"curve.{g}": (lambda g=g: self._apply(g)) for g in range(len(self._b.curves))}
+
+    def _warn_grad(self, i):
+        if getattr(self, "_warned", False):
+            return
+        self._warned = True
+        import warnings
+        warnings.warn(f"sphere.{i}: this sphere is drawn by a linearcurve, which has no correct "
+                      "gradients in Mitsuba 3.9.1; its gradient stays 0 (load with gradients=True "
+                      "or sphere_shapes='builtin' for sphere gradients)", stacklevel=4)
+
+    def _apply(self, g):
+        import drjit as dr
+        import mitsuba as mi
+        from .spheres import SEGMENT
+        grp = self._b.curves[g]
+        key = f"{grp.key}.control_points"
+        p = self._p
+        if g not in self._base:
+            self._base[g] = dr.detach(mi.SceneParameters.__getitem__(p, key))
+            self._axis[g] = np.argmin(np.abs(np.asarray(grp.centers, np.float32)), axis=1)
+        touched = sorted({r[0] for r in map(self._parse, list(p._vars)) if r is not None
+                          and self._curve[r[0]] == g})
+        k = p._k
+        cp = mi.Float(self._base[g])
+        for i in touched:
+            j = int(self._b.sphere_segment[i])
+            ax = int(self._axis[g][j])
+            cv, rv = p._var(f"sphere.{i}.center"), p._var(f"sphere.{i}.radius")
+            if dr.grad_enabled(cv) or dr.grad_enabled(rv):
+                self._warn_grad(i)
+            # detached: Mitsuba 3.9.1's control-point gradients are wrong (measured: the sign
+            # of a sphere's x gradient flipped against finite differences, docs/native-spheres.md)
+            c = mi.Point3f(dr.detach(cv)) * k
+            r = mi.Float(dr.detach(rv)) * k
+            # at least 2 float32 ulps of the coordinate, as spheres.control_points
+            half = dr.maximum(r * (SEGMENT / 2), dr.abs(c[ax]) * 2.0 ** -22)
+            for end, sign in ((0, -1.0), (1, 1.0)):
+                row = (2 * j + end) * 4
+                for comp in range(3):
+                    v = c[comp] + sign * half if comp == ax else c[comp]
+                    dr.scatter(cp, v, mi.UInt32(row + comp))
+                dr.scatter(cp, r, mi.UInt32(row + 3))
+        return [(None, key, cp)]

@@ -112,11 +112,14 @@ class NativeScene:
         visibility included with the projective integrators and ``gradients=True``) or, for
         ``camera.*``, ``none`` (Mitsuba 3.9.1 does not differentiate the sensor)."""
         out = []
+        curve = getattr(self.params, "_curves", None)
         for k in self.params.tachyon_keys():
             kind = self._KINDS.get(k.split(".", 1)[0], "mitsuba")
             cam = kind == "camera"
-            out.append(ParamInfo(k, kind, "none" if cam else "exact",
-                                 "sensor.to_world is not differentiable in Mitsuba 3.9.1" if cam else ""))
+            why = "sensor.to_world is not differentiable in Mitsuba 3.9.1" if cam else ""
+            if curve is not None and kind == "geometry" and curve.group(k) is not None:
+                why = "drawn by a linearcurve (no correct gradients in Mitsuba 3.9.1; gradients=True uses spheres)"
+            out.append(ParamInfo(k, kind, "none" if why else "exact", why))
         if include_mitsuba:
             out += [ParamInfo(k, "mitsuba", "raw") for k in self.params.properties]
         return out

@@ -135,10 +135,18 @@ def plan(centers, radii, *, opaque: bool, builtin: bool = False) -> SpherePlan:
     if n < FEW or not opaque or builtin:
         curve = np.zeros(n, bool)
     else:
-        off = np.abs(c).min(axis=1)
-        curve = (r >= CURVE_MIN_RADIUS) & (r <= CURVE_MAX_RADIUS) & (off <= MAX_OFFSET_RADII * r)
+        curve = curve_mask(c, r)
     idx = np.arange(n)
     return SpherePlan(curve=idx[curve], spheres=idx[~curve])
+
+
+def curve_mask(centers, radii) -> np.ndarray:
+    """Rule 3 of the selection (module docstring) alone: which spheres, in the caller's
+    (rescaled) world units, a curve draws exactly."""
+    c = np.asarray(centers, np.float64)
+    r = np.asarray(radii, np.float64).reshape(-1)
+    off = np.abs(c).min(axis=1) if len(r) else np.zeros(0)
+    return (r >= CURVE_MIN_RADIUS) & (r <= CURVE_MAX_RADIUS) & (off <= MAX_OFFSET_RADII * r)
 
 
 def control_points(centers, radii, segment: float = SEGMENT) -> np.ndarray:
@@ -249,15 +257,51 @@ def _use_variant(variant: str):
     return mi, _variant_classes()
 
 
-def _curve_shape(mi, prim_color, centers, radii, colors, bsdf, segment=SEGMENT):
-    """A loaded ``linearcurve`` shape holding the spheres (Mitsuba reads curves only from a
-    file: load a two-point one, then replace its buffers)."""
-    with tempfile.TemporaryDirectory() as d:
+_SEED: Dict[str, str] = {}
+
+
+def _seed_file() -> str:
+    """A two-point curve file, written once per process (Mitsuba reads curves only from a
+    file; the buffers are replaced after loading)."""
+    path = _SEED.get("path")
+    if path is None or not os.path.exists(path):
+        d = tempfile.mkdtemp(prefix="tachyon2mi-curve-")
         path = os.path.join(d, "seed.txt")
         with open(path, "w") as f:
             f.write("0 0 0 1\n1 0 0 1\n")
-        shape = mi.load_dict({"type": "linearcurve", "filename": path, "bsdf": bsdf,
-                              COLOR_ATTRIBUTE: prim_color(colors)})
+        import atexit
+        import shutil
+        atexit.register(shutil.rmtree, d, True)
+        _SEED["path"] = path
+    return path
+
+
+def curve_shape(centers, radii, bsdf, colors=None, *, name: Optional[str] = None,
+                segment: float = SEGMENT):
+    """A loaded ``linearcurve`` ``mi.Shape`` whose segment j is sphere j (every sphere
+    must pass :func:`curve_mask`); ``bsdf`` a loaded BSDF (or dict); ``colors`` (N, 3), when
+    given, become its :data:`COLOR_ATTRIBUTE` texture attribute. Needs a variant set."""
+    import mitsuba as mi
+    d = {"type": "linearcurve", "filename": _seed_file(), "bsdf": bsdf}
+    if name is not None:
+        d["id"] = name
+    if colors is not None:
+        d[COLOR_ATTRIBUTE] = _variant_classes()(colors)
+    shape = mi.load_dict(d)
+    n = int(np.asarray(radii).reshape(-1).shape[0])
+    p = mi.traverse(shape)
+    p["control_points"] = mi.Float(control_points(centers, radii, segment).ravel())
+    p["segment_indices"] = mi.UInt32(np.arange(n, dtype=np.uint32) * 2)
+    p["control_point_count"] = 2 * n
+    p.update()
+    return shape
+
+
+def _curve_shape(mi, prim_color, centers, radii, colors, bsdf, segment=SEGMENT):
+    """A loaded ``linearcurve`` shape holding the spheres (Mitsuba reads curves only from a
+    file: load a two-point one, then replace its buffers)."""
+    shape = mi.load_dict({"type": "linearcurve", "filename": _seed_file(), "bsdf": bsdf,
+                          COLOR_ATTRIBUTE: prim_color(colors)})
     n = centers.shape[0]
     p = mi.traverse(shape)
     p["control_points"] = mi.Float(control_points(centers, radii, segment).ravel())

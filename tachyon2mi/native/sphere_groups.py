@@ -1,0 +1,96 @@
+"""Which SPHEREs of a native scene become ``linearcurve`` spheres, and the world scale that needs.
+
+:mod:`.spheres` measured the representation (docs/native-spheres.md); this module applies it
+to a Tachyon scene for :mod:`.compiler`:
+
+* a sphere is *eligible* for a curve when its texture is opaque (OPACITY 1: a curve culls
+  back faces, so a ray that starts inside a transparent sphere would miss it), not self-lit
+  (an area emitter on a curve is not what Tachyon draws), not clipped (a clipped sphere shows
+  its inside), and its radius is positive;
+* with at least :data:`.spheres.FEW` eligible spheres (``sphere_shapes="auto"``; ``"curve"``
+  asks for curves whatever the count, ``"builtin"`` never), the scene is built ``k`` times
+  larger (:mod:`.world_scale`), ``k`` the power of two that brings the smallest eligible
+  radius into [8, 16) (``world_scale=`` overrides it), and every eligible sphere that then
+  passes :func:`.spheres.curve_mask` goes into one ``linearcurve`` per BSDF (so a texture's
+  BSDF, its ``texture.<name>.*`` keys and the XML export treat curve and built-in spheres
+  alike; 512 curves of 10⁶ spheres in all render as fast as one, measured in docs/native-bench.md);
+* the rest are built-in ``sphere`` shapes, one each, as before.
+
+``gradients=True`` keeps built-in spheres: Mitsuba 3.9 gives no gradient with respect to a
+curve's control points (docs/native-spheres.md).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .. import model
+from . import spheres as S
+from .world_scale import allowed
+
+SPHERE_SHAPES = ("auto", "curve", "builtin")
+
+
+@dataclass(frozen=True)
+class CurveGroup:
+    """One ``linearcurve`` shape: segment j is input sphere ``index[j]``; ``centers`` and
+    ``radii`` in the scaled world."""
+    key: str
+    bsdf_id: str
+    index: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+
+
+def _self_lit(tex: model.Texture) -> bool:
+    return tex.ambient > 0 and tex.diffuse <= 0 and tex.specular <= 0 and tex.phong <= 0
+
+
+def eligible(scene: model.Scene) -> np.ndarray:
+    """(N,) bool: spheres a curve may draw (module docstring), before the radius range."""
+    s = scene.geometry.spheres
+    if not len(s):
+        return np.zeros(0, bool)
+    ok_tex = np.array([t.opacity >= 1.0 and not _self_lit(t) for t in scene.textures], bool)
+    tex = s.texture.astype(np.int64)
+    good = (tex >= 0) & (tex < len(ok_tex))
+    out = np.zeros(len(s), bool)
+    out[good] = ok_tex[tex[good]]
+    return out & (s.radius > 0) & (s.clip < 0)
+
+
+def scale_for(scene: model.Scene, mode: str, gradients: bool, materials: str,
+              override: Optional[float] = None) -> Optional[float]:
+    """The world scale k the scene is built with, or None when no sphere becomes a curve
+    (the scene is then built unscaled)."""
+    if mode == "builtin" or gradients or not allowed(scene, materials):
+        return None
+    el = eligible(scene)
+    n = int(el.sum())
+    if n == 0 or (mode == "auto" and n < S.FEW):
+        return None
+    if override is not None:
+        return float(override)
+    rmin = float(scene.geometry.spheres.radius[el].min())
+    return float(2.0 ** math.ceil(math.log2(S.CURVE_RADIUS / rmin)))
+
+
+def curve_selection(scene_scaled: model.Scene, el: np.ndarray) -> np.ndarray:
+    """(N,) bool: eligible spheres the curve draws exactly in the scaled world."""
+    s = scene_scaled.geometry.spheres
+    out = el.copy()
+    if out.any():
+        idx = np.nonzero(out)[0]
+        out[idx] = S.curve_mask(s.center[idx], s.radius[idx])
+    return out
+
+
+def check_power_of_two(k: float) -> float:
+    from ..errors import SceneError
+    m, _ = math.frexp(float(k))
+    if not (k > 0 and math.isfinite(k) and m == 0.5):
+        raise SceneError(f"native engine: world_scale={k!r} must be a positive power of two")
+    return float(k)
