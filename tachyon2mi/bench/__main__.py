@@ -15,7 +15,10 @@ Parts (``--parts``, comma-separated; default all):
 * ``cluster``  a 200-frame batch serial, on ``--workers 2`` and as tachyon-nox processes, and
   the scaling it predicts; its table goes into docs/cluster.md (:mod:`.cluster`);
 * ``startup``  whole processes of small scenes, first and later invocations (the render
-  server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`).
+  server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`);
+* ``native``   the native Mitsuba target against the faithful engine and tachyon-nox for
+  10³…10⁶ spheres, per phase and whole process, wall and CPU seconds, peak memory; its table
+  goes into docs/native-bench.md with ``--native-doc`` (:mod:`.native`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -47,7 +50,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "native")
 
 
 def _res(s: str):
@@ -99,6 +102,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
     p.add_argument("--parse-n", type=int, default=1_000_000,
                    help="spheres in the 'parse' part's generated file (default 10^6)")
+    p.add_argument("--native-max", type=float, default=1e6,
+                   help="'native': the largest sphere count (default 1e6)")
+    p.add_argument("--native-doc", type=Path, default=None, metavar="PAGE",
+                   help="'native': write its table into PAGE (e.g. docs/native-bench.md)")
     p.add_argument("--write-docs", type=Path, default=None, metavar="PAGE",
                    help="write each part's table into PAGE's generated section (e.g. docs/performance.md)")
     return p
@@ -247,6 +254,20 @@ def main(argv=None) -> int:
                            a.startup_pairs, a.repeat, a.out, a.timeout)
         section(f"Start-up, whole processes ({startup.cpu()}; medians of interleaved pairs; "
                 f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, startup.COLS))
+    if "native" in parts:
+        from . import native
+        print(f"== native ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = native.run(a.native_max, a.out, a.timeout)
+        from .. import docs_tables
+        title = (f"Native target, faithful engine and tachyon-nox ({docs_tables.machine().describe()}; "
+                 f"512x512, 1 spp; {time.perf_counter() - t:.0f} s)")
+        body = native.markdown(rows)
+        section(title, body, "native")
+        if a.native_doc:
+            docs_tables.write_section(a.native_doc, docs_section("native"), docs_tables.header(
+                command, f"{C.drjit_target()}. {title}; {C.load()}.") + body)
+            print(f"wrote the native table into {a.native_doc}", flush=True)
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))

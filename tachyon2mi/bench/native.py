@@ -1,0 +1,188 @@
+"""The native Mitsuba target against the faithful engine and tachyon-nox for 10³…10⁶ spheres: time per phase and peak memory, one fresh process each.
+
+Scenes: ``scenes/gen_spheres.py --n N --seed 1`` (512², spheres of radius 0.001–0.01, 8
+textures). Per size, three fresh processes in the same run, interleaved per size:
+
+* native (``tachyon2mi.load(path, engine="mitsuba")``): parse, compile (the scene dict,
+  :func:`tachyon2mi.native.compiler.build`), load (``mi.load_dict``: BSDFs, the curves,
+  Embree's BVH), then renders at 1 spp with ``direct`` and ``path`` (max depth RAYDEPTH + 1),
+  each twice (the first includes the kernel's compile or cache load);
+* faithful (``tachyon2mi.render``, 1 spp, 2 threads): parse, compile_s, render_s;
+* tachyon-nox (``-aasamples 0 -numthreads 2``): its parse, preprocess and trace times.
+
+Each phase reports wall and CPU seconds (CPU: the process's user + system time over the
+phase, all threads): on a shared machine the CPU time says what the work costs, the wall
+time what it cost then. ``--native-max`` caps N; ``--native-doc PAGE`` writes the table into
+PAGE's section ``python -m tachyon2mi.bench --parts native``.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import List, Optional
+
+from . import common as C
+from . import gen
+
+SIZES = (10 ** 3, 10 ** 4, 10 ** 5, 10 ** 6)
+RES = (512, 512)
+
+_NATIVE_CHILD = r"""
+import json, resource, sys, time
+def now():
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return time.perf_counter(), u.ru_utime + u.ru_stime
+def since(a):
+    b = now()
+    return round(b[0] - a[0], 4), round(b[1] - a[1], 4)
+out = {}
+t = now()
+import drjit as dr, mitsuba as mi
+from tachyon2mi.parser import parse
+from tachyon2mi.render import select_variant
+select_variant("auto")
+from tachyon2mi.native import options_from
+from tachyon2mi.native.compiler import build
+out["import"] = since(t)
+t = now(); model = parse(sys.argv[1]); out["parse"] = since(t)
+t = now(); b = build(model, options_from({})); d = b.load_dict(); out["compile"] = since(t)
+t = now(); scene = mi.load_dict(d); out["load"] = since(t)
+out["curves"] = len(b.curves); out["spheres_builtin"] = len(b.sphere_keys); out["k"] = b.world_scale
+for name in ("direct", "path"):
+    integ = mi.load_dict({"type": name} if name == "direct" else
+                         {"type": name, "max_depth": max(2, model.camera.raydepth + 1)})
+    for rep in (1, 2):
+        t = now()
+        img = mi.render(scene, integrator=integ, spp=1, seed=rep)
+        dr.eval(img); dr.sync_thread()
+        out[f"{name}{rep}"] = since(t)
+out["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(out))
+"""
+
+
+def sizes(cap: float) -> List[int]:
+    return [n for n in SIZES if n <= cap]
+
+
+def _child(code: str, path: Path, timeout: float, *extra) -> dict:
+    t = time.perf_counter()
+    try:
+        p = subprocess.run([sys.executable, "-c", code, str(path), *map(str, extra)], capture_output=True,
+                           text=True, env=C.conf._package_env(), timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:g} s"}
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        return {"error": ((p.stderr or p.stdout).strip().splitlines() or ["?"])[-1]}
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    d["process_s"] = wall
+    return d
+
+
+def native(path: Path, timeout: float) -> dict:
+    return _child(_NATIVE_CHILD, path, timeout)
+
+
+def faithful(path: Path, timeout: float) -> dict:
+    from .scaling import _OURS_CHILD
+    return _child(_OURS_CHILD, path, timeout, *RES)
+
+
+def tachyon(path: Path, timeout: float) -> dict:
+    from .scaling import tachyon as run_tachyon
+    return run_tachyon(path, RES, timeout)
+
+
+def _w(d, k):
+    v = d.get(k)
+    return v[0] if isinstance(v, list) else None
+
+
+def _c(d, k):
+    v = d.get(k)
+    return v[1] if isinstance(v, list) else None
+
+
+def row_of(n: int, nat: dict, fai: dict, tac: dict) -> dict:
+    r = dict(n=n, curves=nat.get("curves"), k=nat.get("k"),
+             n_parse_s=_w(nat, "parse"), n_parse_cpu=_c(nat, "parse"),
+             n_compile_s=_w(nat, "compile"), n_compile_cpu=_c(nat, "compile"),
+             n_load_s=_w(nat, "load"), n_load_cpu=_c(nat, "load"),
+             n_direct_s=_w(nat, "direct2"), n_direct_cpu=_c(nat, "direct2"),
+             n_direct_first_s=_w(nat, "direct1"),
+             n_path_s=_w(nat, "path2"), n_path_cpu=_c(nat, "path2"),
+             n_process_s=nat.get("process_s"), n_rss_mb=nat.get("rss_mb"), n_error=nat.get("error"),
+             f_parse_s=fai.get("parse_s"), f_compile_s=fai.get("compile_s"), f_render_s=fai.get("render_s"),
+             f_process_s=fai.get("process_s"), f_cpu_s=fai.get("cpu_s"), f_rss_mb=fai.get("rss_mb"),
+             f_error=fai.get("error"),
+             t_parse_s=tac.get("parse_s"), t_render_s=tac.get("render_s"), t_process_s=tac.get("process_s"),
+             t_cpu_s=tac.get("cpu_s"), t_rss_mb=tac.get("rss_mb"), t_error=tac.get("error"))
+    if r["n_compile_s"] is not None and r["n_load_s"] is not None:
+        r["n_build_s"] = r["n_compile_s"] + r["n_load_s"]
+        r["n_build_cpu"] = r["n_compile_cpu"] + r["n_load_cpu"]
+    r["process_vs_tachyon"] = C.ratio(r["n_process_s"], r["t_process_s"])
+    r["process_vs_faithful"] = C.ratio(r["n_process_s"], r["f_process_s"])
+    r["render_vs_tachyon"] = C.ratio(r["n_path_s"], r["t_render_s"])
+    r["rss_vs_tachyon"] = C.ratio(r["n_rss_mb"], r["t_rss_mb"])
+    r["rss_vs_faithful"] = C.ratio(r["n_rss_mb"], r["f_rss_mb"])
+    return r
+
+
+def _pair(w, c):
+    return "–" if w is None else (f"{w:.2f}" if c is None else f"{w:.2f} / {c:.2f}")
+
+
+COLS = [("N", "n", "{}"), ("curves", "curves", "{}")]
+
+
+def markdown(rows: List[dict]) -> str:
+    """Two tables: the native phases (wall / CPU s), and the three whole processes side by side."""
+    a = ["| N | curves | parse s | compile s | load s | compile + load s | direct 1 spp s (first) | "
+         "path 1 spp s | process s | peak RSS MB |", "|" + "---|" * 10]
+    b = ["| N | native process s | faithful process s | tachyon-nox process s | native / faithful | "
+         "native / tachyon | native path / tachyon trace | native RSS MB | faithful RSS MB | tachyon RSS MB | "
+         "RSS native / tachyon | faithful CPU s | tachyon CPU s |", "|" + "---|" * 13]
+    f = C.fmt
+    for r in rows:
+        a.append(f"| {r['n']} | {f(r['curves'])} | {_pair(r['n_parse_s'], r['n_parse_cpu'])} | "
+                 f"{_pair(r['n_compile_s'], r['n_compile_cpu'])} | {_pair(r['n_load_s'], r['n_load_cpu'])} | "
+                 f"{_pair(r.get('n_build_s'), r.get('n_build_cpu'))} | "
+                 f"{_pair(r['n_direct_s'], r['n_direct_cpu'])} ({f(r['n_direct_first_s'], '{:.2f}')}) | "
+                 f"{_pair(r['n_path_s'], r['n_path_cpu'])} | {f(r['n_process_s'], '{:.2f}')} | "
+                 f"{f(r['n_rss_mb'], '{:.0f}')} |")
+        b.append(f"| {r['n']} | {f(r['n_process_s'], '{:.2f}')} | {f(r['f_process_s'], '{:.2f}')} | "
+                 f"{f(r['t_process_s'], '{:.2f}')} | {f(r['process_vs_faithful'], '{:.2f}')} | "
+                 f"{f(r['process_vs_tachyon'], '{:.2f}')} | {f(r['render_vs_tachyon'], '{:.2f}')} | "
+                 f"{f(r['n_rss_mb'], '{:.0f}')} | {f(r['f_rss_mb'], '{:.0f}')} | {f(r['t_rss_mb'], '{:.0f}')} | "
+                 f"{f(r['rss_vs_tachyon'], '{:.2f}')} | {f(r['f_cpu_s'], '{:.2f}')} | {f(r['t_cpu_s'], '{:.2f}')} |")
+        errs = [f"{w}: {r[k]}" for w, k in (("native", "n_error"), ("faithful", "f_error"), ("tachyon", "t_error"))
+                if r.get(k)]
+        if errs:
+            b.append(f"| {r['n']} | " + "; ".join(errs) + " |" + " |" * 12)
+    return ("Native phases, wall / CPU seconds (CPU = user + system of all threads over the phase); "
+            "renders are the second of two, the first in brackets:\n\n" + "\n".join(a)
+            + "\n\nWhole processes, same run (interleaved per N):\n\n" + "\n".join(b) + "\n")
+
+
+def run(cap: float, out: Optional[Path], timeout: float = 900, sizes_list=None) -> List[dict]:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="t2mi-native-") as d:
+        for i, n in enumerate(sizes_list or sizes(cap)):
+            path = Path(d) / f"spheres_{n}.dat"
+            with open(path, "w") as fh:
+                gen.WRITERS["spheres"](fh, n)
+            if i == 0:
+                native(path, timeout)          # warm Dr.Jit's kernel cache (not recorded)
+                faithful(path, timeout)
+            nat, fai, tac = native(path, timeout), faithful(path, timeout), tachyon(path, timeout)
+            r = row_of(n, nat, fai, tac)
+            rows.append(r)
+            print("  " + "  ".join(f"{k}={C.fmt(v)}" for k, v in r.items() if v is not None), flush=True)
+            path.unlink()
+    C.write_table(rows, out, "native")
+    return rows
