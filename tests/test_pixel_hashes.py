@@ -1,0 +1,38 @@
+"""The bit-identity helper (tachyon2mi.bench.pixel_hashes): its hashes see one ulp, a
+second render of a scene gives the same hash, and --check fails on a changed one."""
+from __future__ import annotations
+
+import numpy as np
+
+from tachyon2mi.bench import pixel_hashes as ph
+
+
+def test_digest_sees_one_ulp_and_the_shape():
+    img = np.linspace(0, 1, 48, dtype=np.float32).reshape(4, 4, 3)
+    one_ulp = img.copy()
+    one_ulp[2, 1, 0] = np.nextafter(one_ulp[2, 1, 0], np.float32(2))
+    assert ph.pixel_digest(img) == ph.pixel_digest(img.copy())
+    assert ph.pixel_digest(img) != ph.pixel_digest(one_ulp)
+    assert ph.pixel_digest(img) != ph.pixel_digest(img.reshape(2, 8, 3))
+
+
+def test_write_then_check_then_a_changed_hash(tmp_path, capsys, examples_dir):
+    tsv = str(tmp_path / "h.tsv")
+    assert ph.main(["--scenes", "tetra,null2", "--write", tsv]) == 0
+    rows = ph.read_tsv(tsv)
+    assert sorted(rows) == ["null2", "tetra"] and all(len(v) == 64 for v in rows.values())
+    assert (tmp_path / "h.tsv.d" / "tetra.npy").is_file()
+    capsys.readouterr()
+    assert ph.main(["--scenes", "tetra,null2", "--check", tsv]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" same") == 2
+    # a stored image one ulp off: the check names the scene and how many values differ
+    ref = np.load(tmp_path / "h.tsv.d" / "tetra.npy")
+    ref.flat[0] = np.nextafter(ref.flat[0], np.float32(2))
+    np.save(tmp_path / "h.tsv.d" / "tetra.npy", ref)
+    text = (tmp_path / "h.tsv").read_text().replace(rows["tetra"], "0" * 64)
+    (tmp_path / "h.tsv").write_text(text)
+    assert ph.main(["--scenes", "tetra", "--check", tsv]) == 1
+    cap = capsys.readouterr()
+    assert "tetra" in cap.out and "DIFFERENT" in cap.out and "1 values differ" in cap.out
+    assert "1 scene(s) changed: tetra" in cap.err
