@@ -124,9 +124,21 @@ class Built:
             d["hide_emitters"] = True
         return d
 
+    def with_film_background(self, integrator):
+        """An integrator dict given by the caller, with ``hide_emitters`` where the environment
+        lights the scene but camera rays must show the film background (docs/native.md,
+        Ambient), unless the dict sets it; integrator objects are left as they are."""
+        from .render import HIDES_EMITTERS
+        if (isinstance(integrator, dict) and integrator.get("type") in HIDES_EMITTERS
+                and "hide_emitters" not in integrator and self.film_background is not None
+                and "environment" in self.emitters):
+            return {**integrator, "hide_emitters": True}
+        return integrator
+
     def abstract_dict(self, integrator: Optional[dict] = None) -> dict:
         """The scene dict with BSDFs as top-level entries referenced by id (export form;
         meshes still as objects)."""
+        integrator = self.with_film_background(integrator) if integrator else None
         d = {"type": "scene", "integrator": integrator or self.default_integrator(self.options.gradients),
              "sensor": self.sensor}
         d.update(self.bsdfs)
@@ -152,7 +164,7 @@ class Built:
         d = {"type": "scene", "sensor": self.sensor}
         if integrator is None:
             integrator = self.default_integrator(self.options.gradients)
-        d["integrator"] = integrator
+        d["integrator"] = self.with_film_background(integrator)
         d.update(self.emitters)
         for k, v in self.shapes.items():
             d[k] = resolve(v)
@@ -275,12 +287,12 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
         make_vc = lambda t: plug.tachyon_look_vertex_dict(t, settings=scene.settings)
         plugins.append(plug.BSDF_NAME)
     else:
-        make, make_vc = matmod.physical_bsdf, matmod.vertex_colour_bsdf
+        make, make_vc = matmod.physical_maker(scene.images, warn), matmod.vertex_colour_bsdf
     if scene.clip_groups and clipping.is_clipped(scene):
         clipping.register()
         make, make_vc = clipping.wrap_maker(make), clipping.wrap_maker(make_vc)
         plugins.append(clipping.TEXTURE_NAME)
-    table = matmod.BSDFTable(make, images=scene.images)
+    table = matmod.BSDFTable(make)
     colour_table = matmod.BSDFTable(make_vc, prefix="bsdf_vc")
     bsdf_ref = lambda t: dict(table.ref(scene.textures, t, warn), _tex=int(t))
     vc_ref = lambda t: colour_table.ref(scene.textures, t, warn)

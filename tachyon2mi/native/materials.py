@@ -192,13 +192,25 @@ def _key(obj) -> str:
     return str(obj)
 
 
-class BSDFTable:
-    """Deduplicated BSDF dicts. :meth:`ref` gives the reference a shape puts under
-    ``bsdf``; :meth:`entries` the top-level ``bsdf_<k>`` entries of the scene dict."""
+def physical_maker(images=(), warn=None):
+    """The physical look's BSDF maker for :class:`BSDFTable`: image TEXFUNCs read from the
+    scene's ``images`` (a warning where a texture function is drawn with its COLOR)."""
+    def make(tex: model.Texture) -> dict:
+        image = texture_image(tex, images, warn)
+        if warn is not None and texture_colour(tex, 1.0, image) is None:
+            warn(f"native engine: texture function {tex.texfunc} is drawn with the texture's "
+                 "COLOR in the physical look (materials='tachyon' evaluates it)", tex.loc)
+        return physical_bsdf(tex, image=image)
+    return make
 
-    def __init__(self, make, prefix: str = "bsdf", images=()):
+
+class BSDFTable:
+    """Deduplicated BSDF dicts made by ``make(texture)``. :meth:`ref` gives the reference a
+    shape puts under ``bsdf``; :meth:`entries` the top-level ``bsdf_<k>`` entries of the
+    scene dict."""
+
+    def __init__(self, make, prefix: str = "bsdf"):
         self._make = make
-        self._images = images
         self._prefix = prefix
         self._by_key: Dict[str, str] = {}
         self._dicts: Dict[str, dict] = {}
@@ -208,15 +220,7 @@ class BSDFTable:
     def id_for(self, textures, index: int, warn=None) -> str:
         if index in self._of_texture:
             return self._of_texture[index]
-        tex = textures[index]
-        if self._make is physical_bsdf:
-            image = texture_image(tex, self._images, warn)
-            d = physical_bsdf(tex, image=image)
-            if warn is not None and texture_colour(tex, 1.0, image) is None:
-                warn(f"native engine: texture function {tex.texfunc} is drawn with the texture's "
-                     "COLOR in the physical look (materials='tachyon' evaluates it)", tex.loc)
-        else:
-            d = self._make(tex)
+        d = self._make(textures[index])
         key = json.dumps(d, sort_keys=True, default=_key)
         if key not in self._by_key:
             k = f"{self._prefix}_{len(self._by_key)}"

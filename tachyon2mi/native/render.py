@@ -22,10 +22,7 @@ HIDES_EMITTERS = frozenset({"path", "volpath", "volpathmis", "direct", "prb", "p
 
 def integrator_dict(name: str, built=None) -> dict:
     d = {"type": name, **INTEGRATOR_DEFAULTS.get(name, {})}
-    if built is not None and name in HIDES_EMITTERS and built.film_background is not None \
-            and "environment" in built.emitters:
-        d["hide_emitters"] = True
-    return d
+    return built.with_film_background(d) if built is not None else d
 
 
 def render_native(scene, options, *, warn=None):
