@@ -32,11 +32,13 @@ def _parse(path):
 
 
 def _build(path, **opts):
+    """Build without the ambient sky unless asked (``background="film"``): the closed forms
+    here count the lights alone, and a one-sample render picks one emitter of several."""
     from tachyon2mi.errors import WarningSink
     from tachyon2mi.native import build
     model, _ = _parse(path)
     sink = WarningSink()
-    b = build(model, warn=sink.warn, **opts)
+    b = build(model, warn=sink.warn, **{"background": "film", **opts})
     return b, [str(w) for w in sink.items]
 
 
@@ -270,7 +272,7 @@ def test_raster3d_closed_form(tmp_path):
         p = _write(tmp_path, scene_text(f"""BACKGROUND 1 1 1
 TRI V0 -3 -3 0 V1 3 -3 0 V2 0 3 0 {t}
 """, res=(32, 24), proj="PROJECTION ORTHOGRAPHIC"))
-        b, _ = _build(p, materials="tachyon")
+        b, _ = _build(p, materials="tachyon", background="emitter")     # BACKGROUND is the sky
         hit, _ = _positions(b)
         img = _centres(b, {"type": "path", "max_depth": 4})[..., :3]
         a = transparency.r3d_alpha(0.3, 1.0) if r3d else 0.3
