@@ -368,3 +368,35 @@ def test_export_of_clip_groups(tmp_path, look):
     assert np.abs(a - c).mean() <= 1 / 255, np.abs(a - c).mean()
     u = np.array(mi.render(mi.load_file(str(out / "scene.builtin.xml")), spp=16, seed=7))
     assert np.abs(u[..., 3] - a[..., 3]).sum() > 50          # unclipped: more coverage
+
+
+def test_cli_transparency_flags_reach_the_tachyon_look(tmp_path):
+    """``-trans_vmd`` and ``-trans_max_surfaces 0`` on the command line give the image the
+    same settings written in the file give (the overrides reach the native scene), and
+    differ from the default."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    from tachyon2mi.imageio import read_png
+    repo = Path(__file__).resolve().parent.parent
+    body = f"""BACKGROUND 0.2 0.3 0.4
+LIGHT CENTER 2 3 -4 RAD 0 COLOR 1 1 1
+SPHERE CENTER 0 0 0 RAD 1.3 {tex(kd=0.7, op=0.4, c='1 0.5 0.2')}
+"""
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+
+    def run(name, extra_text, flags):
+        p = _write(tmp_path, scene_text(body, res=(24, 18), extra=extra_text), f"{name}.dat")
+        out = tmp_path / f"{name}.png"
+        r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--engine", "mitsuba", "--materials",
+                            "tachyon", "--spp", "8", *flags, "-o", str(out)], capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr
+        return read_png(out).astype(np.int64)
+
+    plain = run("plain", "", [])
+    for flag, words in ((["-trans_vmd"], "TRANS_VMD"), (["-trans_max_surfaces", "0"], "TRANS_MAX_SURFACES 0")):
+        by_flag = run("flag", "", flag)
+        in_file = run("file", f"SHADER_MODE FULL {words} END_SHADER_MODE", [])
+        assert np.array_equal(by_flag, in_file), flag
+        assert np.abs(by_flag - plain).max() > 20, flag

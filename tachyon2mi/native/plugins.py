@@ -7,8 +7,12 @@ correctly. Per unit of incoming light (Tachyon's lights are π·COLOR here, see
 :mod:`.lights`): a Lambertian lobe Kd·C/π, a Blinn highlight lobe
 PHONG·(N·H)^e/(π·cosθo) (PHONG × C for METAL) so that f·cosθo·π = PHONG·(N·H)^e as in
 Tachyon §6.3, a mirror (delta reflection) of weight SPECULAR and a straight-through
-(delta transmission) of weight 1 − OPACITY; the surface lobes are scaled by OPACITY
-(Tachyon §6.1). Both smooth lobes are sampled with one cosine-weighted hemisphere (the
+(null, as ``mask``'s) of weight 1 − α'. Tachyon's transparency modes (§6.1, §6.5;
+:mod:`.transparency`): the surface lobes and the mirror are scaled by α' with ``vmd``
+and unscaled otherwise, α' is the RASTER3D formula with ``r3d``, ``skip``
+(-trans_max_surfaces 0) hides the surface from all but shadow rays, and the null
+transmission shadow rays see is Tachyon's shadow factor. ``outline``/``outline_width``
+scale the diffuse lobe by VMD's edge factor (§6.4, :mod:`.outline`). Both smooth lobes are sampled with one cosine-weighted hemisphere (the
 pdf every method reports), the delta lobes with their weights' probabilities. Two-sided.
 The colour is a texture (``rgb``, ``mesh_attribute``) or Tachyon's texture function
 (``texfunc`` 1..9 with the texture's frame and image file as properties).
