@@ -339,8 +339,8 @@ def test_physical_look_warns_for_what_it_cannot_draw(tmp_path):
 def test_export_of_clip_groups(tmp_path, look):
     """The XML names ``tachyon_clip`` (and says what to import); after
     ``plugins.register()`` it loads with mi.load_file and renders the in-process image
-    (mean abs error ≤ 1/255); ``.builtin.xml`` names no registered plugin and draws the
-    objects unclipped, with a warning."""
+    (mean abs error ≤ 1/255); ``.builtin.xml`` names no registered plugin, cuts triangle
+    meshes exactly and draws the other clipped objects whole, with a warning."""
     import os
     from tachyon2mi.errors import WarningSink
     from tachyon2mi.native import build, plugins
@@ -367,7 +367,12 @@ def test_export_of_clip_groups(tmp_path, look):
     # measured: 4.3e-8 in both looks
     assert np.abs(a - c).mean() <= 1 / 255, np.abs(a - c).mean()
     u = np.array(mi.render(mi.load_file(str(out / "scene.builtin.xml")), spp=16, seed=7))
-    assert np.abs(u[..., 3] - a[..., 3]).sum() > 50          # unclipped: more coverage
+    assert np.abs(u[..., 3] - a[..., 3]).sum() > 50          # spheres etc. unclipped: more coverage
+    # the TRI of the second clip group (keep x ≥ 0.5) is cut exactly in the built-in file
+    tri = [n for n in os.listdir(out) if n.startswith("scene.builtin.mesh_")]
+    assert len(tri) == 1
+    V = np.array(mi.traverse(mi.load_dict({"type": "ply", "filename": str(out / tri[0])}))["vertex_positions"])
+    assert V.reshape(-1, 3)[:, 0].min() >= 0.5 - 1e-6
 
 
 def test_cli_transparency_flags_reach_the_tachyon_look(tmp_path):
@@ -400,3 +405,18 @@ SPHERE CENTER 0 0 0 RAD 1.3 {tex(kd=0.7, op=0.4, c='1 0.5 0.2')}
         in_file = run("file", f"SHADER_MODE FULL {words} END_SHADER_MODE", [])
         assert np.array_equal(by_flag, in_file), flag
         assert np.abs(by_flag - plain).max() > 20, flag
+
+
+def test_mesh_cut_closed_form():
+    """clipping.clip_soup: the unit square (two triangles) cut to x ≤ 0.3 and x + y ≤ 1
+    keeps area ∫₀^0.3 (1 − x) dx = 0.255, keeps its winding (+z normals) and interpolates
+    a linear attribute exactly."""
+    from tachyon2mi.native.clipping import clip_soup
+    P = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]], np.float64)
+    A = np.concatenate([P[..., :1] * 2 + P[..., 1:2], np.ones_like(P[..., :1])], -1)
+    P2, A2 = clip_soup(P, A, [(1, 0, 0, 0.3), (1, 1, 0, 1.0)])
+    n = np.cross(P2[:, 1] - P2[:, 0], P2[:, 2] - P2[:, 0])
+    assert np.all(n[:, 2] >= 0) and np.all(P2[..., 0] <= 0.3 + 1e-12) and np.all(P2[..., :2].sum(-1) <= 1 + 1e-12)
+    assert abs(n[:, 2].sum() / 2 - 0.255) < 1e-12
+    assert np.allclose(A2[..., 0], P2[..., 0] * 2 + P2[..., 1]) and np.allclose(A2[..., 1], 1.0)
+    assert len(clip_soup(P, A, [(0, 0, 1, -1.0)])[0]) == 0          # wholly clipped

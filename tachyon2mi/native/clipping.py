@@ -151,6 +151,80 @@ def hoist_textures(d: dict) -> Dict[str, dict]:
     return out
 
 
+def clip_soup(P: np.ndarray, A: np.ndarray, planes) -> Tuple[np.ndarray, np.ndarray]:
+    """Cut a triangle soup to the inside of ``planes`` exactly (Sutherland–Hodgman per
+    triangle, winding kept). P: (T, 3, 3) corners, A: (T, 3, k) per-corner attributes
+    interpolated along the cut edges. Returns the new (P, A)."""
+    P = np.asarray(P, np.float64)
+    A = np.asarray(A, np.float64)
+    for a, b, c, d in planes:
+        if not len(P):
+            break
+        sd = P @ np.array([a, b, c], np.float64) - d              # (T, 3): > 0 is clipped
+        inside = sd <= 0
+        n_in = inside.sum(1)
+        keep_P, keep_A = [P[n_in == 3]], [A[n_in == 3]]
+        for count in (1, 2):
+            sel = np.nonzero(n_in == count)[0]
+            if not len(sel):
+                continue
+            # roll each triangle so its odd corner (the one inside for 1, outside for 2) is first
+            odd = inside[sel] if count == 1 else ~inside[sel]
+            r = np.argmax(odd, axis=1)
+            idx = (r[:, None] + np.arange(3)[None, :]) % 3
+            p = np.take_along_axis(P[sel], idx[..., None], 1)
+            at = np.take_along_axis(A[sel], idx[..., None], 1)
+            s_ = np.take_along_axis(sd[sel], idx, 1)
+
+            def cut(i, j):
+                t = (s_[:, i] / (s_[:, i] - s_[:, j]))[:, None]
+                return p[:, i] + t * (p[:, j] - p[:, i]), at[:, i] + t * (at[:, j] - at[:, i])
+            (x01, a01), (x02, a02) = cut(0, 1), cut(0, 2)
+            if count == 1:
+                keep_P.append(np.stack([p[:, 0], x01, x02], 1))
+                keep_A.append(np.stack([at[:, 0], a01, a02], 1))
+            else:                          # corners 1, 2 inside: the quad 1, 2, x02, x01
+                keep_P += [np.stack([p[:, 1], p[:, 2], x02], 1), np.stack([p[:, 1], x02, x01], 1)]
+                keep_A += [np.stack([at[:, 1], at[:, 2], a02], 1), np.stack([at[:, 1], a02, a01], 1)]
+        P, A = np.concatenate(keep_P), np.concatenate(keep_A)
+    return P, A
+
+
+def clipped_mesh(mesh, planes, name: str):
+    """An ``mi.Mesh`` cut exactly to the inside of ``planes`` (normals renormalised,
+    ``vertex_color`` interpolated), or None when nothing is left."""
+    import mitsuba as mi
+    from .shapes import make_mesh
+    p = mi.traverse(mesh)
+    V = np.array(p["vertex_positions"], np.float64).reshape(-1, 3)
+    F = np.array(p["faces"], np.int64).reshape(-1, 3)
+    parts = []
+    has_n = mesh.has_vertex_normals()
+    if has_n:
+        parts.append(np.array(p["vertex_normals"], np.float64).reshape(-1, 3))
+    has_c = "vertex_color" in p.keys()
+    if has_c:
+        parts.append(np.array(p["vertex_color"], np.float64).reshape(-1, 3))
+    attrs = np.concatenate(parts, 1) if parts else np.zeros((len(V), 0))
+    P, A = clip_soup(V[F], attrs[F], planes)
+    if not len(P):
+        return None
+    V2 = P.reshape(-1, 3)
+    F2 = np.arange(len(V2)).reshape(-1, 3)
+    A2 = A.reshape(len(V2), -1)
+    N = A2[:, :3] / np.maximum(np.linalg.norm(A2[:, :3], axis=1, keepdims=True), 1e-30) if has_n else None
+    C = A2[:, 3 * has_n:3 * has_n + 3] if has_c else None
+    return make_mesh(name, V2, F2, N, C)
+
+
+def planes_of(bsdf: dict):
+    """The planes of a clipped BSDF dict (None when it is not clipped)."""
+    if unclipped(bsdf) is bsdf:
+        return None
+    v = [float(x) for x in bsdf["opacity"]["planes"].split()]
+    return [tuple(v[i:i + 4]) for i in range(0, len(v), 4)]
+
+
 def _texture_class():
     import drjit as dr
     import mitsuba as mi

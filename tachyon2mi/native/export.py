@@ -30,7 +30,7 @@ BUILTIN_NEAREST = {
     "tachyon_look": "the physical BSDF of the same texture (materials='physical')",
     "tachyon_point": "a built-in point/spot light (1/d² falloff, intensity matched at the scene centre)",
     "tachyon_directional": "a built-in directional light",
-    "tachyon_clip": "the unclipped BSDF (clip groups are not drawn)",
+    "tachyon_clip": "the unclipped BSDF (triangle meshes are cut exactly, other shapes drawn whole)",
 }
 REGISTERED = tuple(BUILTIN_NEAREST)
 
@@ -155,6 +155,31 @@ def _meshes_as_ply(built, path: str, d: dict) -> List[str]:
     return files
 
 
+def _cut_meshes(built, alt: str, d2: dict, warn) -> List[str]:
+    """For the built-in file: triangle meshes in clip groups cut exactly to their planes
+    (PLY files ``<stem>.<key>.ply`` beside it), so only the analytic shapes of clip groups
+    are drawn whole there."""
+    from . import clipping
+    stem = os.path.splitext(os.path.basename(alt))[0]
+    folder = os.path.dirname(os.path.abspath(alt))
+    files = []
+    for k, (m, ref) in built.meshes.items():
+        planes = clipping.planes_of(built.bsdfs.get(ref["id"], {}))
+        if planes is None:
+            continue
+        cut = clipping.clipped_mesh(m, planes, k)
+        if cut is None:
+            d2.pop(k, None)
+            continue
+        name = f"{stem}.{k}.ply"
+        cut.write_ply(os.path.join(folder, name))
+        files.append(os.path.join(folder, name))
+        d2[k] = {"type": "ply", "filename": name, "bsdf": ref, "face_normals": not cut.has_vertex_normals()}
+    if files and warn is not None:
+        warn(f"export: {os.path.basename(alt)} cuts {len(files)} triangle mesh(es) of clip groups exactly", None)
+    return files
+
+
 def export(built, path: str, integrator=None, warn=None) -> List[str]:
     """Write ``built`` (a :class:`~.compiler.Built`) as XML at ``path``; returns the files
     written."""
@@ -182,6 +207,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
     if replaced:
         alt = os.path.splitext(path)[0] + ".builtin.xml"
         d2 = dict(d)
+        files += _cut_meshes(built, alt, d2, warn)
         for k in replaced:
             d2[k] = built.nearest_builtin(k)
             if warn is not None:
