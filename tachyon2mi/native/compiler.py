@@ -14,7 +14,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import model
-from . import camera as cammod, lights as lightmod, materials as matmod, shapes as shapemod
+from . import bonds as bondmod, camera as cammod, lights as lightmod, materials as matmod, shapes as shapemod
 
 MATERIALS = ("physical", "tachyon")
 LIGHTS = ("physical", "tachyon")
@@ -68,6 +68,9 @@ class Built:
     film_background: Optional[np.ndarray]   # composited behind alpha after rendering
     sphere_keys: Dict[int, str] = field(default_factory=dict)
     cylinder_keys: Dict[int, str] = field(default_factory=dict)
+    # bond curves (:mod:`.bonds`): key -> (cylinder indices, bsdf ref); cylinder i -> (key, segment)
+    curves: Dict[str, tuple] = field(default_factory=dict)
+    curve_segments: Dict[int, Tuple[str, int]] = field(default_factory=dict)
     mesh_info: List[shapemod.MeshInfo] = field(default_factory=list)
     light_info: List[lightmod.LightInfo] = field(default_factory=list)
     plugins: Tuple[str, ...] = ()           # registered (non built-in) plugins the scene names
@@ -116,6 +119,8 @@ class Built:
         d.update(self.shapes)
         for k, (m, ref) in self.meshes.items():
             d[k] = (m, ref)
+        for k, (idx, ref) in self.curves.items():
+            d[k] = ("curve", idx, ref)
         return d
 
     def load_dict(self, integrator=None) -> dict:
@@ -141,6 +146,9 @@ class Built:
         for k, (m, ref) in self.meshes.items():
             m.set_bsdf(objs[ref["id"]])
             d[k] = m
+        c = self.scene.geometry.cylinders
+        for k, (idx, ref) in self.curves.items():
+            d[k] = bondmod.curve_shape(c.base[idx], c.apex[idx], c.radius[idx], objs[ref["id"]])
         return d
 
 
@@ -278,7 +286,18 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     built = Built(scene, options, {}, {}, {}, emit, sensor, medium, film_bg, width=W, height=H, spp=spp)
     shapes: Dict[str, dict] = {}
     shapes.update(_spheres(scene, bsdf_ref, mi.variant(), built))
-    shapes.update(shapemod.cylinders(scene, bsdf_ref))
+    # cylinders whose ends are hidden (VMD's bonds) as one curve per texture (exact and fast,
+    # docs/native-sensors.md); built-in cylinders where gradients of positions are wanted
+    # (curve control points are not differentiable in Mitsuba 3.9)
+    for bc in ([] if options.gradients else bondmod.plan(scene)):
+        if self_lit(scene.textures[bc.texture]):
+            continue                 # its shapes need an area emitter: dict cylinders
+        ref = bsdf_ref(bc.texture)
+        ref.pop("_tex", None)
+        key = f"bonds_t{bc.texture}"
+        built.curves[key] = (bc.index, ref)
+        built.curve_segments.update({int(i): (key, j) for j, i in enumerate(bc.index)})
+    shapes.update(shapemod.cylinders(scene, bsdf_ref, skip=built.curve_segments))
     c = scene.geometry.cylinders
     built.cylinder_keys = {i: f"cylinder_{i}" for i in range(len(c)) if f"cylinder_{i}" in shapes}
     shapes.update(shapemod.planes(scene, bsdf_ref))

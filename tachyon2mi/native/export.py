@@ -164,6 +164,21 @@ def _meshes_as_ply(built, path: str, d: dict) -> List[str]:
     return files
 
 
+def _curves_as_files(built, path: str, d: dict) -> List[str]:
+    """Bond curves (:mod:`.bonds`) as ``linearcurve`` text files beside the XML."""
+    from .bonds import write_curve_file
+    stem = os.path.splitext(os.path.basename(path))[0]
+    folder = os.path.dirname(os.path.abspath(path))
+    c = built.scene.geometry.cylinders
+    files = []
+    for k, (idx, ref) in built.curves.items():
+        name = f"{stem}.{k}.txt"
+        write_curve_file(os.path.join(folder, name), c.base[idx], c.apex[idx], c.radius[idx])
+        files.append(os.path.join(folder, name))
+        d[k] = {"type": "linearcurve", "filename": name, "bsdf": ref}
+    return files
+
+
 def export(built, path: str, integrator=None, warn=None) -> List[str]:
     """Write ``built`` (a :class:`~.compiler.Built`) as XML at ``path``; returns the files
     written."""
@@ -174,7 +189,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
     if not os.path.isdir(folder):
         raise SceneError("export: the folder does not exist", file=path)
     d = built.abstract_dict(integrator)
-    files = _meshes_as_ply(built, path, d)
+    files = _meshes_as_ply(built, path, d) + _curves_as_files(built, path, d)
     custom = {}
     for k, v in list(d.items()):
         if isinstance(v, dict) and v.get("type") in BUILTIN_NEAREST:

@@ -7,7 +7,8 @@ the AD graph, so that ``dr.enable_grad(p[key])`` + ``dr.backward(loss)`` give
 
 ==============================  ===============================================================
 ``sphere.<i>.center|radius``    ``sphere_<i>.to_world`` = translate(center) · scale(radius)
-``cylinder.<i>.base|apex|radius`` ``cylinder_<i>.to_world`` (look-at base→apex · scale(r, r, |apex−base|))
+``cylinder.<i>.base|apex|radius`` ``cylinder_<i>.to_world`` (look-at base→apex · scale(r, r, |apex−base|)),
+                                or its segment of ``bonds_t<k>.control_points`` (a bond curve, values only)
 ``mesh.<k>.vertex_positions``   ``mesh_<k>.vertex_positions`` itself (flat (3V,) Float)
 ``light.<i>.position``          ``light_<i>.position`` (point), ``.to_world`` (area sphere, spot, disk)
 ``light.<i>.direction``         ``light_<i>.to_world`` (directional; far sphere with gradients)
@@ -87,6 +88,19 @@ def _params_class():
                 def apply(i=i, key=key):
                     v = [self._var(f"cylinder.{i}.{n}") for n in ("base", "apex", "radius")]
                     return [(None, f"{key}.to_world", shapemod.cylinder_transform(v[0], v[1], v[2], T))]
+                c = g.cylinders
+                self._add(f"cylinder.{i}", {f"cylinder.{i}.base": P3(c.base[i]), f"cylinder.{i}.apex": P3(c.apex[i]),
+                                            f"cylinder.{i}.radius": F1(c.radius[i])}, apply)
+            for i, (key, j) in b.curve_segments.items():
+                def apply(i=i, key=key, j=j):
+                    # segment j of the curve: 8 floats (base, r, apex, r) of its control points
+                    v = [self._var(f"cylinder.{i}.{n}") for n in ("base", "apex", "radius")]
+                    k = f"{key}.control_points"
+                    buf = mi.Float(mi.SceneParameters.__getitem__(self, k))
+                    vals = [v[0].x, v[0].y, v[0].z, v[2], v[1].x, v[1].y, v[1].z, v[2]]
+                    for q, x in enumerate(vals):
+                        dr.scatter(buf, mi.Float(x), mi.UInt32(8 * j + q))
+                    return [(None, k, buf)]
                 c = g.cylinders
                 self._add(f"cylinder.{i}", {f"cylinder.{i}.base": P3(c.base[i]), f"cylinder.{i}.apex": P3(c.apex[i]),
                                             f"cylinder.{i}.radius": F1(c.radius[i])}, apply)

@@ -140,6 +140,19 @@ def _class():
             del centre
             return ds, dr.select(valid, mi.Color3f(weight), mi.Color3f(0.0))
 
+        def projection_transform(self):
+            """Local camera space -> film (u, v) for the pinhole kind: Mitsuba's projective
+            integrators take the primary-visibility Jacobian through it (perspective only:
+            the fisheye's mapping is not projective, the others have no single centre)."""
+            if self.projection != "perspective":
+                raise RuntimeError(f"tachyon_camera: a {self.projection} projection has no projective "
+                                   "transform (Mitsuba's projective integrators need a pinhole camera)")
+            m = mi.ScalarMatrix4f([[-1.0 / self.xs, 0.0, -self.x0 / self.xs, 0.0],
+                                   [0.0, 1.0 / self.ys, -self.y0 / self.ys, 0.0],
+                                   [0.0, 0.0, 0.0, 1.0],
+                                   [0.0, 0.0, 1.0, 0.0]])
+            return mi.ProjectiveTransform4f(m)
+
         def pdf_direction(self, it, ds, active=True):
             return ds.pdf
 
@@ -160,7 +173,11 @@ def _class():
             pass
 
         def to_string(self):
-            return f"TachyonCamera[projection={self.projection}, window={self.window}]"
+            # Mitsuba's projective integrators accept a sensor whose name starts with
+            # "PerspectiveCamera" (any pinhole camera with projection_transform()); the
+            # pinhole kind of this sensor is one, so it says so
+            head = "PerspectiveCamera" if self.projection == "perspective" else "TachyonCamera"
+            return f"{head}[tachyon_camera, projection={self.projection}, window={self.window}]"
 
     return TachyonCamera
 

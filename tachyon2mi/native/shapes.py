@@ -80,14 +80,17 @@ def cylinder_transform(base, apex, radius, T):
     return T().look_at(origin=base, target=base + a, up=up) @ T().scale(mi.Vector3f(radius, radius, L))
 
 
-def cylinders(scene: model.Scene, bsdf) -> Dict[str, dict]:
+def cylinders(scene: model.Scene, bsdf, skip=()) -> Dict[str, dict]:
+    """One ``cylinder`` per FCYLINDER (except the indices in ``skip``: drawn as bond curves,
+    :mod:`.bonds`) and per infinite CYLINDER."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
     g = scene.geometry
     out = {}
     c = g.cylinders
+    skip = set(int(i) for i in skip)
     for i in range(len(c)):
-        if c.radius[i] <= 0 or np.allclose(c.base[i], c.apex[i]):
+        if i in skip or c.radius[i] <= 0 or np.allclose(c.base[i], c.apex[i]):
             continue
         out[f"cylinder_{i}"] = {"type": "cylinder", "to_world": cylinder_transform(c.base[i], c.apex[i], c.radius[i], T),
                                 "bsdf": bsdf(int(c.texture[i]))}
