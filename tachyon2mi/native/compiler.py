@@ -14,7 +14,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import model
-from . import camera as cammod, clipping, lights as lightmod, materials as matmod, shapes as shapemod
+from . import bonds as bondmod, camera as cammod, clipping, lights as lightmod, materials as matmod, shapes as shapemod
 from . import transparency
 
 MATERIALS = ("physical", "tachyon")
@@ -78,6 +78,9 @@ class Built:
     film_background: Optional[np.ndarray]   # composited behind alpha after rendering
     sphere_keys: Dict[int, str] = field(default_factory=dict)
     cylinder_keys: Dict[int, str] = field(default_factory=dict)
+    # bond curves (:mod:`.bonds`): key -> (cylinder indices, bsdf ref); cylinder i -> (key, segment)
+    bond_curves: Dict[str, tuple] = field(default_factory=dict)
+    bond_segments: Dict[int, Tuple[str, int]] = field(default_factory=dict)
     mesh_info: List[shapemod.MeshInfo] = field(default_factory=list)
     light_info: List[lightmod.LightInfo] = field(default_factory=list)
     plugins: Tuple[str, ...] = ()           # registered (non built-in) plugins the scene names
@@ -146,6 +149,8 @@ class Built:
         d.update(self.shapes)
         for k, (m, ref) in self.meshes.items():
             d[k] = (m, ref)
+        for k, (idx, ref) in self.bond_curves.items():
+            d[k] = ("curve", idx, ref)
         return d
 
     def load_dict(self, integrator=None) -> dict:
@@ -175,6 +180,9 @@ class Built:
         self.curve_objects = {g.key: curve_shape(g.centers, g.radii, objs[g.bsdf_id], name=g.key)
                               for g in self.curves}
         d.update(self.curve_objects)
+        c = self.scene.geometry.cylinders
+        for k, (idx, ref) in self.bond_curves.items():
+            d[k] = bondmod.curve_shape(c.base[idx], c.apex[idx], c.radius[idx], objs[ref["id"]])
         return d
 
 
@@ -325,7 +333,18 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     curve = (sphere_groups.curve_selection(scene, sphere_groups.eligible(scene)) if k is not None
              else np.zeros(len(scene.geometry.spheres), bool))
     shapes.update(_spheres(scene, bsdf_ref, mi.variant(), built, curve))
-    shapes.update(shapemod.cylinders(scene, bsdf_ref))
+    # cylinders whose ends are hidden (VMD's bonds) as one curve per texture (exact and fast,
+    # docs/native-sensors.md); built-in cylinders where gradients of positions are wanted
+    # (curve control points are not differentiable in Mitsuba 3.9)
+    for bc in ([] if options.gradients else bondmod.plan(scene)):
+        if self_lit(scene.textures[bc.texture]):
+            continue                 # its shapes need an area emitter: dict cylinders
+        ref = bsdf_ref(bc.texture)
+        ref.pop("_tex", None)
+        key = f"bonds_t{bc.texture}"
+        built.bond_curves[key] = (bc.index, ref)
+        built.bond_segments.update({int(i): (key, j) for j, i in enumerate(bc.index)})
+    shapes.update(shapemod.cylinders(scene, bsdf_ref, skip=built.bond_segments))
     c = scene.geometry.cylinders
     built.cylinder_keys = {i: f"cylinder_{i}" for i in range(len(c)) if f"cylinder_{i}" in shapes}
     shapes.update(shapemod.planes(scene, bsdf_ref))

@@ -263,6 +263,21 @@ def _cut_meshes(built, alt: str, d2: dict, warn) -> List[str]:
     return files
 
 
+def _bonds_as_files(built, path: str, d: dict) -> List[str]:
+    """Bond curves (:mod:`.bonds`) as ``linearcurve`` text files beside the XML."""
+    from .bonds import write_curve_file
+    stem = os.path.splitext(os.path.basename(path))[0]
+    folder = os.path.dirname(os.path.abspath(path))
+    c = built.scene.geometry.cylinders
+    files = []
+    for k, (idx, ref) in built.bond_curves.items():
+        name = f"{stem}.{k}.txt"
+        write_curve_file(os.path.join(folder, name), c.base[idx], c.apex[idx], c.radius[idx])
+        files.append(os.path.join(folder, name))
+        d[k] = {"type": "linearcurve", "filename": name, "bsdf": ref}
+    return files
+
+
 def export(built, path: str, integrator=None, warn=None) -> List[str]:
     """Write ``built`` (a :class:`~.compiler.Built`) as XML at ``path``; returns the files
     written."""
@@ -274,7 +289,7 @@ def export(built, path: str, integrator=None, warn=None) -> List[str]:
         raise SceneError("export: the folder does not exist", file=path)
     from . import clipping
     d = built.abstract_dict(integrator)
-    files = _meshes_as_ply(built, path, d) + _curves_as_files(built, path, d)
+    files = _meshes_as_ply(built, path, d) + _curves_as_files(built, path, d) + _bonds_as_files(built, path, d)
     files += _grids_as_vol(path, d)
     main = dict(d)
     clips = clipping.hoist_textures(main)        # top-level clip_<k> textures, referenced

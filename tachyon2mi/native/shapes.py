@@ -133,22 +133,29 @@ BUILDERS = {
 }
 
 
-def _build(scene: model.Scene, bsdf, prefixes) -> Dict[str, object]:
+def _build(scene: model.Scene, bsdf, prefixes, skip=None) -> Dict[str, object]:
+    """The entries of the BUILDERS ``prefixes``, except the indices in ``skip[prefix]``."""
     import mitsuba as mi
+    skip = skip or {}
     x = _Ctx(mi.ScalarTransform4f, bsdf, extent(scene)[1])
     out: Dict[str, object] = {}
     for prefix in prefixes:
         field_name, make = BUILDERS[prefix]
         arr = getattr(scene.geometry, field_name)
+        drop = skip.get(prefix, ())
         for i in range(len(arr)):
+            if i in drop:
+                continue
             v = make(arr, i, x)
             if v is not None:
                 out[f"{prefix}_{i}"] = v
     return out
 
 
-def cylinders(scene: model.Scene, bsdf) -> Dict[str, dict]:
-    return _build(scene, bsdf, ("cylinder", "infcylinder"))
+def cylinders(scene: model.Scene, bsdf, skip=()) -> Dict[str, dict]:
+    """One ``cylinder`` per FCYLINDER (except the indices in ``skip``: drawn as bond curves,
+    :mod:`.bonds`) and per infinite CYLINDER."""
+    return _build(scene, bsdf, ("cylinder", "infcylinder"), {"cylinder": {int(i) for i in skip}})
 
 
 def planes(scene: model.Scene, bsdf) -> Dict[str, dict]:
