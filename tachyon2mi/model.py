@@ -12,6 +12,7 @@ Clip-group references are indices into ``Scene.clip_groups`` (-1: not clipped).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Optional, Tuple
 
@@ -202,6 +203,13 @@ class Spheres:
     texture: np.ndarray = field(default_factory=lambda: _empty(dtype=np.int32))
     clip: np.ndarray = field(default_factory=lambda: _empty(dtype=np.int32))
     loc: LocArray = field(default_factory=LocArray)
+
+    @functools.cached_property
+    def bounds(self):
+        """(min, max) corners of the spheres, computed once (the native compiler asks three
+        times; 10⁶ spheres take ~0.1 s each)."""
+        r = self.radius[:, None]
+        return (self.center - r).min(0), (self.center + r).max(0)
 
     def __len__(self) -> int:
         return len(self.radius)
@@ -415,8 +423,8 @@ class Scene:
         g = self.geometry
         lo, hi = [], []
         if len(g.spheres):
-            r = g.spheres.radius[:, None]
-            lo.append((g.spheres.center - r).min(0)); hi.append((g.spheres.center + r).max(0))
+            a, b = g.spheres.bounds
+            lo.append(a); hi.append(b)
         if len(g.cylinders):
             r = g.cylinders.radius[:, None]
             pts = np.concatenate([g.cylinders.base, g.cylinders.apex])

@@ -114,3 +114,29 @@ def test_compile_phase_times_the_grid_and_the_mask(tmp_path):
     d = compile_phase.measure(str(path), repeat=1)
     assert d["spheres"] == 2000 and d["entries"] >= 2000 and 0 < d["traced"] <= 512 * 512
     assert d["grid_cpu_s"] > 0 and d["mask_cpu_s"] > 0
+
+
+def test_native_part_times_every_phase_of_three_renderers(tmp_path, tachyon_nox):
+    """--parts native at a small size: the native target's phases (wall and CPU), the
+    faithful engine and tachyon-nox in the same run, ratios, and the generated section."""
+    pytest.importorskip("mitsuba")
+    from tachyon2mi import docs_tables
+    from tachyon2mi.bench import native
+    from tachyon2mi.bench.__main__ import docs_section
+    from tachyon2mi.native import spheres
+    assert native.sizes(1e6) == [10 ** 3, 10 ** 4, 10 ** 5, 10 ** 6] and native.sizes(1e4) == [10 ** 3, 10 ** 4]
+    n = spheres.FEW + 20
+    rows = native.run(1e6, tmp_path, timeout=600, sizes_list=[n], res=(32, 32))
+    r = rows[0]
+    assert r["n"] == n and r["curves"] == 1 and not r["n_error"] and not r["f_error"] and not r["t_error"], r
+    for k in ("n_parse_s", "n_compile_s", "n_load_s", "n_direct_s", "n_path_s"):
+        assert r[k] is not None and r[k] >= 0 and r[k.replace("_s", "_cpu")] >= 0, k
+    assert r["n_build_s"] == r["n_compile_s"] + r["n_load_s"]
+    assert r["n_process_s"] > r["n_build_s"] and r["n_rss_mb"] > 0 and r["t_rss_mb"] > 0 and r["f_rss_mb"] > 0
+    assert r["process_vs_tachyon"] == r["n_process_s"] / r["t_process_s"]
+    assert json.loads((tmp_path / "native.json").read_text())[0]["n"] == n
+    md = native.markdown(rows)
+    assert f"| {n} | 1 |" in md and "tachyon-nox process s" in md
+    page = tmp_path / "native-bench.md"
+    docs_tables.write_section(page, docs_section("native"), md)
+    assert docs_tables.read_section(page, docs_section("native")).strip() == md.strip()

@@ -257,10 +257,10 @@ def test_many_opaque_spheres_become_curves_with_the_built_in_image(mi):
     text = _many()
     a = _native(text)
     b = _native(text, sphere_shapes="builtin")
-    assert len(a.built.curves) == 3 and not a.built.sphere_keys
+    assert len(a.built.curves) == 1 and not a.built.sphere_keys        # one colour-free BSDF
     assert a.built.world_scale == 2.0 ** np.ceil(np.log2(S.CURVE_RADIUS / a.model.geometry.spheres.radius.min()))
     assert b.built.world_scale == 1.0 and len(b.built.sphere_keys) == 300
-    assert sum("LinearCurve" in str(type(s)) or str(s).startswith("LinearCurve") for s in a.scene.shapes()) == 3
+    assert sum("LinearCurve" in str(type(s)) or str(s).startswith("LinearCurve") for s in a.scene.shapes()) == 1
     ia, ib, ib2 = _img(a, 1), _img(b, 1), _img(b, 2)
     spread = np.abs(ib - ib2).mean()
     assert spread > 0
@@ -339,7 +339,7 @@ def test_export_round_trip_with_curves(mi, tmp_path):
                        capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(repo)})
     assert r.returncode == 0, r.stderr
     names = sorted(os.listdir(out))
-    assert sum(n.endswith(".txt") for n in names) == 3, names
+    assert sum(n.endswith(".txt") for n in names) == 3, names          # one file per texture
     ts = _native(src.read_text())
     a = np.array(mi.render(ts.scene, spp=16, seed=7))
     c = np.array(mi.render(mi.load_file(str(out / "scene.xml")), spp=16, seed=7))
@@ -404,3 +404,24 @@ def test_world_scale_must_be_a_power_of_two(mi):
         _native(_many(n=5), sphere_shapes="curve", world_scale=3.0)
     with pytest.raises(SceneError, match="sphere_shapes"):
         _native(_many(n=5), sphere_shapes="ellipsoids")
+
+
+def test_texture_colour_keys_recolour_curve_spheres(mi):
+    """Textures that differ only in colour share one curve whose colour is per segment;
+    texture.<name>.color still recolours their spheres, two textures changed together
+    included: what the change does to the image (same seed) is what it does to the built-in
+    spheres' image, within a tenth of the change."""
+    deltas = []
+    for mode in ("auto", "builtin"):
+        ts = _native(_many(), sphere_shapes=mode)
+        p = ts.params
+        assert {"texture.tex0.color", "texture.tex1.color", "texture.tex2.color"} <= set(p.tachyon_keys())
+        assert len(ts.built.curves) == (1 if mode == "auto" else 0)
+        before = _img(ts, 1, integrator="direct")
+        p["texture.tex0.color"] = mi.Color3f(0.1, 0.9, 0.9)
+        p["texture.tex1.color"] = mi.Color3f(0.9, 0.9, 0.1)
+        p.update()
+        deltas.append(_img(ts, 1, integrator="direct") - before)
+    change = np.abs(deltas[1]).mean()
+    assert change > 2e-3
+    assert np.abs(deltas[0] - deltas[1]).mean() < 0.1 * change, (np.abs(deltas[0] - deltas[1]).mean(), change)

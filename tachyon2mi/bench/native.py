@@ -49,6 +49,8 @@ from tachyon2mi.native import options_from
 from tachyon2mi.native.compiler import build
 out["import"] = since(t)
 t = now(); model = parse(sys.argv[1]); out["parse"] = since(t)
+from tachyon2mi.overrides import Overrides, apply
+model = apply(model, Overrides(res=(int(sys.argv[2]), int(sys.argv[3]))))
 t = now(); b = build(model, options_from({})); d = b.load_dict(); out["compile"] = since(t)
 t = now(); scene = mi.load_dict(d); out["load"] = since(t)
 out["curves"] = len(b.curves); out["spheres_builtin"] = len(b.sphere_keys); out["k"] = b.world_scale
@@ -84,18 +86,18 @@ def _child(code: str, path: Path, timeout: float, *extra) -> dict:
     return d
 
 
-def native(path: Path, timeout: float) -> dict:
-    return _child(_NATIVE_CHILD, path, timeout)
+def native(path: Path, timeout: float, res=RES) -> dict:
+    return _child(_NATIVE_CHILD, path, timeout, *res)
 
 
-def faithful(path: Path, timeout: float) -> dict:
+def faithful(path: Path, timeout: float, res=RES) -> dict:
     from .scaling import _OURS_CHILD
-    return _child(_OURS_CHILD, path, timeout, *RES)
+    return _child(_OURS_CHILD, path, timeout, *res)
 
 
-def tachyon(path: Path, timeout: float) -> dict:
+def tachyon(path: Path, timeout: float, res=RES) -> dict:
     from .scaling import tachyon as run_tachyon
-    return run_tachyon(path, RES, timeout)
+    return run_tachyon(path, res, timeout)
 
 
 def _w(d, k):
@@ -169,7 +171,8 @@ def markdown(rows: List[dict]) -> str:
             + "\n\nWhole processes, same run (interleaved per N):\n\n" + "\n".join(b) + "\n")
 
 
-def run(cap: float, out: Optional[Path], timeout: float = 900, sizes_list=None) -> List[dict]:
+def run(cap: float, out: Optional[Path], timeout: float = 900, sizes_list=None, res=RES) -> List[dict]:
+    """One row per size (``sizes_list`` or :data:`SIZES` up to ``cap``) at ``res``."""
     rows = []
     with tempfile.TemporaryDirectory(prefix="t2mi-native-") as d:
         for i, n in enumerate(sizes_list or sizes(cap)):
@@ -177,12 +180,94 @@ def run(cap: float, out: Optional[Path], timeout: float = 900, sizes_list=None) 
             with open(path, "w") as fh:
                 gen.WRITERS["spheres"](fh, n)
             if i == 0:
-                native(path, timeout)          # warm Dr.Jit's kernel cache (not recorded)
-                faithful(path, timeout)
-            nat, fai, tac = native(path, timeout), faithful(path, timeout), tachyon(path, timeout)
+                native(path, timeout, res)          # warm Dr.Jit's kernel cache (not recorded)
+                faithful(path, timeout, res)
+            nat, fai, tac = native(path, timeout, res), faithful(path, timeout, res), tachyon(path, timeout, res)
             r = row_of(n, nat, fai, tac)
             rows.append(r)
             print("  " + "  ".join(f"{k}={C.fmt(v)}" for k, v in r.items() if v is not None), flush=True)
             path.unlink()
     C.write_table(rows, out, "native")
     return rows
+
+
+THRESHOLD_SIZES = (25, 50, 100, 200, 400)
+
+
+def threshold(sizes_list=THRESHOLD_SIZES, repeat: int = 2, res=RES) -> List[dict]:
+    """Where curves start to pay: for each N, the scene built with built-in spheres and with
+    curves (``sphere_shapes="curve"``) in this process, CPU seconds of compile + load and of
+    a second ``direct`` render (medians of ``repeat``, the two kinds interleaved)."""
+    import io
+    import resource
+    import drjit as dr
+    import mitsuba as mi
+    from ..native import options_from
+    from ..native.compiler import build
+    from ..overrides import Overrides, apply
+    from ..parser import parse_string
+    from ..render import select_variant
+    select_variant("auto")
+
+    def cpu():
+        u = resource.getrusage(resource.RUSAGE_SELF)
+        return u.ru_utime + u.ru_stime
+    acc = {}
+    for _ in range(repeat):
+        for n in sizes_list:
+            f = io.StringIO()
+            gen.WRITERS["spheres"](f, n)
+            m = apply(parse_string(f.getvalue()), Overrides(res=res))
+            for mode in ("builtin", "curve"):
+                c0 = cpu()
+                b = build(m, options_from({"sphere_shapes": mode}))
+                scene = mi.load_dict(b.load_dict())
+                c1 = cpu()
+                integ = mi.load_dict({"type": "direct"})
+                for seed in range(2):
+                    c2 = cpu()
+                    img = mi.render(scene, integrator=integ, spp=1, seed=seed)
+                    dr.eval(img)
+                    dr.sync_thread()
+                    c3 = cpu()
+                acc.setdefault((n, mode), []).append((c1 - c0, c3 - c2, len(b.bsdfs)))
+    rows = []
+    for n in sizes_list:
+        r = {"n": n}
+        for mode in ("builtin", "curve"):
+            v = sorted(acc[(n, mode)])
+            r[f"{mode}_load_cpu"] = C.median([x[0] for x in v])
+            r[f"{mode}_direct_cpu"] = C.median([x[1] for x in v])
+            r[f"{mode}_bsdfs"] = v[0][2]
+        rows.append(r)
+    return rows
+
+
+THRESHOLD_COLS = [("N", "n", "{}"), ("built-in: BSDFs", "builtin_bsdfs", "{}"),
+                  ("built-in: compile + load CPU s", "builtin_load_cpu", "{:.3f}"),
+                  ("built-in: direct CPU s", "builtin_direct_cpu", "{:.3f}"),
+                  ("curve: BSDFs", "curve_bsdfs", "{}"),
+                  ("curve: compile + load CPU s", "curve_load_cpu", "{:.3f}"),
+                  ("curve: direct CPU s", "curve_direct_cpu", "{:.3f}")]
+
+
+def main(argv=None) -> int:
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.native",
+                                 description="where many-sphere curves start to pay (the sphere_shapes threshold)")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--doc", type=Path, default=None, help="write the table into this page")
+    a = ap.parse_args(argv)
+    from .. import docs_tables
+    rows = threshold(repeat=a.repeat)
+    cmd = "python -m tachyon2mi.bench.native" + (f" --repeat {a.repeat}" if a.repeat != 2 else "")
+    body = C.markdown(rows, THRESHOLD_COLS) + "\n"
+    print(body)
+    if a.doc:
+        docs_tables.write_section(a.doc, cmd.split(" --")[0] + " (threshold)", docs_tables.header(
+            cmd, f"{C.drjit_target()}; gen_spheres.py scenes at 512x512, 1 spp; {C.load()}.") + body)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -82,6 +82,8 @@ class Built:
     sphere_curve: Optional[np.ndarray] = None                    # (N,) curve number or -1
     sphere_segment: Optional[np.ndarray] = None                  # (N,) segment in that curve
     curve_objects: Dict[str, object] = field(default_factory=dict)   # curve key -> mi.Shape (load_dict)
+    curve_bsdfs: Dict[str, dict] = field(default_factory=dict)       # their colour-free BSDFs
+    curve_colors: Dict[str, object] = field(default_factory=dict)    # BSDF id -> colour texture (load_dict)
 
     def nearest_builtin(self, key: str) -> dict:
         """The built-in plugin that replaces a registered one (export for Mitsuba's CLI)."""
@@ -130,7 +132,11 @@ class Built:
         """The dict for ``mi.load_dict`` in this process: every BSDF instantiated once and
         shared by the shapes that use it, meshes with their BSDF set."""
         import mitsuba as mi
-        objs = {k: mi.load_dict(v) for k, v in self.bsdfs.items()}
+        from .spheres import segment_colors
+        from .sphere_groups import with_colors
+        self.curve_colors = {g.bsdf_id: segment_colors(g.colors) for g in self.curves if g.colors is not None}
+        objs = {k: mi.load_dict(with_colors(v, self.curve_colors[k]) if k in self.curve_colors else v)
+                for k, v in self.bsdfs.items()}
         self.objects = objs
 
         def resolve(v):
@@ -160,7 +166,7 @@ def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built, curve: np
     """Built-in ``sphere`` shapes (keys ``sphere_<i>``) for the spheres not in ``curve``;
     one :class:`.sphere_groups.CurveGroup` per BSDF for those in it (``built.curves``)."""
     from .builtin_spheres import sphere_shapes
-    from .sphere_groups import CurveGroup
+    from .sphere_groups import curve_groups
     s = scene.geometry.spheres
     out: Dict[str, dict] = {}
     if not len(s):
@@ -170,26 +176,25 @@ def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built, curve: np
     n = len(s)
     built.sphere_curve = np.full(n, -1, np.int32)
     built.sphere_segment = np.full(n, -1, np.int64)
-    by_bsdf: Dict[str, list] = {}
+    by_texture: Dict[int, np.ndarray] = {}
     for t in np.unique(tex[ok]):
         mask = ok & (tex == t)
-        ref = bsdf_ref(int(t))
-        ref.pop("_tex", None)
         sel = np.nonzero(mask & ~curve)[0]
         if len(sel):
+            ref = bsdf_ref(int(t))
+            ref.pop("_tex", None)
             keys = [f"sphere_{i}" for i in sel]
             out.update(sphere_shapes(s.center[sel].astype(np.float32), s.radius[sel].astype(np.float32),
                                      None, bsdf=ref, variant=variant, keys=keys))
             built.sphere_keys.update({int(i): f"sphere_{i}" for i in sel})
         csel = np.nonzero(mask & curve)[0]
         if len(csel):
-            by_bsdf.setdefault(ref["id"], []).append(csel)
-    for bid, parts in by_bsdf.items():
-        idx = np.sort(np.concatenate(parts)) if len(parts) > 1 else parts[0]
-        g = len(built.curves)
-        built.curves.append(CurveGroup(f"spheres_{bid}", bid, idx, s.center[idx], s.radius[idx]))
-        built.sphere_curve[idx] = g
-        built.sphere_segment[idx] = np.arange(len(idx))
+            by_texture[int(t)] = csel
+    built.curves, extra = curve_groups(scene, by_texture, bsdf_ref, built.options.materials)
+    built.curve_bsdfs = extra
+    for g, grp in enumerate(built.curves):
+        built.sphere_curve[grp.index] = g
+        built.sphere_segment[grp.index] = np.arange(len(grp.index))
     return out
 
 
@@ -311,7 +316,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     shapes.update(_volumes(scene, warn))
     _self_lit(scene, shapes, built.meshes)
     built.shapes = shapes
-    built.bsdfs = {**table.entries(), **colour_table.entries()}
+    built.bsdfs = {**table.entries(), **colour_table.entries(), **built.curve_bsdfs}
     built.light_info = linfo
     built.texture_bsdf = dict(table._of_texture)
     if options.materials == "tachyon":

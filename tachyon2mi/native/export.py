@@ -137,25 +137,36 @@ def _meshes_as_ply(built, path: str, d: dict) -> List[str]:
 
 def _curves_as_files(built, path: str, d: dict) -> List[str]:
     """Each many-sphere ``linearcurve`` (:mod:`.sphere_groups`) as Mitsuba's curve text file
-    beside the XML: the same control points the in-process scene holds."""
+    beside the XML: the same control points the in-process scene holds. The curve file format
+    has no per-segment colour, so a curve whose colour is per segment is written as one file
+    per texture, each with that texture's own BSDF."""
+    from .materials import physical_bsdf
     from .spheres import write_curve_file
     stem = os.path.splitext(os.path.basename(path))[0]
     folder = os.path.dirname(os.path.abspath(path))
     files = []
+    for bid in getattr(built, "curve_bsdfs", {}):
+        d.pop(bid, None)
     for g in getattr(built, "curves", ()):
-        name = f"{stem}.{g.key}.txt"
-        target = os.path.join(folder, name)
-        fd, tmp = tempfile.mkstemp(suffix=".txt", dir=folder)
-        os.close(fd)
-        try:
-            write_curve_file(tmp, g.centers, g.radii)
-            os.replace(tmp, target)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        files.append(target)
-        d[g.key] = {"type": "linearcurve", "filename": name, "bsdf": {"type": "ref", "id": g.bsdf_id}}
+        if g.colors is None:
+            parts = [(g.key, slice(None), {"type": "ref", "id": g.bsdf_id})]
+        else:
+            parts = [(f"{g.key}_t{t}", g.textures == t, physical_bsdf(built.scene.textures[int(t)]))
+                     for t in np.unique(g.textures)]
+        for key, sel, bsdf in parts:
+            name = f"{stem}.{key}.txt"
+            target = os.path.join(folder, name)
+            fd, tmp = tempfile.mkstemp(suffix=".txt", dir=folder)
+            os.close(fd)
+            try:
+                write_curve_file(tmp, g.centers[sel], g.radii[sel])
+                os.replace(tmp, target)
+            except BaseException:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+                raise
+            files.append(target)
+            d[key] = {"type": "linearcurve", "filename": name, "bsdf": bsdf}
     return files
 
 

@@ -188,26 +188,30 @@ def _params_class():
             table = ts.built
             objs = ts.bsdf_objects
             ids = ts.texture_bsdf
-            for name, row in stable_names(ts.model.textures).items():
-                if row not in ids:
+            names = stable_names(ts.model.textures)
+            self._curves.texture_names = {row: name for name, row in names.items()}
+            for name, row in names.items():
+                in_curves = self._curves.colour_curves(row)
+                if row not in ids and not in_curves:
                     continue
-                obj = objs[ids[row]]
-                own = mi.traverse(obj)
+                obj = objs[ids[row]] if row in ids else None
+                own = mi.traverse(obj) if obj is not None else {}
                 tex = ts.model.textures[row]
                 refl = [k for k in own.keys() if k.endswith("reflectance.value") and "specular" not in k]
                 keys = {}
-                if refl:
+                if refl or in_curves:
                     keys[f"texture.{name}.color"] = C3(tex.color)
                 if "opacity.value" in own.keys():
                     keys[f"texture.{name}.opacity"] = F1(tex.opacity)
                 if not keys:
                     continue
 
-                def apply(name=name, obj=obj, refl=tuple(refl), kd=float(tex.diffuse)):
+                def apply(name=name, obj=obj, refl=tuple(refl), kd=float(tex.diffuse), row=row):
                     out = []
                     if f"texture.{name}.color" in self._make:
                         c = mi.Color3f(self._var(f"texture.{name}.color")) * kd
                         out += [(obj, k, c) for k in refl]
+                        out += self._curves.colour_writes(row)
                     if f"texture.{name}.opacity" in self._make:
                         out.append((obj, "opacity.value", mi.Float(self._var(f"texture.{name}.opacity"))))
                     return out
@@ -425,6 +429,34 @@ class _CurveKeys:
         if self._curve is None:
             return {}
         return {f"curve.{g}": (lambda g=g: self._apply(g)) for g in range(len(self._b.curves))}
+
+    def colour_curves(self, row):
+        """The curves whose per-segment colours include texture ``row``."""
+        return [g for g in getattr(self._b, "curves", ()) if g.colors is not None and row in g.textures]
+
+    def colour_writes(self, row):
+        """``(colour texture, 'colors', value)`` for each curve holding texture ``row``: the
+        build's colours with every texture key of that curve that was read applied (so that
+        several textures changed together all land, whichever group is applied last)."""
+        import drjit as dr
+        import mitsuba as mi
+        p = self._p
+        out = []
+        for g in self.colour_curves(row):
+            obj = self._b.curve_colors[g.bsdf_id]
+            col = mi.Float(np.ascontiguousarray(g.colors, np.float32).ravel())
+            seg_tex = mi.UInt32(np.repeat(np.asarray(g.textures, np.uint32), 3))
+            comp = mi.UInt32(np.tile(np.arange(3, dtype=np.uint32), len(g.textures)))
+            for r in np.unique(g.textures).tolist():
+                key = f"texture.{self.texture_names.get(r)}.color"
+                if key not in p._vars:
+                    continue
+                c = mi.Color3f(p._var(key)) * float(self._model.textures[r].diffuse)
+                c = dr.clip(c, 0.0, 1.0)
+                val = dr.select(comp == 0, c.x, dr.select(comp == 1, c.y, c.z))
+                col = dr.select(seg_tex == r, val, col)
+            out.append((obj, "colors", col))
+        return out
 
     def _warn_grad(self, i):
         if getattr(self, "_warned", False):

@@ -257,6 +257,12 @@ def _use_variant(variant: str):
     return mi, _variant_classes()
 
 
+def segment_colors(colors):
+    """A texture of per-primitive colours (float (N, 3)), gathered by ``si.prim_index``; a
+    BSDF given it as reflectance colours each segment of the curve it is attached to."""
+    return _variant_classes()(colors)
+
+
 _SEED: Dict[str, str] = {}
 
 
