@@ -251,14 +251,85 @@ THRESHOLD_COLS = [("N", "n", "{}"), ("built-in: BSDFs", "builtin_bsdfs", "{}"),
                   ("curve: direct CPU s", "curve_direct_cpu", "{:.3f}")]
 
 
+def _gradient_scene(n_small: int = 150, seed: int = 3) -> str:
+    import numpy as np
+    rng = np.random.default_rng(seed)
+    lines = ["BEGIN_SCENE RESOLUTION 64 64 CAMERA ZOOM 1 ASPECTRATIO 1 ANTIALIASING 0 RAYDEPTH 4 "
+             "CENTER 0 0 -4 VIEWDIR 0 0 1 UPDIR 0 1 0 END_CAMERA",
+             "BACKGROUND 0.3 0.3 0.3 LIGHT CENTER 2 3 -5 RAD 0.5 COLOR 1 1 1",
+             "TEXDEF t AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.9 0.4 0.2 TEXFUNC 0",
+             "SPHERE CENTER 0 0 0 RAD 0.6 t"]
+    lines += [f"SPHERE CENTER {x:.3f} {y:.3f} 2 RAD 0.05 t" for x, y in rng.uniform(-1.5, 1.5, (n_small, 2))]
+    return "\n".join(lines + ["END_SCENE"])
+
+
+def curve_gradient(spp: int = 64, seeds: int = 4, h: float = 0.02, integrator: str = "prb_projective") -> List[dict]:
+    """d loss / d x of the big sphere (x-ramp-weighted mean image) by AD, built-in sphere
+    against the same sphere as a curve segment (AD through the raw ``control_points``: the sum
+    of the x gradients of its two control points, times k), and by central differences of
+    the model-unit x (h, ``seeds`` seeds averaged) through the ``sphere.0.center`` key."""
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+    from .. import load_string
+    from ..render import select_variant
+    select_variant("auto")
+    text = _gradient_scene()
+    W = mi.TensorXf(np.repeat(np.linspace(0, 1, 64)[None, :, None], 64, 0).repeat(3, 2).astype(np.float32))
+
+    def loss(img):
+        return dr.mean(img * W, axis=None)
+    rows = []
+    for mode in ("builtin", "curve"):
+        ts = load_string(text, engine="mitsuba", sphere_shapes=mode)
+        integ = {"type": integrator}
+        p = ts.params
+        ads = []
+        for sd in range(seeds):
+            if mode == "builtin":
+                c = p["sphere.0.center"]
+                dr.enable_grad(c)
+                p.update()
+                dr.backward(loss(ts.render(spp=spp, seed=sd, integrator=integ)))
+                ads.append(float(dr.grad(c).x[0]))
+                dr.disable_grad(c)
+            else:
+                raw = mi.traverse(ts.scene)
+                key = f"{ts.built.curves[0].key}.control_points"
+                cp = raw[key]
+                dr.enable_grad(cp)
+                raw.update()
+                img = ts._compose(mi.render(ts.scene, raw, integrator=ts.integrator(integ), spp=spp, seed=sd))
+                dr.backward(loss(img))
+                g = np.array(dr.grad(cp))
+                j = int(ts.built.sphere_segment[0])
+                ads.append(float(g[8 * j] + g[8 * j + 4]) * ts.built.world_scale)
+                dr.disable_grad(cp)
+        vals = []
+        for sign in (1, -1):
+            p["sphere.0.center"] = mi.Point3f(h * sign, 0, 0)
+            p.update()
+            vals.append(float(np.mean([loss(ts.render(spp=spp, seed=sd, integrator=integ)).array[0]
+                                       for sd in range(seeds)])))
+        rows.append({"sphere": mode, "ad": float(np.mean(ads)), "fd": (vals[0] - vals[1]) / (2 * h)})
+    return rows
+
+
 def main(argv=None) -> int:
     import argparse
     ap = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.native",
                                  description="where many-sphere curves start to pay (the sphere_shapes threshold)")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--doc", type=Path, default=None, help="write the table into this page")
+    ap.add_argument("--gradient", action="store_true",
+                    help="instead: a sphere's x gradient through a curve against a built-in sphere and finite differences")
     a = ap.parse_args(argv)
     from .. import docs_tables
+    if a.gradient:
+        rows = curve_gradient()
+        print(C.markdown(rows, [("sphere as", "sphere", "{}"), ("AD (prb_projective)", "ad", "{:.5f}"),
+                                ("central differences", "fd", "{:.5f}")]))
+        return 0
     rows = threshold(repeat=a.repeat)
     cmd = "python -m tachyon2mi.bench.native" + (f" --repeat {a.repeat}" if a.repeat != 2 else "")
     body = C.markdown(rows, THRESHOLD_COLS) + "\n"

@@ -15,8 +15,9 @@ to a Tachyon scene for :mod:`.compiler`:
   colour is taken out (:func:`curve_groups`; the colour is per segment);
 * the rest are built-in ``sphere`` shapes, one each, as before.
 
-``gradients=True`` keeps built-in spheres: Mitsuba 3.9 gives no gradient with respect to a
-curve's control points (docs/native-spheres.md).
+``gradients=True`` keeps built-in spheres: Mitsuba 3.9.1's gradients with respect to a
+curve's control points are wrong (the sign of a sphere's x gradient flipped against finite
+differences; docs/native-spheres.md), so :mod:`.params` passes curve keys detached.
 """
 from __future__ import annotations
 

@@ -53,8 +53,8 @@ as attributes): on the curve a texture that gathers by ``si.prim_index`` (segmen
 ``{'type': 'mesh_attribute', 'name': 'face_color'}`` reads both (it reads black on
 ``ellipsoids``, whose attributes are not texture attributes), so no extra plugin is needed;
 the default BSDF is ``diffuse`` with that reflectance.  Without colours the attribute reads
-(1, 1, 1).  Gradients: curve control points are not differentiable in Mitsuba 3.9; a caller
-that needs sphere-position gradients asks for built-in spheres (``builtin=True``).
+(1, 1, 1).  Gradients: Mitsuba 3.9.1 propagates gradients into curve control points but they are
+wrong (measured against finite differences, docs/native-spheres.md); a caller that needs sphere-position gradients asks for built-in spheres (``builtin=True``).
 """
 from __future__ import annotations
 
