@@ -134,9 +134,10 @@ def test_native_part_times_every_phase_of_three_renderers(tmp_path, tachyon_nox)
     assert r["n_build_s"] == r["n_compile_s"] + r["n_load_s"]
     assert r["n_process_s"] > r["n_build_s"] and r["n_rss_mb"] > 0 and r["t_rss_mb"] > 0 and r["f_rss_mb"] > 0
     assert r["process_vs_tachyon"] == r["n_process_s"] / r["t_process_s"]
+    assert r["n_cpu_s"] > r["n_build_cpu"] and r["cpu_vs_tachyon"] == r["n_cpu_s"] / r["t_cpu_s"]
     assert json.loads((tmp_path / "native.json").read_text())[0]["n"] == n
     md = native.markdown(rows)
-    assert f"| {n} | 1 |" in md and "tachyon-nox process s" in md
+    assert f"| {n} | 1 |" in md and "tachyon-nox process s" in md and "CPU native / tachyon" in md
     page = tmp_path / "native-bench.md"
     docs_tables.write_section(page, docs_section("native"), md)
     assert docs_tables.read_section(page, docs_section("native")).strip() == md.strip()

@@ -62,7 +62,9 @@ for name in ("direct", "path"):
         img = mi.render(scene, integrator=integ, spp=1, seed=rep)
         dr.eval(img); dr.sync_thread()
         out[f"{name}{rep}"] = since(t)
-out["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+u = resource.getrusage(resource.RUSAGE_SELF)
+out["rss_mb"] = u.ru_maxrss / 1024
+out["cpu_s"] = u.ru_utime + u.ru_stime
 print(json.dumps(out))
 """
 
@@ -118,7 +120,8 @@ def row_of(n: int, nat: dict, fai: dict, tac: dict) -> dict:
              n_direct_s=_w(nat, "direct2"), n_direct_cpu=_c(nat, "direct2"),
              n_direct_first_s=_w(nat, "direct1"),
              n_path_s=_w(nat, "path2"), n_path_cpu=_c(nat, "path2"),
-             n_process_s=nat.get("process_s"), n_rss_mb=nat.get("rss_mb"), n_error=nat.get("error"),
+             n_process_s=nat.get("process_s"), n_cpu_s=nat.get("cpu_s"), n_rss_mb=nat.get("rss_mb"),
+             n_error=nat.get("error"),
              f_parse_s=fai.get("parse_s"), f_compile_s=fai.get("compile_s"), f_render_s=fai.get("render_s"),
              f_process_s=fai.get("process_s"), f_cpu_s=fai.get("cpu_s"), f_rss_mb=fai.get("rss_mb"),
              f_error=fai.get("error"),
@@ -130,6 +133,8 @@ def row_of(n: int, nat: dict, fai: dict, tac: dict) -> dict:
     r["process_vs_tachyon"] = C.ratio(r["n_process_s"], r["t_process_s"])
     r["process_vs_faithful"] = C.ratio(r["n_process_s"], r["f_process_s"])
     r["render_vs_tachyon"] = C.ratio(r["n_path_s"], r["t_render_s"])
+    r["cpu_vs_tachyon"] = C.ratio(r["n_cpu_s"], r["t_cpu_s"])
+    r["cpu_vs_faithful"] = C.ratio(r["n_cpu_s"], r["f_cpu_s"])
     r["rss_vs_tachyon"] = C.ratio(r["n_rss_mb"], r["t_rss_mb"])
     r["rss_vs_faithful"] = C.ratio(r["n_rss_mb"], r["f_rss_mb"])
     return r
@@ -148,7 +153,8 @@ def markdown(rows: List[dict]) -> str:
          "path 1 spp s | process s | peak RSS MB |", "|" + "---|" * 10]
     b = ["| N | native process s | faithful process s | tachyon-nox process s | native / faithful | "
          "native / tachyon | native path / tachyon trace | native RSS MB | faithful RSS MB | tachyon RSS MB | "
-         "RSS native / tachyon | faithful CPU s | tachyon CPU s |", "|" + "---|" * 13]
+         "RSS native / tachyon | native CPU s | faithful CPU s | tachyon CPU s | CPU native / faithful | "
+         "CPU native / tachyon |", "|" + "---|" * 16]
     f = C.fmt
     for r in rows:
         a.append(f"| {r['n']} | {f(r['curves'])} | {_pair(r['n_parse_s'], r['n_parse_cpu'])} | "
@@ -161,11 +167,12 @@ def markdown(rows: List[dict]) -> str:
                  f"{f(r['t_process_s'], '{:.2f}')} | {f(r['process_vs_faithful'], '{:.2f}')} | "
                  f"{f(r['process_vs_tachyon'], '{:.2f}')} | {f(r['render_vs_tachyon'], '{:.2f}')} | "
                  f"{f(r['n_rss_mb'], '{:.0f}')} | {f(r['f_rss_mb'], '{:.0f}')} | {f(r['t_rss_mb'], '{:.0f}')} | "
-                 f"{f(r['rss_vs_tachyon'], '{:.2f}')} | {f(r['f_cpu_s'], '{:.2f}')} | {f(r['t_cpu_s'], '{:.2f}')} |")
+                 f"{f(r['rss_vs_tachyon'], '{:.2f}')} | {f(r['n_cpu_s'], '{:.2f}')} | {f(r['f_cpu_s'], '{:.2f}')} | "
+                 f"{f(r['t_cpu_s'], '{:.2f}')} | {f(r['cpu_vs_faithful'], '{:.2f}')} | {f(r['cpu_vs_tachyon'], '{:.2f}')} |")
         errs = [f"{w}: {r[k]}" for w, k in (("native", "n_error"), ("faithful", "f_error"), ("tachyon", "t_error"))
                 if r.get(k)]
         if errs:
-            b.append(f"| {r['n']} | " + "; ".join(errs) + " |" + " |" * 12)
+            b.append(f"| {r['n']} | " + "; ".join(errs) + " |" + " |" * 15)
     return ("Native phases, wall / CPU seconds (CPU = user + system of all threads over the phase); "
             "renders are the second of two, the first in brackets:\n\n" + "\n".join(a)
             + "\n\nWhole processes, same run (interleaved per N):\n\n" + "\n".join(b) + "\n")
