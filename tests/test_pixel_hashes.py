@@ -1,5 +1,6 @@
 """The bit-identity helper (tachyon2mi.bench.pixel_hashes): its hashes see one ulp, a
-second render of a scene gives the same hash, and --check fails on a changed one."""
+second render of a scene gives the same hash, and --check fails on a changed one; the
+render-phase profiler (tachyon2mi.bench.render_profile) runs and leaves the engine as it was."""
 from __future__ import annotations
 
 import numpy as np
@@ -36,3 +37,16 @@ def test_write_then_check_then_a_changed_hash(tmp_path, capsys, examples_dir):
     cap = capsys.readouterr()
     assert "tetra" in cap.out and "DIFFERENT" in cap.out and "1 values differ" in cap.out
     assert "1 scene(s) changed: tetra" in cap.err
+
+
+def test_render_profile_reports_levels_and_restores_the_engine(capsys, examples_dir):
+    from tachyon2mi.bench import render_profile as rp
+    from tachyon2mi.plugins import tachyon_integrator as TI
+    from tachyon2mi.plugins.engine import level as LV, shadows as SH
+    before = (TI.TachyonIntegrator.render_image, LV.WavefrontLevel.__call__, SH.ShadowQuery.trace)
+    assert rp.main(["--scenes", "tetra", "--repeat", "1", "--no-tachyon", "--no-shadows"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("tetra: render CPU ") and " levels (rays: kernel ms) " in out
+    # one warm-up render before the measured ones: its kernels came from a cache or were compiled
+    assert "warm-up render's kernels {'compiled'" in out
+    assert (TI.TachyonIntegrator.render_image, LV.WavefrontLevel.__call__, SH.ShadowQuery.trace) == before

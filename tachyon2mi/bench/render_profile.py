@@ -1,0 +1,171 @@
+"""Where the render phase's time goes, per scene, in CPU seconds (user + system of this
+process, all threads), which stay comparable on a machine other jobs load::
+
+    python -m tachyon2mi.bench.render_profile --scenes balls,teapot,dna,lattice,820spheres,island
+
+For each scene: the render phase's CPU seconds (the integrator's render calls, the compile
+left out; median of ``--repeat`` renders after one warm-up render in this process), the
+main thread's share of it, the (wall) time spent tracing the levels in Python, the
+levels (rays per level and the kernel time of each level's kernel), the kernels launched
+and where they came from (compiled, Dr.Jit's memory or disk cache), and tachyon-nox's
+whole process in CPU seconds (2 threads) with the ratio.  ``--no-shadows`` renders every
+shadow ray as unblocked (the images differ: a measurement of the shadow rays' share, not
+a render).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from typing import List
+
+from .pixel_hashes import scene_paths
+
+
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def _thread_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_THREAD)
+    return r.ru_utime + r.ru_stime
+
+
+def tachyon_cpu(path, threads: int = 2) -> float:
+    """tachyon-nox's whole process, user + system seconds (its children's rusage)."""
+    exe = shutil.which("tachyon-nox")
+    if exe is None:
+        return float("nan")
+    with tempfile.TemporaryDirectory() as d:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([exe, str(path), "-format", "PPM", "-o", os.path.join(d, "t.ppm"),
+                        "-numthreads", str(threads)], cwd=str(path.parent), capture_output=True, timeout=600)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+class _Meter:
+    """Wraps the integrator's render call and the level's Python call to time them."""
+
+    def __init__(self):
+        from ..plugins import tachyon_integrator as TI
+        from ..plugins.engine import level as LV
+        self.render_cpu = self.main_cpu = self.trace_cpu = 0.0
+        cls, lv = TI.TachyonIntegrator, LV.WavefrontLevel
+        self._undo = [(cls, "render_image", cls.render_image), (lv, "__call__", lv.__call__)]
+        ri, call = cls.render_image, lv.__call__
+        meter = self
+
+        def render_image(self, *a, **k):
+            import drjit as dr
+            c, m = _cpu(), _thread_cpu()
+            img = ri(self, *a, **k)
+            dr.eval(img)
+            dr.sync_thread()
+            meter.render_cpu += _cpu() - c
+            meter.main_cpu += _thread_cpu() - m
+            return img
+
+        def level(self, *a, **k):
+            # wall time of a single-threaded Python call: its tracing (no kernel runs in it)
+            m = time.perf_counter()
+            out = call(self, *a, **k)
+            meter.trace_cpu += time.perf_counter() - m
+            return out
+        cls.render_image, lv.__call__ = render_image, level
+
+    def reset(self):
+        self.render_cpu = self.main_cpu = self.trace_cpu = 0.0
+
+    def close(self):
+        for owner, name, f in self._undo:
+            setattr(owner, name, f)
+
+
+def _no_shadows():
+    from ..plugins.engine import shadows as SH
+    import mitsuba as mi
+    orig = SH.ShadowQuery.trace
+    SH.ShadowQuery.trace = lambda self, scene, p, Ng, L, dist, ss, so, active, exact_self=False: \
+        (mi.Bool(active), mi.Float(1.0))
+    return lambda: setattr(SH.ShadowQuery, "trace", orig)
+
+
+def profile(path, repeat: int, threads: int) -> dict:
+    import drjit as dr
+    from ..errors import WarningSink
+    from ..options import RenderOptions
+    from ..parser import parse
+    from ..render import render
+    cwd = os.getcwd()
+    os.chdir(path.parent)
+    meter = _Meter()
+    try:
+        scene = parse(str(path), warn=WarningSink())
+        opts = RenderOptions(threads=threads, progress="off")
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        render(scene, opts, warn=WarningSink())          # warm-up: kernels into memory
+        first = dr.kernel_history()
+        runs = []
+        for _ in range(repeat):
+            meter.reset()
+            res = render(scene, opts, warn=WarningSink())
+            hist = dr.kernel_history()
+            runs.append((meter.render_cpu, meter.main_cpu, meter.trace_cpu, res.stats["render_s"], hist))
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        meter.close()
+        os.chdir(cwd)
+    runs.sort(key=lambda r: r[0])
+    cpu, main, trace, render_s, hist = runs[len(runs) // 2]
+    jit = [e for e in hist if str(e["type"]).endswith("JIT")]
+    levels = [(e["size"], e["execution_time"]) for e in jit if e.get("operation_count", 0) > 100]
+    src = {"compiled": 0, "memory": 0, "disk": 0}
+    for e in first:
+        if "cache_hit" in e:
+            src["compiled" if not e["cache_hit"] else "disk" if e.get("cache_disk") else "memory"] += 1
+    return {"scene": path.stem, "cpu": cpu, "main": main, "trace": trace, "render_s": render_s,
+            "median_of": len(runs), "levels": levels, "launches": len(hist), "jit": len(jit),
+            "first_render_kernels": src, "spread": (runs[0][0], runs[-1][0])}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.render_profile",
+                                 description=__doc__.split("\n")[0])
+    ap.add_argument("--scenes", default="balls,teapot,dna,lattice,820spheres,island")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-shadows", action="store_true", help="every shadow ray unblocked (images differ)")
+    ap.add_argument("--no-tachyon", action="store_true", help="do not run tachyon-nox")
+    a = ap.parse_args(argv)
+    from ..render import select_variant
+    select_variant("auto")
+    undo = _no_shadows() if a.no_shadows else None
+    rows: List[dict] = []
+    try:
+        for p in scene_paths(a.scenes.split(",")):
+            r = profile(p, a.repeat, a.threads)
+            t = float("nan") if a.no_tachyon else statistics.median(tachyon_cpu(p, a.threads) for _ in range(a.repeat))
+            lv = ", ".join(f"{n}: {ms:.0f}" for n, ms in r["levels"])
+            print(f"{r['scene']}: render CPU {r['cpu']:.3f} s (main thread {r['main']:.3f}, tracing "
+                  f"{1e3 * r['trace']:.1f} ms; runs {r['spread'][0]:.3f}-{r['spread'][1]:.3f}), render_s "
+                  f"{r['render_s']:.3f}; tachyon-nox process CPU {t:.3f} s, ratio {r['cpu'] / t:.2f}\n"
+                  f"    {len(r['levels'])} levels (rays: kernel ms) {lv}; {r['launches']} launches, "
+                  f"{r['jit']} JIT kernels; warm-up render's kernels {r['first_render_kernels']}", flush=True)
+            rows.append(r)
+    finally:
+        if undo:
+            undo()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
