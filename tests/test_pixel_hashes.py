@@ -50,3 +50,17 @@ def test_render_profile_reports_levels_and_restores_the_engine(capsys, examples_
     # one warm-up render before the measured ones: its kernels came from a cache or were compiled
     assert "warm-up render's kernels {'compiled'" in out
     assert (TI.TachyonIntegrator.render_image, LV.WavefrontLevel.__call__, SH.ShadowQuery.trace) == before
+
+
+def test_loop_counts_of_a_sphere_grid_scene(capsys, examples_dir):
+    import drjit as dr
+    from tachyon2mi.bench import render_profile as rp
+    from tachyon2mi.plugins.engine import grid_walk
+    assert rp.main(["--scenes", "2balls", "--loops"]) == 0
+    lines = dict(l.strip().split(": ", 1) for l in capsys.readouterr().out.splitlines()[1:])
+    entering, called = map(int, lines["tachyon_grid"].split(",")[0].split("/"))
+    # every camera ray at 256x256 asks the grid once, and so does every child ray
+    assert called >= 256 * 256
+    assert 0 < entering <= called
+    assert float(lines["tachyon_grid"].split(", ")[1]) >= 1.0
+    assert grid_walk.dr is dr

@@ -10,7 +10,8 @@ levels (rays per level and the kernel time of each level's kernel), the kernels 
 and where they came from (compiled, Dr.Jit's memory or disk cache), and tachyon-nox's
 whole process in CPU seconds (2 threads) with the ratio.  ``--no-shadows`` renders every
 shadow ray as unblocked (the images differ: a measurement of the shadow rays' share, not
-a render).
+a render).  ``--loops`` counts instead how often each of the engine's loops runs: grid
+cells walked and spheres tested per ray, Embree searches per ray, shadow rays.
 """
 from __future__ import annotations
 
@@ -98,6 +99,58 @@ def _no_shadows():
     return lambda: setattr(SH.ShadowQuery, "trace", orig)
 
 
+LOOP_MODULES = ("grid_walk", "shadows", "closest_hit", "lights")
+
+
+def loop_counts(path, res=(256, 256), threads: int = 2) -> dict:
+    """Per labelled loop of the engine: (lanes that enter it, lanes it is called with,
+    iterations per entering lane, most iterations of a lane), from one render at ``res``
+    with evaluated loops (each loop's trip counts can then be read; the nesting stays:
+    an inner loop is called once per outer iteration)."""
+    import importlib
+    import drjit as dr
+    import mitsuba as mi
+    import numpy as np
+    from ..errors import WarningSink
+    from ..options import RenderOptions
+    from ..overrides import Overrides, apply
+    from ..parser import parse
+    from ..render import render
+    counts = {}
+    real = dr.while_loop
+
+    def counted(state, cond, body, label=None, **kw):
+        st = tuple(state)
+        entering = np.array(cond(*st))
+        out = real((dr.zeros(mi.UInt32, entering.size), *st), lambda c, *s: cond(*s),
+                   lambda c, *s: (c + 1, *body(*s)), label=label, **kw)
+        trips = np.array(out[0])
+        e = counts.setdefault(label, [0, 0, 0, 0])
+        e[0] += int(np.count_nonzero(entering))
+        e[1] += entering.size
+        e[2] += int(trips.sum())
+        e[3] = max(e[3], int(trips.max()) if trips.size else 0)
+        return out[1:]
+
+    class _Dr:
+        def __getattr__(self, k):
+            return counted if k == "while_loop" else getattr(dr, k)
+    mods = [importlib.import_module(f"..plugins.engine.{m}", __package__) for m in LOOP_MODULES]
+    cwd = os.getcwd()
+    os.chdir(path.parent)
+    try:
+        for m in mods:
+            m.dr = _Dr()
+        scene = apply(parse(str(path), warn=WarningSink()), Overrides(res=res))
+        with dr.scoped_set_flag(dr.JitFlag.SymbolicLoops, False):
+            render(scene, RenderOptions(threads=threads, progress="off"), warn=WarningSink())
+    finally:
+        for m in mods:
+            m.dr = dr
+        os.chdir(cwd)
+    return {k: (a, n, it / max(a, 1), mx) for k, (a, n, it, mx) in counts.items()}
+
+
 def profile(path, repeat: int, threads: int) -> dict:
     import drjit as dr
     from ..errors import WarningSink
@@ -145,11 +198,19 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-shadows", action="store_true", help="every shadow ray unblocked (images differ)")
     ap.add_argument("--no-tachyon", action="store_true", help="do not run tachyon-nox")
+    ap.add_argument("--loops", action="store_true",
+                    help="instead: trip counts of the engine's loops, one render at 256x256 (evaluated loops)")
     a = ap.parse_args(argv)
     from ..render import select_variant
     select_variant("auto")
     undo = _no_shadows() if a.no_shadows else None
     rows: List[dict] = []
+    if a.loops:
+        for p in scene_paths(a.scenes.split(",")):
+            print(f"{p.stem} (256x256): loop: lanes entering / lanes called, trips per entering lane, most")
+            for k, (e, n, per, mx) in loop_counts(p, threads=a.threads).items():
+                print(f"    {k}: {e}/{n}, {per:.2f}, {mx}", flush=True)
+        return 0
     try:
         for p in scene_paths(a.scenes.split(",")):
             r = profile(p, a.repeat, a.threads)
