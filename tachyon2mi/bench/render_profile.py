@@ -5,7 +5,7 @@ process, all threads), which stay comparable on a machine other jobs load::
 
 For each scene: the render phase's CPU seconds (the integrator's render calls, the compile
 left out; median of ``--repeat`` renders after one warm-up render in this process), the
-main thread's share of it, the (wall) time spent tracing the levels in Python, the
+main thread's share of it, its CPU seconds spent tracing the levels in Python, the
 levels (rays per level and the kernel time of each level's kernel), the kernels launched
 and where they came from (compiled, Dr.Jit's memory or disk cache), and tachyon-nox's
 whole process in CPU seconds (2 threads) with the ratio.  ``--no-shadows`` renders every
@@ -23,7 +23,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from typing import List
 
 from .pixel_hashes import scene_paths
@@ -75,10 +74,11 @@ class _Meter:
             return img
 
         def level(self, *a, **k):
-            # wall time of a single-threaded Python call: its tracing (no kernel runs in it)
-            m = time.perf_counter()
+            # the main thread's CPU time in the level's Python call: its tracing (no kernel
+            # runs meanwhile: the scheduler waits for each level's kernel before the next)
+            m = _thread_cpu()
             out = call(self, *a, **k)
-            meter.trace_cpu += time.perf_counter() - m
+            meter.trace_cpu += _thread_cpu() - m
             return out
         cls.render_image, lv.__call__ = render_image, level
 
