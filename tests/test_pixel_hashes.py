@@ -27,6 +27,12 @@ def test_write_then_check_then_a_changed_hash(tmp_path, capsys, examples_dir):
     assert ph.main(["--scenes", "tetra,null2", "--check", tsv]) == 0
     out = capsys.readouterr().out
     assert out.count(" same") == 2
+    # another hash over the same values (a TSV written by another version): not a change
+    text = (tmp_path / "h.tsv").read_text()
+    (tmp_path / "h.tsv").write_text(text.replace(rows["tetra"], "f" * 64))
+    assert ph.main(["--scenes", "tetra", "--check", tsv]) == 0
+    assert "same values, another hash" in capsys.readouterr().out
+    (tmp_path / "h.tsv").write_text(text)
     # a stored image one ulp off: the check names the scene and how many values differ
     ref = np.load(tmp_path / "h.tsv.d" / "tetra.npy")
     ref.flat[0] = np.nextafter(ref.flat[0], np.float32(2))

@@ -15,8 +15,8 @@ child of one ray) differ by 1–3 ulp from run to run, because Dr.Jit's per-thre
 partial images are summed in whatever order the threads finish.  The heavy scenes
 (``--small``, default ``sc98ao,dnadof``: ambient occlusion and depth of field, minutes at
 their own sample counts) run at 96x72 with their own samples.  Each line also gives the
-render call's wall and CPU seconds (user + system of this process, all threads), which
-are what to compare on a loaded machine.
+render call's wall and CPU seconds (user + system of this process, all threads; the
+scene's compile included), which are what to compare on a loaded machine.
 """
 from __future__ import annotations
 
@@ -116,13 +116,18 @@ def main(argv=None) -> int:
         if a.check:
             verdict = "same" if want.get(r["scene"]) == r["sha256"] else \
                 ("new" if r["scene"] not in want else "DIFFERENT")
-            if verdict == "DIFFERENT":
+            ref = ref_dir / (r["scene"] + ".npy")
+            if verdict == "DIFFERENT" and "image" in r and ref.is_file():
+                import numpy as np
+                old = np.load(ref)
+                if old.shape != r["image"].shape:
+                    verdict += f" shape {old.shape} -> {r['image'].shape}"
+                else:
+                    d = np.abs(old.astype(np.float64) - r["image"])
+                    verdict = (f"DIFFERENT max|d| {d.max():.3g}, {np.count_nonzero(d)} values differ"
+                               if d.any() else "same values, another hash (written by another version?)")
+            if verdict.startswith("DIFFERENT"):
                 bad.append(r["scene"])
-                ref = ref_dir / (r["scene"] + ".npy")
-                if "image" in r and ref.is_file():
-                    import numpy as np
-                    d = np.abs(np.load(ref).astype(np.float64) - r["image"])
-                    verdict += f" max|d| {d.max():.3g}, {np.count_nonzero(d)} values differ"
         print(f"{r['scene']:28s} {r['sha256'][:16]} wall {r['wall_s']:7.3f} cpu {r['cpu_s']:7.3f} render_s {r['render_s'] or 0:7.3f} {verdict}",
               flush=True)
         if a.write and "image" in r:
