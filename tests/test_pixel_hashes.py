@@ -69,4 +69,6 @@ def test_loop_counts_of_a_sphere_grid_scene(capsys, examples_dir):
     assert called >= 256 * 256
     assert 0 < entering <= called
     assert float(lines["tachyon_grid"].split(", ")[1]) >= 1.0
+    use = float(lines["tachyon_grid"].split(", ")[3].rstrip(" %"))
+    assert 0 < use <= 100
     assert grid_walk.dr is dr

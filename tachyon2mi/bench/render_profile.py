@@ -11,7 +11,8 @@ and where they came from (compiled, Dr.Jit's memory or disk cache), and tachyon-
 whole process in CPU seconds (2 threads) with the ratio.  ``--no-shadows`` renders every
 shadow ray as unblocked (the images differ: a measurement of the shadow rays' share, not
 a render).  ``--loops`` counts instead how often each of the engine's loops runs: grid
-cells walked and spheres tested per ray, Embree searches per ray, shadow rays.
+cells walked and spheres tested per ray, Embree searches per ray, shadow rays, and
+the share of each loop's packet lanes that do work.
 """
 from __future__ import annotations
 
@@ -104,7 +105,9 @@ LOOP_MODULES = ("grid_walk", "shadows", "closest_hit", "lights")
 
 def loop_counts(path, res=(256, 256), threads: int = 2) -> dict:
     """Per labelled loop of the engine: (lanes that enter it, lanes it is called with,
-    iterations per entering lane, most iterations of a lane), from one render at ``res``
+    iterations per entering lane, most iterations of a lane, lane use: the share of the
+    packets' lane-trips that do work, a packet running as long as its longest lane), from
+    one render at ``res``
     with evaluated loops (each loop's trip counts can then be read; the nesting stays:
     an inner loop is called once per outer iteration)."""
     import importlib
@@ -118,6 +121,7 @@ def loop_counts(path, res=(256, 256), threads: int = 2) -> dict:
     from ..render import render
     counts = {}
     real = dr.while_loop
+    lanes = vector_width()
 
     def counted(state, cond, body, label=None, **kw):
         st = tuple(state)
@@ -125,11 +129,15 @@ def loop_counts(path, res=(256, 256), threads: int = 2) -> dict:
         out = real((dr.zeros(mi.UInt32, entering.size), *st), lambda c, *s: cond(*s),
                    lambda c, *s: (c + 1, *body(*s)), label=label, **kw)
         trips = np.array(out[0])
-        e = counts.setdefault(label, [0, 0, 0, 0])
+        e = counts.setdefault(label, [0, 0, 0, 0, 0])
         e[0] += int(np.count_nonzero(entering))
         e[1] += entering.size
         e[2] += int(trips.sum())
         e[3] = max(e[3], int(trips.max()) if trips.size else 0)
+        # a packet of `lanes` neighbouring lanes runs as long as its longest lane
+        packets = np.resize(trips, -(-trips.size // lanes) * lanes)
+        packets[trips.size:] = 0
+        e[4] += lanes * int(packets.reshape(-1, lanes).max(axis=1).sum())
         return out[1:]
 
     class _Dr:
@@ -148,7 +156,17 @@ def loop_counts(path, res=(256, 256), threads: int = 2) -> dict:
         for m in mods:
             m.dr = dr
         os.chdir(cwd)
-    return {k: (a, n, it / max(a, 1), mx) for k, (a, n, it, mx) in counts.items()}
+    return {k: (a, n, it / max(a, 1), mx, it / max(slots, 1)) for k, (a, n, it, mx, slots) in counts.items()}
+
+
+def vector_width() -> int:
+    """Lanes of Dr.Jit's LLVM packets (drjit-core's C API; no Python binding in 1.5)."""
+    import ctypes
+    import drjit as dr
+    lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+    f = lib._Z21jit_llvm_vector_widthv
+    f.restype = ctypes.c_uint32
+    return int(f())
 
 
 def profile(path, repeat: int, threads: int) -> dict:
@@ -207,9 +225,10 @@ def main(argv=None) -> int:
     rows: List[dict] = []
     if a.loops:
         for p in scene_paths(a.scenes.split(",")):
-            print(f"{p.stem} (256x256): loop: lanes entering / lanes called, trips per entering lane, most")
-            for k, (e, n, per, mx) in loop_counts(p, threads=a.threads).items():
-                print(f"    {k}: {e}/{n}, {per:.2f}, {mx}", flush=True)
+            print(f"{p.stem} (256x256): loop: lanes entering / lanes called, trips per entering lane, most, "
+                  f"lane use")
+            for k, (e, n, per, mx, use) in loop_counts(p, threads=a.threads).items():
+                print(f"    {k}: {e}/{n}, {per:.2f}, {mx}, {100 * use:.0f} %", flush=True)
         return 0
     try:
         for p in scene_paths(a.scenes.split(",")):
