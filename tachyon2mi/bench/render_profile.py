@@ -199,12 +199,15 @@ def profile(path, repeat: int, threads: int) -> dict:
     cpu, main, trace, render_s, hist = runs[len(runs) // 2]
     jit = [e for e in hist if str(e["type"]).endswith("JIT")]
     levels = [(e["size"], e["execution_time"]) for e in jit if e.get("operation_count", 0) > 100]
+    # Dr.Jit's own time per kernel: assembling its IR and looking it up (codegen), and
+    # LLVM's compile where the lookup failed (backend), wall milliseconds
+    jit_ms = sum(e.get("codegen_time", 0.0) + e.get("backend_time", 0.0) for e in hist)
     src = {"compiled": 0, "memory": 0, "disk": 0}
     for e in first:
         if "cache_hit" in e:
             src["compiled" if not e["cache_hit"] else "disk" if e.get("cache_disk") else "memory"] += 1
     return {"scene": path.stem, "cpu": cpu, "main": main, "trace": trace, "render_s": render_s,
-            "median_of": len(runs), "levels": levels, "launches": len(hist), "jit": len(jit),
+            "median_of": len(runs), "levels": levels, "jit_ms": jit_ms, "launches": len(hist), "jit": len(jit),
             "first_render_kernels": src, "spread": (runs[0][0], runs[-1][0])}
 
 
@@ -239,7 +242,8 @@ def main(argv=None) -> int:
                   f"{1e3 * r['trace']:.1f} ms; runs {r['spread'][0]:.3f}-{r['spread'][1]:.3f}), render_s "
                   f"{r['render_s']:.3f}; tachyon-nox process CPU {t:.3f} s, ratio {r['cpu'] / t:.2f}\n"
                   f"    {len(r['levels'])} levels (rays: kernel ms) {lv}; {r['launches']} launches, "
-                  f"{r['jit']} JIT kernels; warm-up render's kernels {r['first_render_kernels']}", flush=True)
+                  f"{r['jit']} JIT kernels (IR and lookup {r['jit_ms']:.1f} ms wall); warm-up render's kernels "
+                  f"{r['first_render_kernels']}", flush=True)
             rows.append(r)
     finally:
         if undo:
