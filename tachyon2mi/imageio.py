@@ -77,17 +77,18 @@ def quantize(v: np.ndarray, bits: int = 8) -> np.ndarray:
     # float64 a chunk at a time, worked in place: a whole 1024² image's float64 copies were
     # 25 MB each, and a fresh process pays a page fault for every new page (write_s
     # 50–120 ms on 820spheres); clip(v, 0, 1)·top equals clip(v·top, 0, top) (a float32
-    # times 255 is exact in float64)
+    # times 255 or 65535 is exact in float64).  fmax/fmin take the number over a NaN, so
+    # NaN -> 0, +inf -> top, -inf -> 0 without nan_to_num's three extra passes; the cast of
+    # a value in [0, top] to the unsigned type truncates, so no trunc pass either
     step = 1 << 16
     w = np.empty(min(step, flat_in.size), np.float64)
     for a in range(0, flat_in.size, step):
         n = min(step, flat_in.size - a)
         c = w[:n]
-        c[:] = flat_in[a:a + n]
-        np.nan_to_num(c, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+        c[:] = flat_in[a:a + n]          # to float64 first: a float32 product would round
         np.multiply(c, top, out=c)
-        np.clip(c, 0.0, top, out=c)
-        np.trunc(c, out=c)
+        np.fmax(c, 0.0, out=c)
+        np.fmin(c, top, out=c)
         flat_out[a:a + n] = c
     return out
 

@@ -20,6 +20,22 @@ IMG = RNG.random((9, 13, 3)) * 1.2 - 0.1        # values beyond 0..1 on purpose
 # --------------------------------------------------------------------------- values
 
 
+@pytest.mark.parametrize("bits", [8, 16])
+def test_quantize_equals_the_float64_formula_at_every_edge(bits):
+    """Against trunc(clip(v, 0, 1)·top) worked in float64 with NaN as 0 (spec §10), over
+    random values beyond both ends, ±inf, NaN, and each step's float32 neighbours; more
+    than one 65536-value chunk, and float32 input, as the renderer hands it over."""
+    top = (1 << bits) - 1
+    rng = np.random.default_rng(3)
+    steps = (np.arange(top + 1, dtype=np.float64) / top).astype(np.float32)
+    v = np.concatenate([(rng.random(150_000) * 1.4 - 0.2).astype(np.float32), steps,
+                        np.nextafter(steps, np.float32(-1)), np.nextafter(steps, np.float32(2)),
+                        np.array([np.nan, np.inf, -np.inf, -0.0], np.float32)])
+    w = np.nan_to_num(v.astype(np.float64), nan=0.0, posinf=1.0, neginf=0.0)
+    want = np.trunc(np.clip(w, 0.0, 1.0) * top)
+    assert np.array_equal(io.quantize(v, bits), want), bits
+
+
 def test_quantize_truncates_and_clamps():
     v = np.array([-0.5, 0.0, 0.999 / 255, 1 / 255, 0.5, 254.999 / 255, 1.0, 7.0, np.nan])
     assert io.quantize(v).tolist() == [0, 0, 0, 1, 127, 254, 255, 255, 0]
