@@ -471,6 +471,9 @@ def run(argv=None, mode: str = "on") -> int:
 
 
 def _in_process() -> int:
+    if sys.flags.no_site:        # started with -S (the Sage launcher): Mitsuba needs site-packages
+        import site
+        site.main()
     from .cli import console_main
     return console_main()
 

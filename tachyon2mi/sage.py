@@ -25,11 +25,18 @@ from typing import Optional
 
 PORTION = "tachyon2mi_sage"
 PTH = "tachyon2mi-sage.pth"
-LAUNCHER = ("#!{python}\n"
+# ``-S``: Sage runs the launcher once per picture, and ``site`` (the .pth files of a Sage
+# environment, an editable install's import finder) costs 30-100 ms of every start, more
+# than the rest of the client; the client needs none of it (standard library only), so the
+# launcher finds the package where the installer found it (after ``$PYTHONPATH``) and
+# ``client._in_process`` runs ``site`` itself before it falls back to rendering in-process.
+LAUNCHER = ("#!{python} -S\n"
             "# written by `tachyon2mi --install-sage`; `tachyon2mi --uninstall-sage` removes it\n"
             "import sys\n"
+            "sys.path.append({parent!r})\n"
             "from tachyon2mi.client import main\n"     # through the render server (docs/server.md)
             "sys.exit(main())\n")
+PARENT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the folder holding tachyon2mi/
 
 
 def paths(site: Optional[str] = None):
@@ -40,13 +47,14 @@ def paths(site: Optional[str] = None):
             os.path.join(portion, "sage_wheels", "bin", "tachyon"))
 
 
-def install(site: Optional[str] = None, python: str = sys.executable) -> str:
-    """Write the launcher and the .pth line; returns the launcher's path."""
+def install(site: Optional[str] = None, python: str = sys.executable, text: Optional[str] = None) -> str:
+    """Write the launcher (``text``, default ours) and the .pth line; returns the launcher's
+    path.  (The bench's ``sage`` part installs ``exec tachyon-nox`` the same way.)"""
     pth, portion, launcher = paths(site)
     os.makedirs(os.path.dirname(launcher), exist_ok=True)
     tmp = launcher + ".tmp"
     with open(tmp, "w") as fh:
-        fh.write(LAUNCHER.format(python=python))
+        fh.write(LAUNCHER.format(python=python, parent=PARENT) if text is None else text)
     os.chmod(tmp, 0o755)
     os.replace(tmp, launcher)
     with open(pth + ".tmp", "w") as fh:

@@ -122,6 +122,7 @@ class Server:
         self.status_path = sock_path[:-len(".sock")] + ".status"
         self.started = time.time()
         self.requests = 0
+        self.worker_cpu_s = 0.0      # user + system CPU of the workers that have exited
         self.workers = {}            # pid -> connection
         self.spare = None            # (pid, link) of a worker forked ahead of its request
         self.orphans = {}            # pid -> when its client went away
@@ -208,6 +209,7 @@ class Server:
     def write_status(self) -> None:
         st = {"pid": os.getpid(), "started": self.started, "requests": self.requests,
               "active": len(self.workers), "workers": sorted(self.workers), "rss_mb": rss_mb(), "idle_s": self.idle_s,
+              "worker_cpu_s": self.worker_cpu_s,
               "package": self.package, "fingerprint": self.fp, "declined": self.declined}
         tmp = self.status_path + ".tmp"
         with open(tmp, "w") as fh:
@@ -359,11 +361,13 @@ class Server:
     def _reap(self, poll) -> None:
         while True:
             try:
-                pid, status = os.waitpid(-1, os.WNOHANG)
+                pid, status, usage = os.wait4(-1, os.WNOHANG)
             except ChildProcessError:
                 return
             if pid == 0:
                 return
+            # the workers' CPU time, which no caller's getrusage sees (the bench's `sage` part)
+            self.worker_cpu_s += usage.ru_utime + usage.ru_stime
             conn = self.workers.pop(pid, None)
             self.orphans.pop(pid, None)
             if self.spare is not None and self.spare[0] == pid:

@@ -282,6 +282,23 @@ def test_sage_launcher_comes_before_passagemaths_binary(tmp_path):
     assert sorted(p.name for p in site.iterdir()) == ["sage_wheels"]
 
 
+@pytest.mark.parametrize("mode", ["off", "on"])
+def test_sage_launcher_starts_without_site_and_still_renders(tmp_path, mode):
+    """The launcher runs Python with -S (no site: its .pth files cost more than the client)
+    and finds the package where the installer found it, with no $PYTHONPATH; rendering
+    in-process then imports site itself (Mitsuba lives in site-packages)."""
+    ours = Path(sage_mod.install(str(tmp_path / "site"), python=sys.executable))
+    assert ours.read_text().splitlines()[0] == f"#!{sys.executable} -S"
+    (tmp_path / "s.dat").write_text(SMALL)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["TACHYON2MI_SERVER"] = mode
+    r = subprocess.run([str(ours), "s.dat", "-format", "PPM", "-o", "s.ppm"], cwd=tmp_path,
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert "Scene contains 2 objects." in r.stdout
+    assert imageio.read_ppm(tmp_path / "s.ppm").shape[:2] == (16, 24)
+
+
 # --------------------------------------------------------------------------- variant
 
 

@@ -16,6 +16,9 @@ Parts (``--parts``, comma-separated; default all):
   the scaling it predicts; its table goes into docs/cluster.md (:mod:`.cluster`);
 * ``startup``  whole processes of small scenes, first and later invocations (the render
   server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`).
+* ``sage``     Sage's ``--long`` doctests of its Tachyon interface with passagemath's tachyon,
+  tachyon-nox and tachyon2mi as Sage's ``tachyon``, interleaved rounds (``--sage-python``;
+  skipped with the reason where no Sage is found; :mod:`.sage_doctests`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -47,7 +50,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "sage")
 
 
 def _res(s: str):
@@ -96,6 +99,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--startup-scenes", default="null,2balls", help="scenes of the 'startup' part")
     p.add_argument("--startup-pairs", type=int, default=7,
                    help="interleaved pairs per median in 'startup' (default 7; first invocations: --repeat)")
+    p.add_argument("--sage-python", default=None, metavar="PYTHON",
+                   help="the Python of a Sage environment for 'sage' (default $TACHYON2MI_SAGE_PYTHON, "
+                        "else this Python if it has Sage)")
+    p.add_argument("--sage-rounds", type=int, default=1,
+                   help="interleaved rounds of the 'sage' part (default 1: each is 20-60 s per program)")
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
     p.add_argument("--parse-n", type=int, default=1_000_000,
                    help="spheres in the 'parse' part's generated file (default 10^6)")
@@ -247,6 +255,16 @@ def main(argv=None) -> int:
                            a.startup_pairs, a.repeat, a.out, a.timeout)
         section(f"Start-up, whole processes ({startup.cpu()}; medians of interleaved pairs; "
                 f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, startup.COLS))
+    if "sage" in parts:
+        from . import sage_doctests
+        print(f"== sage ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = sage_doctests.run(a.sage_python, a.sage_rounds, a.out)
+        if rows:
+            from .startup import cpu as _cpu
+            section(f"Sage's --long doctests of its Tachyon interface ({_cpu()}; medians of interleaved "
+                    f"rounds; {time.perf_counter() - t:.0f} s)",
+                    C.markdown(rows, sage_doctests.COLS) + "\n\n" + sage_doctests.verdict(rows))
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))
