@@ -226,7 +226,8 @@ def parts_table() -> str:
     rows = ["| part | what it measures |", "|---|---|"]
     for part in PARTS:
         try:
-            doc = importlib.import_module(f"tachyon2mi.bench.{part}").__doc__ or ""
+            module = {"parse": "parse_bench", "sage": "sage_doctests"}.get(part, part)
+            doc = importlib.import_module(f"tachyon2mi.bench.{module}").__doc__ or ""
         except ImportError:
             doc = ""
         first = " ".join(doc.split("\n\n")[0].split())
