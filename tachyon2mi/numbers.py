@@ -332,8 +332,8 @@ def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray,
     x = v ^ _DOTS
     z = x - _ONES
     z &= ~x
-    z &= _HIGHS & _BYTES[Lc]
-    z &= -z                                            # the lowest flagged byte's bit 7
+    z &= _HIGHS          # no mask to the token: its zero padding is 0x2E in x, never flagged,
+    z &= -z              # and borrows flag bytes only above a true '.' (the lowest is exact)
     has_dot = z != 0
     z >>= _U(7)                                        # 2**(8q), q the dot's byte (0: none)
     # the dot's byte index: 2**(8q) * 0x0001020304050607 has q in its top byte

@@ -29,6 +29,7 @@ May not touch: anything of the renderer; the handlers' own state (it only calls 
 """
 from __future__ import annotations
 
+import gc
 import os
 from typing import List, Optional
 
@@ -209,6 +210,11 @@ def _run(text: str, name: str, path: Optional[str], base_dir: str,
     sink = warn if warn is not None else WarningSink()
     first = len(sink.items)
     p = _Parser(sink, base_dir)
+    # the cyclic collector off while parsing: a parse builds millions of acyclic objects
+    # (tokens, tuples, arrays), and each full collection walks all of them for nothing
+    # (~3 % of a 10⁶-sphere parse)
+    collecting = gc.isenabled()
+    gc.disable()
     try:
         src = p.ctx.open_source(text, name, path, p.scan, held)
         if path:
@@ -232,6 +238,9 @@ def _run(text: str, name: str, path: Optional[str], base_dir: str,
             pass
         raise SceneError(f"internal parser error ({type(e).__name__}: {e}); please report",
                          where, file=name) from e
+    finally:
+        if collecting:
+            gc.enable()
 
 
 def parse_string(text, base_dir: str = ".", name: str = "<string>",
