@@ -114,3 +114,27 @@ def test_compile_phase_times_the_grid_and_the_mask(tmp_path):
     d = compile_phase.measure(str(path), repeat=1)
     assert d["spheres"] == 2000 and d["entries"] >= 2000 and 0 < d["traced"] <= 512 * 512
     assert d["grid_cpu_s"] > 0 and d["mask_cpu_s"] > 0
+
+
+def test_sage_part_skips_with_its_reason_without_sage(tmp_path, monkeypatch, capsys):
+    """Without a Sage environment the part prints why and returns no rows (and touches
+    nothing); a Python that is not there counts as none."""
+    from tachyon2mi.bench import sage_doctests
+    import importlib.util
+    if importlib.util.find_spec("sage") is not None:
+        pytest.skip("this Python has Sage: the skip path cannot be seen here")
+    monkeypatch.delenv("TACHYON2MI_SAGE_PYTHON", raising=False)
+    assert sage_doctests.run(None, out=tmp_path) == []
+    assert "sage: skipped: no Sage (passagemath) found" in capsys.readouterr().out
+    py, why = sage_doctests.find_sage_python(str(tmp_path / "no-such-python"))
+    assert py is None and "--sage-python" in why
+    assert not list(tmp_path.iterdir())
+
+
+def test_sage_verdict_reads_the_ratios():
+    from tachyon2mi.bench import sage_doctests
+    rows = [{"program": "tachyon-nox", "wall_ratio": 1.0, "cpu_ratio": 1.0},
+            {"program": "tachyon2mi", "wall_ratio": 1.49, "cpu_ratio": 1.57}]
+    assert sage_doctests.verdict(rows) == ("tachyon2mi / tachyon-nox: wall 1.49 (met), "
+                                           "CPU 1.57 (not met); target ≤ 1.5")
+    assert sage_doctests.verdict(rows[:1]) == ""
