@@ -286,7 +286,8 @@ _NINES_UP = _U(0x4646464646464646)          # + 0x46 per byte: a byte above '9' 
 # BYTES[k]: the low k bytes of a word set (k = 0..8)
 _BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
 _POW10 = 10.0 ** np.arange(23)               # exact in float64 up to 10**22
-_LOW28 = _U((1 << 28) - 1)
+_LOW29 = _U((1 << 29) - 1)
+_MID = _U(1 << 28)
 
 
 _BLOCK = 1 << 14              # elements per pass: the temporaries stay in the CPU's cache
@@ -354,6 +355,8 @@ def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray,
     val /= _POW10[8 - q]
     np.negative(val, out=val, where=neg)
     back = val.astype(np.float32).astype(np.float64)
-    # a float32 midpoint has at most 25 significant bits: low 28 of the float64 are 0
-    ok &= (back == val) | ((val.view(np.uint64) & _LOW28) != 0)
+    # a fast token's value is 0 or a normal float32 (1e-7 <= |v| < 1e8), so the float64
+    # bits below float32's 24-bit significand are the low 29: a float32 midpoint is
+    # exactly bit 28 set among them
+    ok &= (val.view(np.uint64) & _LOW29) != _MID
     return back, ok
