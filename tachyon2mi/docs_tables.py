@@ -226,7 +226,8 @@ def parts_table() -> str:
     rows = ["| part | what it measures |", "|---|---|"]
     for part in PARTS:
         try:
-            module = {"parse": "parse_bench", "sage": "sage_doctests"}.get(part, part)
+            module = {"parse": "parse_bench", "sage": "sage_doctests",
+                      "compile": "compile_phase"}.get(part, part)
             doc = importlib.import_module(f"tachyon2mi.bench.{module}").__doc__ or ""
         except ImportError:
             doc = ""

@@ -16,6 +16,8 @@ Parts (``--parts``, comma-separated; default all):
   the scaling it predicts; its table goes into docs/cluster.md (:mod:`.cluster`);
 * ``startup``  whole processes of small scenes, first and later invocations (the render
   server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`).
+* ``compile``  CPU seconds of the sphere grid and the pixel mask of the 10⁶-sphere file, in
+  a fresh process, against the 0.5 s target (:mod:`.compile_phase`);
 * ``sage``     Sage's ``--long`` doctests of its Tachyon interface with passagemath's tachyon,
   tachyon-nox and tachyon2mi as Sage's ``tachyon``, interleaved rounds (``--sage-python``;
   skipped with the reason where no Sage is found; :mod:`.sage_doctests`).
@@ -50,7 +52,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "sage")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "sage", "compile")
 
 
 def _res(s: str):
@@ -255,6 +257,15 @@ def main(argv=None) -> int:
                            a.startup_pairs, a.repeat, a.out, a.timeout)
         section(f"Start-up, whole processes ({startup.cpu()}; medians of interleaved pairs; "
                 f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, startup.COLS))
+    if "compile" in parts:
+        from . import compile_phase
+        print(f"== compile ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = compile_phase.run(a.parse_n, 1, a.repeat, a.out)
+        from .parse_bench import cpu_header
+        section(f"Compile steps that grow with the sphere count ({cpu_header()}; CPU seconds, "
+                f"median of {a.repeat} in one fresh process; {time.perf_counter() - t:.0f} s)",
+                C.markdown(rows, compile_phase.COLS))
     if "sage" in parts:
         from . import sage_doctests
         print(f"== sage ({C.load()})", flush=True)

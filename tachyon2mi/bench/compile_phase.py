@@ -46,6 +46,44 @@ def measure(path: str, repeat: int = 3) -> dict:
                 traced=None if mask is None else int(mask.sum()))
 
 
+TARGET_S = 0.5               # grid + mask of 10⁶ spheres (issue 19, item 3)
+COLS = [("spheres", "spheres", "{}"), ("grid CPU s", "grid_cpu_s", "{:.3f}"),
+        ("mask CPU s", "mask_cpu_s", "{:.3f}"), ("together s", "total_cpu_s", "{:.3f}"),
+        ("≤ 0.5 s", "meets", "{}"), ("grid entries", "entries", "{}"), ("cells", "cells", "{}"),
+        ("pixels to trace", "traced", "{}")]
+
+
+def run(n: int = 1_000_000, seed: int = 1, repeat: int = 3, out=None) -> list:
+    """The ``compile`` part of ``python -m tachyon2mi.bench``: the generated n-sphere file
+    (``scenes/gen_spheres.py``), measured by this module in a fresh process."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+    from .parse_bench import REPO
+    sys.path.insert(0, str(REPO / "scenes"))
+    import gen_spheres                                  # noqa: E402
+    with tempfile.TemporaryDirectory() as d:
+        big = Path(d) / f"spheres_{n}.dat"
+        with open(big, "w") as fh:
+            gen_spheres.write(fh, n, seed)
+        env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        code = ("import json, sys; from tachyon2mi.bench.compile_phase import measure; "
+                "print(json.dumps(measure(sys.argv[1], int(sys.argv[2]))))")
+        r = subprocess.run([sys.executable, "-c", code, str(big), str(repeat)], capture_output=True,
+                           text=True, env=env, check=True)
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    d["total_cpu_s"] = d["grid_cpu_s"] + d["mask_cpu_s"]
+    d["meets"] = "yes" if d["total_cpu_s"] <= TARGET_S else "no"
+    rows = [d]
+    if out is not None:
+        from .common import write_table
+        write_table(rows, out, "compile")
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.compile_phase", description=__doc__.split("\n\n")[0])
     p.add_argument("scene")
