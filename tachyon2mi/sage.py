@@ -34,7 +34,11 @@ LAUNCHER = ("#!{python} -S\n"
             "# written by `tachyon2mi --install-sage`; `tachyon2mi --uninstall-sage` removes it\n"
             "import sys\n"
             "sys.path.append({parent!r})\n"
-            "from tachyon2mi.client import main\n"     # through the render server (docs/server.md)
+            "try:\n"
+            "    from tachyon2mi.client import main\n"     # through the render server (docs/server.md)
+            "except ImportError:\n"                        # the package moved: ask site
+            "    import site; site.main()\n"
+            "    from tachyon2mi.client import main\n"
             "sys.exit(main())\n")
 PARENT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the folder holding tachyon2mi/
 

@@ -297,6 +297,17 @@ def test_sage_launcher_starts_without_site_and_still_renders(tmp_path, mode):
     assert r.returncode == 0 and r.stderr == "", r.stderr
     assert "Scene contains 2 objects." in r.stdout
     assert imageio.read_ppm(tmp_path / "s.ppm").shape[:2] == (16, 24)
+    if mode == "off":       # the package no longer where the installer found it: site finds it
+        ours.write_text(ours.read_text().replace(repr(sage_mod.PARENT), repr(str(tmp_path / "gone"))))
+        user = tmp_path / "user"        # a user site whose .pth holds the package's folder
+        pth = user / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
+        pth.mkdir(parents=True)
+        (pth / "t2mi.pth").write_text(str(REPO) + "\n")
+        r = subprocess.run([str(ours), "s.dat", "-format", "PPM", "-o", "t.ppm"], cwd=tmp_path,
+                           capture_output=True, text=True, env={**env, "PYTHONUSERBASE": str(user)},
+                           timeout=600)
+        assert r.returncode == 0 and r.stderr == "", r.stderr
+        assert imageio.read_ppm(tmp_path / "t.ppm").shape[:2] == (16, 24)
 
 
 # --------------------------------------------------------------------------- variant
