@@ -141,3 +141,27 @@ def test_native_part_times_every_phase_of_three_renderers(tmp_path, tachyon_nox)
     page = tmp_path / "native-bench.md"
     docs_tables.write_section(page, docs_section("native"), md)
     assert docs_tables.read_section(page, docs_section("native")).strip() == md.strip()
+
+
+def test_sage_part_skips_with_its_reason_without_sage(tmp_path, monkeypatch, capsys):
+    """Without a Sage environment the part prints why and returns no rows (and touches
+    nothing); a Python that is not there counts as none."""
+    from tachyon2mi.bench import sage_doctests
+    import importlib.util
+    if importlib.util.find_spec("sage") is not None:
+        pytest.skip("this Python has Sage: the skip path cannot be seen here")
+    monkeypatch.delenv("TACHYON2MI_SAGE_PYTHON", raising=False)
+    assert sage_doctests.run(None, out=tmp_path) == []
+    assert "sage: skipped: no Sage (passagemath) found" in capsys.readouterr().out
+    py, why = sage_doctests.find_sage_python(str(tmp_path / "no-such-python"))
+    assert py is None and "--sage-python" in why
+    assert not list(tmp_path.iterdir())
+
+
+def test_sage_verdict_reads_the_ratios():
+    from tachyon2mi.bench import sage_doctests
+    rows = [{"program": "tachyon-nox", "wall_ratio": 1.0, "cpu_ratio": 1.0},
+            {"program": "tachyon2mi", "wall_ratio": 1.49, "cpu_ratio": 1.57}]
+    assert sage_doctests.verdict(rows) == ("tachyon2mi / tachyon-nox: wall 1.49 (met), "
+                                           "CPU 1.57 (not met); target ≤ 1.5")
+    assert sage_doctests.verdict(rows[:1]) == ""

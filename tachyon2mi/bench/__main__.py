@@ -18,7 +18,12 @@ Parts (``--parts``, comma-separated; default all):
   server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`);
 * ``native``   the native Mitsuba target against the faithful engine and tachyon-nox for
   10³…10⁶ spheres, per phase and whole process, wall and CPU seconds, peak memory; its table
-  goes into docs/native-bench.md with ``--native-doc`` (:mod:`.native`).
+  goes into docs/native-bench.md with ``--native-doc`` (:mod:`.native`);
+* ``compile``  CPU seconds of the sphere grid and the pixel mask of the 10⁶-sphere file, in
+  a fresh process, against the 0.5 s target (:mod:`.compile_phase`);
+* ``sage``     Sage's ``--long`` doctests of its Tachyon interface with passagemath's tachyon,
+  tachyon-nox and tachyon2mi as Sage's ``tachyon``, interleaved rounds (``--sage-python``;
+  skipped with the reason where no Sage is found; :mod:`.sage_doctests`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -50,7 +55,8 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "native")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "native", "sage",
+         "compile")
 
 
 def _res(s: str):
@@ -99,6 +105,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--startup-scenes", default="null,2balls", help="scenes of the 'startup' part")
     p.add_argument("--startup-pairs", type=int, default=7,
                    help="interleaved pairs per median in 'startup' (default 7; first invocations: --repeat)")
+    p.add_argument("--sage-python", default=None, metavar="PYTHON",
+                   help="the Python of a Sage environment for 'sage' (default $TACHYON2MI_SAGE_PYTHON, "
+                        "else this Python if it has Sage)")
+    p.add_argument("--sage-rounds", type=int, default=1,
+                   help="interleaved rounds of the 'sage' part (default 1: each is 20-60 s per program)")
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
     p.add_argument("--parse-n", type=int, default=1_000_000,
                    help="spheres in the 'parse' part's generated file (default 10^6)")
@@ -268,6 +279,25 @@ def main(argv=None) -> int:
             docs_tables.write_section(a.native_doc, docs_section("native"), docs_tables.header(
                 command, f"{C.drjit_target()}. {title}; {C.load()}.") + body)
             print(f"wrote the native table into {a.native_doc}", flush=True)
+    if "compile" in parts:
+        from . import compile_phase
+        print(f"== compile ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = compile_phase.run(a.parse_n, 1, a.repeat, a.out)
+        from .parse_bench import cpu_header
+        section(f"Compile steps that grow with the sphere count ({cpu_header()}; CPU seconds, "
+                f"median of {a.repeat} in one fresh process; {time.perf_counter() - t:.0f} s)",
+                C.markdown(rows, compile_phase.COLS))
+    if "sage" in parts:
+        from . import sage_doctests
+        print(f"== sage ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = sage_doctests.run(a.sage_python, a.sage_rounds, a.out)
+        if rows:
+            from .startup import cpu as _cpu
+            section(f"Sage's --long doctests of its Tachyon interface ({_cpu()}; medians of interleaved "
+                    f"rounds; {time.perf_counter() - t:.0f} s)",
+                    C.markdown(rows, sage_doctests.COLS) + "\n\n" + sage_doctests.verdict(rows))
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))
