@@ -521,6 +521,7 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         tables["grid_outliers"] = U(grid.outliers if len(grid.outliers) else [0])
         tables["grid_geometry"] = dict(lo=grid.lo, hi=grid.lo + grid.cell * grid.dims, cell=grid.cell,
                                        dims=grid.dims, outliers=len(grid.outliers),
+                                       entries=len(grid.index),
                                        alone=built.mesh is None,
                                        textures=np.unique(g.spheres.texture).astype(np.int64))
         if np.any(built.sphere_shadow < 1):

@@ -29,6 +29,7 @@ def grid_frame(tables: dict):
                 h=opaque3(mi.Vector3f, g["cell"]), inv_h=opaque3(mi.Vector3f, 1.0 / g["cell"]),
                 dims=[opi(v) for v in g["dims"]], nout=dr.opaque(mi.UInt32, int(g["outliers"])),
                 has_outliers=int(g["outliers"]) > 0, alone=bool(g["alone"]),
+                cells=int(g.get("entries", 1)) > 0,   # False: every sphere is an outlier
                 textures=g["textures"], opaque=False)
 
 
@@ -124,6 +125,8 @@ class SphereGridWalk:
             best, aux = self.each(T["grid_outliers"], dr.zeros(mi.UInt32, n), self.grid["nout"],
                                   lambda best, aux: active, test, (best, aux),
                                   "tachyon_grid_outliers")
+        if not self.grid["cells"]:
+            return self._closest_found(best, aux)
         cell, tnext, live, step, tdel = self.enter(o, d, dr.inf, active)
 
         def cond(cx, cy, cz, tx, ty, tz, live, best, aux):
@@ -140,6 +143,10 @@ class SphereGridWalk:
 
         state = (*cell, *tnext, live, best, aux)
         *_, best, aux = dr.while_loop(state, cond, body, label="tachyon_grid")
+        return self._closest_found(best, aux)
+
+    def _closest_found(self, best, aux):
+        T = self.t
         found = best < dr.inf
         kind = dr.select(found, mi.UInt32(K_SPHERE), mi.UInt32(0))
         tex = gather(mi.UInt32, T["sphere_tex"], aux, found)
@@ -193,6 +200,8 @@ class SphereGridWalk:
                 lambda blocked, atten: active & NOT(blocked),
                 lambda k, m, blocked, atten: test(k, m, -dr.inf, dr.inf, blocked, atten),
                 (blocked, atten), "tachyon_grid_shadow_outliers")
+        if not self.grid["cells"]:
+            return blocked, atten
         cell, tnext, live, step, tdel = self.enter(p, L, dist, active & NOT(blocked))
 
         def cond(cx, cy, cz, tx, ty, tz, t_in, live, blocked, atten):

@@ -25,6 +25,9 @@ from ..tachyon_bsdf import MINCONTRIB
 from ..tachyon_camera import primary_rays, tiled_pixels
 from .common import NO_SPHERE, concat, take
 
+# camera rays a batch (see Wavefront.batches)
+BATCH_LANES = 1 << 20
+
 
 def stored(state):
     """A level's child state without its float32 origin and direction (fields 1, 2)."""
@@ -176,7 +179,35 @@ class Wavefront:
             self.grid["opaque"] = bool(np.all(opac[self.grid["textures"]] >= OPAQUE))
         out = ImageAdds(image, self.coverage, self.add_mode)
         pixels = self.trace_order(W, H, mask)
-        pix, o, d, o64, d64 = primary_rays(cam, spp, seed, sample_offset, double=True, pixels=pixels)
+        self.last_levels = 0
+        for part in self.batches(pixels, spp):
+            self.last_levels = max(self.last_levels, self.trace(scene, out, part, spp, seed, sample_offset))
+        return out.image
+
+    def batches(self, pixels, spp):
+        """The pixels to trace in batches of whole pixels (every sample and every child of a
+        pixel in one batch), each traced to the end of its tree before the next starts.
+        Deep trees multiply the rays: one wavefront for Sage's cotangent spheres (800×600,
+        5 spp, RAYDEPTH 12) grew to 9·10⁶ rays a level and 3.7 GB; batches of
+        ``BATCH_LANES`` camera rays keep every level's arrays small and their memory reused.
+        A pixel's adds come in the order they come in one wavefront (level by level, its
+        lanes in the same relative order), so the image is the same. Not batched: renders
+        with ambient occlusion, whose random streams are numbered by a ray's lane in its
+        whole level."""
+        n = dr.width(pixels)
+        per = max(16, BATCH_LANES // max(spp, 1) // 16 * 16)   # whole 4×4 tiles
+        if n * spp <= BATCH_LANES or self.lights.ao is not None:
+            yield pixels
+            return
+        for a in range(0, n, per):
+            part = dr.gather(mi.UInt32, pixels, dr.arange(mi.UInt32, a, min(a + per, n)))
+            dr.eval(part)
+            yield part
+
+    def trace(self, scene, out, pixels, spp, seed, sample_offset):
+        """Trace the camera rays of ``pixels`` and every level of their trees into ``out``;
+        returns the number of levels."""
+        pix, o, d, o64, d64 = primary_rays(self.cam, spp, seed, sample_offset, double=True, pixels=pixels)
         n = dr.width(d)
         state = (dr.full(mi.Float, 1.0, n), o, d, dr.full(mi.Int32, self.raydepth, n),
                  dr.full(mi.Int32, self.trans_budget, n), dr.zeros(mi.Float, n),
@@ -192,8 +223,7 @@ class Wavefront:
             dr.eval(out.image, out.coverage)
             if state is not None:
                 dr.eval(stored(state))
-        self.last_levels = levels
-        return out.image
+        return levels
 
     def children(self, out, fields):
         """The next wavefront from a level's (mask, state) pairs, or None."""
