@@ -1,17 +1,25 @@
 """Gradients of the native engine against central finite differences.
 
-``python -m tachyon2mi.bench.native_gradients [--res 64 48] [--spp 256] [--seeds 4]
-[--md docs/native_gradients.md]`` measures, for each parameter kind (sphere centre,
-sphere radius, mesh vertex positions, light position, camera centre) and each
-integrator (``direct_projective``, ``prb_projective``), the derivative of a weighted
-image loss L = Σ w·I (w: a left-to-right ramp 0.5..1.5 plus 10 % fixed noise) with respect to a scalar step t along
-a fixed direction, by AD and by central differences (h per kind, the same seed on both
-sides). Each estimate is averaged over ``--seeds`` seeds; the table gives both means,
-their seed-to-seed spreads (standard error / |mean|) and |AD − FD| / |FD|.
+``python -m tachyon2mi.bench.native_gradients [--res 32 24] [--spp 64] [--fd-spp 256]
+[--seeds 4] [--boundary 4] [--lights ...] [--kinds ...] [--md docs/native_gradients.md]``
+measures, for each parameter kind (:data:`KINDS`), light kind
+(:data:`.gradient_scene.LIGHTS`) and integrator (``direct_projective``,
+``prb_projective``), the derivative of a weighted image loss L = Σ w·I
+(:func:`.gradient_scene.ramp_weights`) with respect to a scalar step t along a fixed
+direction, by AD and by central differences.
 
-The scene (:data:`SCENE`) has a floor, a sphere over it, a triangle and one light of
-each Tachyon kind in turn (point, spot, directional), built with ``gradients=True``:
-so every light is a small area emitter and casts a shadow edge the integrators see.
+Variance reduction: AD renders take ``--spp`` samples for the interior term (the
+integrator's ``sppc``) and ``--boundary`` times as many for the visibility terms
+(``sppp``, ``sppi``); the differences use common random numbers (the same seed on both
+sides of the step) at ``--fd-spp``. Each estimate is averaged over ``--seeds`` seeds; the
+table gives both means, their seed-to-seed spreads (standard error of the mean / |mean|)
+and |AD − FD| / |FD|. ``camera centre`` takes AD through :class:`..native.world_shift.WorldShift`
+(the world moves by −t) and differences through ``camera.center`` itself.
+
+The scene is :mod:`.gradient_scene` built with ``gradients=True``, so every light is a
+small area emitter (or the constant environment of SKY_LIGHT) and casts a shadow edge the
+integrators see. ``--md`` writes the table between the ``native-gradients-table``
+markers of that file (the whole file when it has none), with the command line and CPU.
 """
 from __future__ import annotations
 
@@ -21,24 +29,9 @@ import time
 
 import numpy as np
 
-LIGHTS = {
-    "point": "LIGHT CENTER 1.5 4 -1 RAD 0 COLOR 1 1 1",
-    "spot": "SPOTLIGHT CENTER 1.5 4 -1 RAD 0 DIRECTION -0.3 -1 0.25 FALLOFF_START 20 FALLOFF_END 40 COLOR 1 1 1",
-    "directional": "DIRECTIONAL_LIGHT DIRECTION -0.3 -1 0.25 COLOR 1 1 1",
-}
+from . import gradient_scene as GS
 
-SCENE = """BEGIN_SCENE
-RESOLUTION {w} {h}
-CAMERA
- ZOOM 1.0 ASPECTRATIO 1.0 ANTIALIASING 0 RAYDEPTH 3
- CENTER 0 2.5 -5 VIEWDIR 0 -0.45 1 UPDIR 0 1 0
-END_CAMERA
-{light}
-PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 1 1 TEXFUNC 0
-SPHERE CENTER 0 0 0.5 RAD 0.6 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.9 0.3 0.2 TEXFUNC 0
-TRI V0 -2.2 {tri_y} -0.5 V1 -1.2 {tri_y} -0.5 V2 -1.7 0.2 0 TEXTURE AMBIENT 0 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.2 0.5 0.9 TEXFUNC 0
-END_SCENE
-"""
+LIGHTS = GS.LIGHTS
 
 # kind -> (key, direction of the step, finite-difference step h)
 KINDS = {
@@ -48,11 +41,11 @@ KINDS = {
     "light position": ("light.0.position", (1.0, 0.0, 0.0), 0.2),
     "camera centre": ("camera.center", (1.0, 0.0, 0.0), 0.05),
 }
+MARK = ("<!-- native-gradients-table -->", "<!-- /native-gradients-table -->")
 
 
 def _setter(ts, key, direction):
-    """(base value, f(t) -> value at step t) for ``key``."""
-    import drjit as dr
+    """f(t) -> the value of ``key`` at step t."""
     import mitsuba as mi
     base = ts.params[key]
     if key.endswith("vertex_positions"):
@@ -68,136 +61,203 @@ def _setter(ts, key, direction):
     return lambda t: cls(*[float(v0[k]) + t * float(direction[k]) for k in range(3)])
 
 
-def measure(light: str, kind: str, integrator: str, res=(64, 48), spp=256, seeds=4, fd_spp=None,
-            tri_y: float = -1.0):
+# the integrator that estimates the same image for the differences (primal only)
+PRIMAL = {"direct_projective": "direct", "prb_projective": "path"}
+
+
+def integrator_dict(name: str, spp: int, boundary: float, guiding: str = "octree") -> dict:
+    """The projective integrator with ``spp`` interior and ``boundary``·spp visibility
+    samples a pixel (they count only when ``mi.render`` gets spp=0, :func:`render_ad`).
+    Guiding stays Mitsuba's default ``octree``: ``grid`` is 4× faster here but loses most
+    of the shadow's boundary term (sphere radius: −1.7 against −34 by ``octree``, one
+    seed at 24×18, 64 spp; the differences give −59 at 32×24), and ``none`` has ~10×
+    the spread."""
+    n = max(1, int(round(spp * boundary)))
+    return {"type": name, "max_depth": 3, "sppc": int(spp), "sppp": n, "sppi": n, "guiding": guiding}
+
+
+def render_ad(ts, integ: dict, seed: int):
+    """Render through the projective integrator with its own sppc/sppp/sppi."""
+    import mitsuba as mi
+    return ts._compose(mi.render(ts.scene, ts.params.render_params(), integrator=ts.integrator(integ),
+                                 spp=0, seed=seed))
+
+
+def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=4, fd_spp=None,
+            tri_y: float = -1.0, boundary: float = 0.25, h: float = None, guiding: str = "octree",
+            without=(), seed0: int = 0):
+    """AD and FD of one row (a dict); ``without``: objects of the scene left out,
+    ``seed0``: first seed (AD seeds 1000 + seed0 + s, FD seeds 2000 + seed0 + s)."""
     import drjit as dr
     import mitsuba as mi
-    import tachyon2mi
-    key, direction, h = KINDS[kind]
-    ts = tachyon2mi.load_string(SCENE.format(w=res[0], h=res[1], light=LIGHTS[light], tri_y=tri_y),
-                                engine="mitsuba", gradients=True)
-    # weights: a ramp across the image (0.5 at the left, 1.5 at the right) with a little
-    # fixed noise, so a sideways motion changes the loss coherently instead of cancelling
-    rng = np.random.default_rng(1)
-    ramp = 0.5 + np.linspace(0.0, 1.0, res[0])[None, :, None] + 0.1 * rng.uniform(0.0, 1.0, (res[1], res[0], 3))
-    w = mi.TensorXf(np.broadcast_to(ramp, (res[1], res[0], 3)).astype(np.float32).copy())
-    integ = {"type": integrator, "max_depth": 3}
-    f = _setter(ts, key, direction)
+    key, direction, h0 = KINDS[kind]
+    h = h0 if h is None else h
+    ts = GS.load(tuple(res), light, tri_y=tri_y, without=without)
+    w = GS.ramp_weights(res)
+    integ = integrator_dict(integrator, spp, boundary, guiding)
+    plain = {"type": PRIMAL.get(integrator, integrator)}
+    if plain["type"] != "direct":
+        plain["max_depth"] = 3
     p = ts.params
+    f = _setter(ts, key, direction)
+    shift = None
+    if kind == "camera centre":
+        from ..native.world_shift import WorldShift
+        shift = WorldShift(ts)
 
-    def loss_at(t, seed, n):
+    def loss(seed, n, integ):
+        img = render_ad(ts, integ, seed) if n is None else ts.render(spp=n, seed=seed, integrator=integ)
+        return dr.sum(img * w, axis=None)
+
+    def at(t):
         p[key] = f(t)
         p.update()
-        img = ts.render(spp=n, seed=seed, integrator=integ)
-        return dr.sum(img * w, axis=None)
 
     ad, fd = [], []
     for s in range(seeds):
         t = mi.Float(0.0)
         dr.enable_grad(t)
-        loss = loss_at(t, 1000 + s, spp)
-        dr.backward(loss)
+        if shift is not None:
+            shift.apply(mi.Vector3f(t, 0.0, 0.0) * mi.Vector3f(*direction))
+        else:
+            at(t)
+        dr.backward(loss(1000 + seed0 + s, None, integ))
         ad.append(float(dr.grad(t)[0]))
+        if shift is not None:
+            shift.apply(None)
         with dr.suspend_grad():
             n = fd_spp or spp * 4
-            lp = float(np.asarray(loss_at(mi.Float(h), 2000 + s, n)).ravel()[0])
-            lm = float(np.asarray(loss_at(mi.Float(-h), 2000 + s, n)).ravel()[0])
+            at(mi.Float(h))
+            lp = float(np.asarray(loss(2000 + seed0 + s, n, plain)).ravel()[0])
+            at(mi.Float(-h))
+            lm = float(np.asarray(loss(2000 + seed0 + s, n, plain)).ravel()[0])
         fd.append((lp - lm) / (2 * h))
-    p[key] = f(mi.Float(0.0))
-    p.update()
+    at(mi.Float(0.0))
     ad, fd = np.array(ad), np.array(fd)
-    se = lambda a: float(a.std(ddof=1) / np.sqrt(len(a)) / max(abs(a.mean()), 1e-30)) if len(a) > 1 else float("nan")
     return {"light": light, "kind": kind, "integrator": integrator, "ad": float(ad.mean()),
-            "fd": float(fd.mean()), "ad_spread": se(ad), "fd_spread": se(fd),
-            "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30))}
+            "fd": float(fd.mean()), "ad_spread": _spread(ad), "fd_spread": _spread(fd),
+            "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30)),
+            "spp": int(spp), "boundary": float(boundary), "fd_spp": int(fd_spp or spp * 4), "seeds": int(seeds)}
+
+
+def _spread(a) -> float:
+    """Standard error of the mean over |mean| (nan for one seed)."""
+    a = np.asarray(a, np.float64)
+    if len(a) < 2:
+        return float("nan")
+    return float(a.std(ddof=1) / np.sqrt(len(a)) / max(abs(a.mean()), 1e-30))
+
+
+def applicable(light: str, kind: str) -> bool:
+    return kind != "light position" or light in GS.POSITIONED
+
+
+def _line(r) -> str:
+    if "error" in r:
+        return f"{r['light']:12s} {r['kind']:15s} {r['integrator']:18s} failed: {r['error']}"
+    return (f"{r['light']:12s} {r['kind']:15s} {r['integrator']:18s} AD {r['ad']:+.5g} (±{100 * r['ad_spread']:.2f} %) "
+            f"FD {r['fd']:+.5g} (±{100 * r['fd_spread']:.2f} %) err {100 * r['rel_err']:.1f} % "
+            f"spp {r['spp']}x{r['boundary']:g} fd {r['fd_spp']} seeds {r['seeds']}")
+
+
+def table(rows, cmd: str, cpu: str) -> str:
+    lines = [f"Command: `{cmd}`; CPU: {cpu}.", "",
+             "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| | spp (interior × boundary factor) / FD spp / seeds |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | failed: {r['error']} | | | | | |")
+            continue
+        lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | {r['ad']:+.4g} | {r['fd']:+.4g} | "
+                     f"{100 * r['ad_spread']:.2f} % | {100 * r['fd_spread']:.2f} % | **{100 * r['rel_err']:.1f} %** | "
+                     f"{r['spp']} × {r['boundary']:g} / {r['fd_spp']} / {r['seeds']} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_md(path: str, text: str) -> None:
+    """Put ``text`` between the markers of ``path`` (atomically), or make it the file."""
+    import os
+    import tempfile
+    try:
+        old = open(path, encoding="utf-8").read()
+    except FileNotFoundError:
+        old = ""
+    if MARK[0] in old and MARK[1] in old:
+        head, rest = old.split(MARK[0], 1)
+        _, tail = rest.split(MARK[1], 1)
+        new = head + MARK[0] + "\n" + text + MARK[1] + tail
+    else:
+        new = MARK[0] + "\n" + text + MARK[1] + "\n"
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(new)
+    os.replace(tmp, path)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m tachyon2mi.bench.native_gradients")
-    ap.add_argument("--res", type=int, nargs=2, default=(64, 48))
-    ap.add_argument("--spp", type=int, default=256)
-    ap.add_argument("--fd-spp", type=int, default=None)
+    ap.add_argument("--res", type=int, nargs=2, default=(32, 24))
+    ap.add_argument("--spp", type=int, default=64, help="AD interior samples a pixel (sppc)")
+    ap.add_argument("--boundary", type=float, default=0.25, help="visibility samples (sppp, sppi) = this × --spp")
+    ap.add_argument("--guiding", default="octree", choices=("octree", "grid", "none"))
+    ap.add_argument("--fd-spp", type=int, default=None, help="samples of each side of a difference (4 × --spp)")
     ap.add_argument("--seeds", type=int, default=4)
-    ap.add_argument("--lights", nargs="*", default=list(LIGHTS))
+    ap.add_argument("--lights", nargs="*", default=["point"])
     ap.add_argument("--kinds", nargs="*", default=list(KINDS))
-    ap.add_argument("--integrators", nargs="*", default=["direct_projective", "prb_projective"])
+    ap.add_argument("--integrators", nargs="*", default=["direct_projective"])
     ap.add_argument("--tri-y", type=float, default=-1.0,
                     help="height of the triangle's base edge (-1: resting on the floor)")
-    ap.add_argument("--md", default=None, help="write the table (Markdown) to this file")
+    ap.add_argument("--md", default=None, help="write the table (Markdown) into this file")
     ap.add_argument("--table-from", default=None, metavar="LOG",
-                    help="no measurement: make the --md table from the lines an earlier run printed")
+                    help="no measurement: make the --md table from the lines earlier runs printed (comma-separated logs)")
     a = ap.parse_args(argv)
+    args = argv if argv is not None else sys.argv[1:]
+    cmd = "python -m tachyon2mi.bench.native_gradients " + " ".join(
+        f"'{x}'" if " " in x else x for x in args)
     rows = []
     if a.table_from:
-        rows = _rows_from_log(a.table_from)
-    if not a.table_from:
-        print("# command: python -m tachyon2mi.bench.native_gradients "
-              + " ".join(argv if argv is not None else sys.argv[1:]), flush=True)
-    for light in ([] if a.table_from else a.lights):
-        for kind in [k.replace("_", " ") for k in a.kinds]:
-            if kind == "light position" and light == "directional":
-                continue
-            for integ in a.integrators:
-                t0 = time.perf_counter()
-                try:
-                    r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y)
-                except Exception as e:          # a row that fails is reported, the rest go on
-                    msg = str(e).strip().splitlines()
-                    print(f"{light:12s} {kind:15s} {integ:18s} failed: {msg[-1] if msg else type(e).__name__}",
-                          flush=True)
-                    rows.append({"light": light, "kind": kind, "integrator": integ, "error": msg[-1] if msg else ""})
+        rows, cmds = _rows_from_log(a.table_from)
+        cmd = "; ".join(cmds) or cmd
+    else:
+        print("# command: " + cmd, flush=True)
+        for light in a.lights:
+            for kind in [k.replace("_", " ") for k in a.kinds]:
+                if not applicable(light, kind):
                     continue
-                r["s"] = time.perf_counter() - t0
-                rows.append(r)
-                print(f"{light:12s} {kind:15s} {integ:18s} AD {r['ad']:+.5g} (±{100 * r['ad_spread']:.2f} %) "
-                      f"FD {r['fd']:+.5g} (±{100 * r['fd_spread']:.2f} %) err {100 * r['rel_err']:.1f} % "
-                      f"[{r['s']:.0f} s]", flush=True)
+                for integ in a.integrators:
+                    t0 = time.perf_counter()
+                    try:
+                        r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y, a.boundary,
+                                    guiding=a.guiding)
+                    except Exception as e:          # a row that fails is reported, the rest go on
+                        msg = str(e).strip().splitlines()
+                        r = {"light": light, "kind": kind, "integrator": integ,
+                             "error": msg[-1] if msg else type(e).__name__}
+                    rows.append(r)
+                    print(_line(r) + f" [{time.perf_counter() - t0:.0f} s]", flush=True)
     if a.md:
-        cmd = "python -m tachyon2mi.bench.native_gradients " + " ".join(argv if argv is not None else sys.argv[1:])
-        if a.table_from:
-            cmd = "; ".join(_commands_of(a.table_from)) or cmd
-        lines = [f"Command: `{cmd}`; CPU: {_cpu()}.", "",
-                 "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| |",
-                 "|---|---|---|---|---|---|---|---|"]
-        for r in rows:
-            if "error" in r:
-                lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | failed: {r['error']} | | | | |")
-                continue
-            lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | {r['ad']:+.4g} | {r['fd']:+.4g} | "
-                         f"{100 * r['ad_spread']:.2f} % | {100 * r['fd_spread']:.2f} % | **{100 * r['rel_err']:.1f} %** |")
-        with open(a.md, "w") as fh:
-            fh.write("\n".join(lines) + "\n")
+        write_md(a.md, table(rows, cmd, _cpu()))
     return 0
 
 
-_ROW = None
-
-
 def _rows_from_log(paths):
-    """Rows printed by earlier runs (``LIGHT KIND INTEGRATOR AD x (±s %) FD y (±t %) err e %``);
-    several logs are comma-separated."""
+    """Rows and command lines printed by earlier runs (comma-separated logs)."""
     import re
     pat = re.compile(r"^(\S+)\s+(.+?)\s+(direct_projective|prb_projective)\s+AD (\S+) \(±(\S+) %\) "
-                     r"FD (\S+) \(±(\S+) %\) err (\S+) %")
-    rows = []
-    for path in paths.split(","):
-        for line in open(path, encoding="utf-8", errors="replace"):
-            m = pat.match(line.strip())
-            if m:
-                rows.append({"light": m[1], "kind": m[2].strip(), "integrator": m[3], "ad": float(m[4]),
-                             "fd": float(m[6]), "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100,
-                             "rel_err": abs(float(m[4]) - float(m[6])) / max(abs(float(m[6])), 1e-30)})
-    return rows
-
-
-def _commands_of(paths):
-    """The command lines recorded at the top of the logs (``# command: ...``)."""
-    out = []
+                     r"FD (\S+) \(±(\S+) %\) err (\S+) % spp (\d+)x(\S+) fd (\d+) seeds (\d+)")
+    rows, cmds = [], []
     for path in paths.split(","):
         for line in open(path, encoding="utf-8", errors="replace"):
             if line.startswith("# command: "):
-                out.append(line[len("# command: "):].strip())
-    return out
+                cmds.append(line[len("# command: "):].strip())
+            m = pat.match(line.strip())
+            if m:
+                ad, fd = float(m[4]), float(m[6])
+                rows.append({"light": m[1], "kind": m[2].strip(), "integrator": m[3], "ad": ad, "fd": fd,
+                             "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100,
+                             "rel_err": abs(ad - fd) / max(abs(fd), 1e-30), "spp": int(m[9]),
+                             "boundary": float(m[10]), "fd_spp": int(m[11]), "seeds": int(m[12])})
+    return rows, cmds
 
 
 def _cpu() -> str:

@@ -51,6 +51,15 @@ def _params_class():
             self._vars: Dict[str, object] = {}
             self._seen: Dict[str, tuple] = {}
             self._alias: Dict[str, str] = {}
+            # Tachyon's vertex normals (STRI, VCSTRI, SCAPE) as built: Mitsuba recomputes a
+            # mesh's normals from its positions whenever they change, which would turn
+            # smooth triangles faceted; update() puts these back
+            self._normals: Dict[str, object] = {}
+            self._moved: set = set()
+            for m in ts.built.mesh_info:
+                k = f"{m.key}.vertex_normals"
+                if k in raw.properties and dr.width(raw[k]) > 0:
+                    self._normals[m.key] = type(raw[k])(dr.detach(raw[k]))
             self._build()
 
         # ---------------------------------------------------------------- keys
@@ -218,7 +227,9 @@ def _params_class():
                 self._vars[key] = new
                 return
             if key in self._alias:
-                return super().__setitem__(self._alias[key], value)
+                key = self._alias[key]
+            if key.endswith(".vertex_positions") and key[:-len(".vertex_positions")] in self._normals:
+                self._moved.add(key[:-len(".vertex_positions")])
             super().__setitem__(key, value)
 
         def keys(self):
@@ -259,7 +270,16 @@ def _params_class():
             raw = mi.SceneParameters(self.properties, self.hierarchy)
             raw.update_candidates = self.update_candidates
             raw.nodes_to_update = self.nodes_to_update
-            return raw.update()
+            out = raw.update()
+            if self._moved:
+                for m in self._moved:
+                    super().__setitem__(f"{m}.vertex_normals", type(self._normals[m])(self._normals[m]))
+                self._moved = set()
+                raw = mi.SceneParameters(self.properties, self.hierarchy)
+                raw.update_candidates = self.update_candidates
+                raw.nodes_to_update = self.nodes_to_update
+                raw.update()
+            return out
 
         def _sync(self):
             """Write every Mitsuba value a changed or gradient-enabled Tachyon key drives;

@@ -7,7 +7,8 @@ centred under the camera (docs/native.md: horizon error); RING -> ``disk`` when 
 inner radius is 0, else an annulus mesh of ``RING_SEGMENTS`` sides; BOX -> ``cube``;
 TRI/STRI/VCSTRI/VERTEXARRAY/TPOLYFILE -> one ``mi.Mesh`` per (texture, kind) group
 (STRI/VCSTRI with vertex normals, VCSTRI colours as the ``vertex_color`` attribute);
-SCAPE -> a mesh with its vertex normals.
+SCAPE -> a mesh with its vertex normals. Triangle faces are wound toward the camera
+(:func:`face_camera`: Mitsuba's silhouette gradients need it).
 
 Meshes are numbered in that order (triangle groups by first appearance, then SCAPEs):
 ``mesh.<k>`` in the parameter keys and ``mesh_<k>`` in the scene dict.
@@ -201,6 +202,29 @@ def _normals_for(tri_N, tri_V):
     return N / np.maximum(ln, 1e-30)
 
 
+def face_camera(tri_V: np.ndarray, tri_N, camera) -> Tuple[np.ndarray, object]:
+    """Faces (F, 3) over the per-triangle vertices ``tri_V`` (T, 3, 3), wound so that each
+    geometric normal faces the camera, and the vertex normals (3T, 3) flipped with them.
+
+    Why: Mitsuba's projective integrators evaluate the radiance just inside a silhouette
+    with the face's shading normal and, when that normal faces away from the viewer, bend
+    it to grazing (``direct_projective.sample_radiance_difference``), so a triangle seen
+    from its back side gets a wrong boundary term (measured: +55 % on a lone triangle's
+    gradient, docs/native_gradients.md). A ``twosided`` BSDF shades both windings alike,
+    and flipping the normals of a reversed face is Tachyon's own rule for a triangle seen
+    from behind (spec §7.3, ``off``). The vertex buffer keeps the model's order (only the
+    face indices change), so ``mesh.<k>.vertex_positions`` lines up with the scene file."""
+    tri_V = np.asarray(tri_V, np.float64)
+    g = np.cross(tri_V[:, 1] - tri_V[:, 0], tri_V[:, 2] - tri_V[:, 0])
+    away = np.einsum("ij,ij->i", g, np.asarray(camera, np.float64) - tri_V.mean(axis=1)) < 0
+    F = np.arange(3 * len(tri_V)).reshape(-1, 3)
+    F[away] = F[away][:, [0, 2, 1]]
+    if tri_N is None:
+        return F, None
+    N = np.where(away[:, None, None], -np.asarray(tri_N, np.float64), tri_N)
+    return F, N.reshape(-1, 3)
+
+
 def meshes(scene: model.Scene, bsdf, colour_bsdf) -> Tuple[Dict[str, tuple], List[MeshInfo]]:
     """Triangle groups and SCAPEs as ``(mi.Mesh, bsdf)`` pairs, and their :class:`MeshInfo`."""
     from ..scape import scape_mesh
@@ -216,10 +240,10 @@ def meshes(scene: model.Scene, bsdf, colour_bsdf) -> Tuple[Dict[str, tuple], Lis
             sel = np.nonzero(inv == grp)[0]
             k = len(info)
             V = t.vertices[sel].reshape(-1, 3)
-            F = np.arange(len(V)).reshape(-1, 3)
             is_smooth = t.kind[sel[0]] != model.TRI
             is_vc = t.kind[sel[0]] == model.VCSTRI
-            N = _normals_for(t.normals[sel], t.vertices[sel]).reshape(-1, 3) if is_smooth else None
+            N = _normals_for(t.normals[sel], t.vertices[sel]) if is_smooth else None
+            F, N = face_camera(t.vertices[sel], N, scene.camera.center)
             tex = int(t.texture[sel[0]])
             cols = None
             if is_vc:

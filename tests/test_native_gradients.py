@@ -1,0 +1,78 @@
+"""Native-engine gradients (docs/native_gradients.md): mesh faces wound toward the camera,
+Tachyon's vertex normals kept when vertices move, and, per parameter kind, AD through
+``direct_projective`` against central differences at test size (24×18, 64 spp, 2 seeds;
+the bench ``python -m tachyon2mi.bench.native_gradients`` has the averaged figures).
+
+Each gradient test runs in a fresh interpreter: gradient renders trace every live BSDF
+(Dr.Jit virtual calls), so faithful scenes left alive by other test modules must not share
+the process (docs/native.md, Limits)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+mi = pytest.importorskip("mitsuba")
+REPO = Path(__file__).resolve().parent.parent
+
+# bounds on |AD − FD| / |FD| at test size (see each test for what they come from)
+BOUND = {"sphere centre": 0.25, "sphere radius": 0.25, "mesh vertices": 0.20, "light position": 0.35}
+
+
+def _in_own_process(name) -> bool:
+    """Run test ``name`` in a fresh interpreter (True: the caller is the parent and is done)."""
+    if os.environ.get("T2M_NATIVE_GRAD_CHILD") == "1":
+        return False
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"{__file__}::{name}"],
+                       capture_output=True, text=True,
+                       env={**os.environ, "T2M_NATIVE_GRAD_CHILD": "1", "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    return True
+
+
+def _measure(kind, without=()):
+    from tachyon2mi.bench import native_gradients as G
+    return G.measure("point", kind, "direct_projective", res=(24, 18), spp=64, seeds=2, fd_spp=256,
+                     boundary=0.5, without=without)
+
+
+def test_mesh_faces_face_the_camera_and_keep_the_vertex_order():
+    """Every triangle's geometric normal points toward the camera (Mitsuba's silhouette
+    term needs it); the vertex buffer is the scene file's vertices in their order."""
+    import tachyon2mi
+    from tachyon2mi.bench import gradient_scene as GS
+    ts = tachyon2mi.load_string(GS.scene_text((16, 12), "point"), engine="mitsuba", gradients=True)
+    V = np.array(ts.params["mesh.0.vertex_positions"]).reshape(-1, 3)
+    F = np.array(ts.params["mesh_0.faces"]).reshape(-1, 3)
+    want = ts.model.geometry.triangles.vertices.reshape(-1, 3)
+    assert np.allclose(V, want, atol=1e-6)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    g = np.cross(b - a, c - a)
+    to_cam = GS.CAMERA_CENTER - (a + b + c) / 3
+    assert np.all(np.einsum("ij,ij->i", g, to_cam) > 0)
+    # the scene file's winding faces away: the face was turned
+    assert not np.array_equal(F[0], [0, 1, 2])
+
+
+def test_smooth_normals_survive_moving_the_vertices():
+    """Mitsuba recomputes a mesh's vertex normals from its positions on every update;
+    ts.params puts Tachyon's (STRI) normals back, flipped with the face toward the camera."""
+    import tachyon2mi
+    from tachyon2mi.bench import gradient_scene as GS
+    txt = GS.scene_text((16, 12), "point").replace(
+        "TRI V0 -2.2 -1 -0.5 V1 -1.2 -1 -0.5 V2 -1.7 0.2 0",
+        "STRI V0 -2.2 -1 -0.5 V1 -1.2 -1 -0.5 V2 -1.7 0.2 0 N0 -0.5 0 -1 N1 0.5 0 -1 N2 0 0.3 -1")
+    ts = tachyon2mi.load_string(txt, engine="mitsuba", gradients=True)
+    p = ts.params
+    n0 = np.array(p["mesh_0.vertex_normals"]).reshape(-1, 3)
+    given = np.array([[-0.5, 0, -1], [0.5, 0, -1], [0, 0.3, -1]])
+    given /= np.linalg.norm(given, axis=1, keepdims=True)
+    assert np.allclose(n0, -given, atol=1e-5)          # flipped: the face was turned to the camera
+    p["mesh.0.vertex_positions"] = p["mesh.0.vertex_positions"] + 0.1
+    p.update()
+    assert np.allclose(np.array(p["mesh_0.vertex_normals"]).reshape(-1, 3), n0, atol=1e-6)
+    assert np.allclose(np.array(p["mesh.0.vertex_positions"]).reshape(-1, 3)[0], [-2.1, -0.9, -0.4], atol=1e-6)
