@@ -57,6 +57,15 @@ def _params_class():
             self._curves = _CurveKeys(self, ts.built, ts.model)
             self._make = _LazyKeys(self._make, self._curves.maker)
             self._drives = _LazyKeys(self._drives, self._curves.group)
+            # Tachyon's vertex normals (STRI, VCSTRI, SCAPE) as built: Mitsuba recomputes a
+            # mesh's normals from its positions whenever they change, which would turn
+            # smooth triangles faceted; update() puts these back
+            self._normals: Dict[str, object] = {}
+            self._moved: set = set()
+            for m in ts.built.mesh_info:
+                nk = f"{m.key}.vertex_normals"
+                if nk in raw.properties and dr.width(raw[nk]) > 0:
+                    self._normals[m.key] = type(raw[nk])(dr.detach(raw[nk]))
             self._build()
 
         # ---------------------------------------------------------------- keys
@@ -252,7 +261,9 @@ def _params_class():
                 self._vars[key] = new
                 return
             if key in self._alias:
-                return super().__setitem__(self._alias[key], value)
+                key = self._alias[key]
+            if key.endswith(".vertex_positions") and key[:-len(".vertex_positions")] in self._normals:
+                self._moved.add(key[:-len(".vertex_positions")])
             super().__setitem__(key, value)
 
         def keys(self):
@@ -293,7 +304,16 @@ def _params_class():
             raw = mi.SceneParameters(self.properties, self.hierarchy)
             raw.update_candidates = self.update_candidates
             raw.nodes_to_update = self.nodes_to_update
-            return raw.update()
+            out = raw.update()
+            if self._moved:
+                for m in self._moved:
+                    super().__setitem__(f"{m}.vertex_normals", type(self._normals[m])(self._normals[m]))
+                self._moved = set()
+                raw = mi.SceneParameters(self.properties, self.hierarchy)
+                raw.update_candidates = self.update_candidates
+                raw.nodes_to_update = self.nodes_to_update
+                raw.update()
+            return out
 
         def _sync(self):
             """Write every Mitsuba value a changed or gradient-enabled Tachyon key drives;
