@@ -199,10 +199,17 @@ def _ppm(path, H=48, W=64):
     return q
 
 
+CHECKER = "TEXFUNC 1 CENTER 0.1 0 0.05 ROTATE 0 0 0 SCALE 1 1 1"
 TEXTURED = {
     "image": "TEXFUNC 9 t.ppm CENTER 0.2 0 0.1 ROTATE 0.1 0.3 0 SCALE 0.12 0.15 1 UAXIS 1 0 0.2 VAXIS 0 0 1",
-    "checker": "TEXFUNC 1 CENTER 0.1 0 0.05 ROTATE 0 0 0 SCALE 1 1 1",
+    "checker": CHECKER,
 }
+# kind -> (the body's fields before COLOR, the light's direction)
+TEXTURED_BODY = {"image": ("DIFFUSE 1", "0 -1 0"), "checker": ("DIFFUSE 1", "0 -1 0"),
+                 # PHONG over a texture: materials._textured_plastic's diffuse lobe is C exactly;
+                 # a low light (18° above the floor) keeps most of the highlight (e = 200) out of view
+                 "checker_phong": ("DIFFUSE 0.6 SPECULAR 0 OPACITY 1 PHONG PLASTIC 0.3 PHONG_SIZE 200", "3 -1 0")}
+TEXTURED["checker_phong"] = CHECKER
 
 
 @pytest.mark.parametrize("look", ["physical", "tachyon"])
@@ -215,8 +222,10 @@ def test_textured_plane_matches_the_faithful_engine(tmp_path, kind, look):
     of each period, and without Tachyon's MIP blending)."""
     import tachyon2mi
     q = _ppm(tmp_path / "t.ppm")
-    body = f"""DIRECTIONAL_LIGHT DIRECTION 0 -1 0 COLOR 1 1 1
-PLANE CENTER 0 0 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1 COLOR 1 1 1
+    fields, light = TEXTURED_BODY[kind]
+    fields = fields if "OPACITY" in fields else fields + " SPECULAR 0 OPACITY 1"
+    body = f"""DIRECTIONAL_LIGHT DIRECTION {light} COLOR 1 1 1
+PLANE CENTER 0 0 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 {fields} COLOR 1 1 1
  {TEXTURED[kind]}
 """
     p = _write(tmp_path, scene_text(body, res=(96, 72), cam="CENTER 0.3 3 -1 VIEWDIR 0 -1 0.3 UPDIR 0 0 1"))
@@ -228,10 +237,17 @@ PLANE CENTER 0 0 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1
     assert aov[..., 0].all()
     P = aov[..., 1:4].astype(np.float64)
     err = np.abs(img - ref).max(-1)
-    if kind == "checker":
+    if kind.startswith("checker"):
         # exact but on cell boundaries (cells 1/3 unit, a pixel's centre may fall either side)
         cell = 3 * (P - np.array([0.1, 0.0, 0.05]))
         edge = (np.abs(cell - np.round(cell + 0.5) + 0.5) < 0.02)[..., [0, 2]].any(-1)
+        if kind == "checker_phong":
+            # and but where a highlight lobe reaches (the two looks' lobes differ by design):
+            # half-vectors within 25° of the normal
+            V = np.array([0.3, 3.0, -1.0]) - P
+            V /= np.linalg.norm(V, axis=-1, keepdims=True)
+            Hv = V + np.array([-3.0, 1.0, 0.0]) / math.sqrt(10)
+            edge |= Hv[..., 1] / np.linalg.norm(Hv, axis=-1) > math.cos(math.radians(25))
         assert err[~edge].max() < 1e-5 and (~edge).sum() > 0.8 * err.size, (err[~edge].max(), edge.sum())
         return
     qv = P - np.array([0.2, 0.0, 0.1])
@@ -251,6 +267,52 @@ PLANE CENTER 0 0 0 NORMAL 0 1 0 TEXTURE AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1
         want = (T[y0, x0] * (1 - fx) + T[y0, x1] * fx) * (1 - fy) + (T[y1, x0] * (1 - fx) + T[y1, x1] * fx) * fy
         e0 = np.abs(img - want).max(-1)
         assert e0[inner].max() < 1e-5, e0[inner].max()        # measured 1.9e-6 (float32)
+
+
+# TEXFUNC -> (its parameters, the median per-pixel error measured against the faithful engine)
+BAKED = {3: ("", 0.011), 6: ("", 2e-7), 7: ("t.ppm", 0.0032)}
+
+
+@pytest.mark.parametrize("texfunc", list(BAKED))
+def test_baked_textures_approximate_the_faithful_engine(tmp_path, texfunc):
+    """Marble, cylindrical checker and cylindrical image on a lit sphere in the physical
+    look: sampled into a grid over the sphere's box (texbake.py), so equal to the faithful
+    engine but within a texel of an edge. Measured median error 0.011, 2e-7, 0.0032 and
+    mean colour within 0.005; 90th percentiles 0.16, 0.45 (the checker's many edges), 0.007."""
+    import tachyon2mi
+    _ppm(tmp_path / "t.ppm")
+    body = f"""DIRECTIONAL_LIGHT DIRECTION 0 0 1 COLOR 1 1 1
+SPHERE CENTER 0 0 0 RAD 1.5 TEXTURE AMBIENT 0 DIFFUSE 1 SPECULAR 0 OPACITY 1 COLOR 1 1 1
+ TEXFUNC {texfunc} {BAKED[texfunc][0]} CENTER 0.1 0 0 ROTATE 0 0 0 SCALE 1 1 1
+"""
+    p = _write(tmp_path, scene_text(body, res=(64, 48), cam="CENTER 0 0 -4 VIEWDIR 0 0 1 UPDIR 0 1 0"))
+    f = tachyon2mi.load(p)
+    ref = f.numpy(f.render())[..., :3]
+    b, d, aov = _hits(p)
+    d["integrator"] = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+    img = np.array(mi.render(mi.load_dict(d), spp=1))[..., :3]
+    hit = ref.max(-1) > 0.02
+    assert hit.sum() > 1000
+    err = np.abs(img - ref).max(-1)[hit]
+    assert np.median(err) < 2 * BAKED[texfunc][1] + 1e-5, np.median(err)
+    assert np.all(np.abs(img[hit].mean(0) - ref[hit].mean(0)) < 0.02)
+
+
+def test_phong_over_textures_loads(tmp_path):
+    """PHONG over vertex colours and over a grid texture, also with PHONG > 1 and DIFFUSE 1
+    (where no blend weight keeps both lobes within Mitsuba's [0, 1] reflectances): the
+    scene loads and renders finite (roughplastic alone refused both: its diffuse texture
+    has no mean)."""
+    body = f"""LIGHT CENTER 2 3 -4 RAD 0 COLOR 1 1 1
+SPHERE CENTER 0 0 0 RAD 1 {tex(kd=1.0, extra="PHONG PLASTIC 1.1 PHONG_SIZE 30").replace("TEXFUNC 0", CHECKER)}
+VCSTRI V0 -2 -1.5 1 V1 2 -1.5 1 V2 0 1.5 1 N0 0 0 -1 N1 0 0 -1 N2 0 0 -1 C0 1 0 0 C1 0 1 0 C2 0 0 1
+ AMBIENT 0 DIFFUSE 0.7 SPECULAR 0 OPACITY 1 PHONG METAL 0.3 PHONG_SIZE 30 VCST
+"""
+    from tachyon2mi.native import build
+    b = build(_write(tmp_path, scene_text(body)))
+    assert sorted(v["bsdf"]["type"] for v in b.bsdfs.values()) == ["blendbsdf", "blendbsdf"]
+    img = np.array(mi.render(mi.load_dict(b.load_dict()), spp=4))
+    assert np.isfinite(img).all() and img[..., :3].max() > 0.1
 
 
 SIL = f"""
@@ -301,6 +363,31 @@ def test_export_round_trip(tmp_path):
     c = np.array(mi.render(mi.load_file(str(out / "scene.xml")), spp=16, seed=7))
     assert a.shape == c.shape
     assert np.abs(a - c).mean() <= 1 / 255
+
+
+def test_export_writes_grid_textures(tmp_path):
+    """Grid textures (an image floor, a baked marble sphere) are written as .vol files beside
+    the XML, which renders to the in-process image: mean abs error <= 1/255."""
+    import tachyon2mi
+    from tachyon2mi.native import build
+    _ppm(tmp_path / "t.ppm")
+    body = f"""LIGHT CENTER 1 4 -2 RAD 0 COLOR 1 1 1
+PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 1 1
+ {TEXTURED["image"]}
+SPHERE CENTER 0 0 1 RAD 1 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 1 1
+ TEXFUNC 3 CENTER 0 0 0 ROTATE 0 0 0 SCALE 1 1 1
+"""
+    p = _write(tmp_path, scene_text(body, cam="CENTER 0 2 -4 VIEWDIR 0 -0.5 1 UPDIR 0 1 0"))
+    out = tmp_path / "out"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--export", str(out / "scene.xml")],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0, r.stderr
+    assert sorted(n for n in os.listdir(out) if n.endswith(".vol")) == ["scene.grid0.vol", "scene.grid1.vol"]
+    a = np.array(mi.render(mi.load_dict(build(p).load_dict()), spp=16, seed=3))
+    c = np.array(mi.render(mi.load_file(str(out / "scene.xml")), spp=16, seed=3))
+    assert a.shape == c.shape and a[..., :3].std() > 0.05
+    assert np.abs(a - c).mean() <= 1 / 255, np.abs(a - c).mean()
 
 
 def test_cli_engine_mitsuba(tmp_path):

@@ -183,7 +183,9 @@ def self_lit(tex: model.Texture) -> bool:
 
 def _self_lit(scene: model.Scene, shapes: Dict[str, dict], meshes: Dict[str, tuple]) -> None:
     """Strip the texture tags from the BSDF references; self-lit textures give their
-    shapes an ``area`` emitter of radiance AMBIENT × COLOR (meshes keep only the BSDF)."""
+    shapes an ``area`` emitter of radiance AMBIENT × C (meshes keep only the BSDF)."""
+    from .texbake import texture_boxes
+    boxes = texture_boxes(scene)
     for k, v in shapes.items():
         b = v.get("bsdf") if isinstance(v, dict) else None
         if not isinstance(b, dict) or "_tex" not in b:
@@ -191,7 +193,7 @@ def _self_lit(scene: model.Scene, shapes: Dict[str, dict], meshes: Dict[str, tup
         t = b.pop("_tex")
         tex = scene.textures[t]
         if self_lit(tex):
-            v["emitter"] = {"type": "area", "radiance": matmod.emission(tex, scene.images)}
+            v["emitter"] = {"type": "area", "radiance": matmod.emission(tex, scene.images, boxes.get(t))}
     for k, (m, ref) in meshes.items():
         ref.pop("_tex", None)
 
@@ -241,7 +243,9 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
         plugins.append(plug.BSDF_NAME)
     else:
         make = matmod.physical_bsdf
-    table = matmod.BSDFTable(make, images=scene.images)
+    from .texbake import texture_boxes
+    boxes = texture_boxes(scene)
+    table = matmod.BSDFTable(make, images=scene.images, boxes=boxes)
     colour_table = matmod.BSDFTable(
         matmod.vertex_colour_bsdf if options.materials != "tachyon" else plug.tachyon_look_vertex_dict,
         prefix="bsdf_vc")

@@ -51,7 +51,7 @@ def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
     os.close(fd)
     try:
         mi.parser.write_file(state, tmp)
-        text = open(tmp, encoding="utf-8").read()
+        text = _sensor_matrix(open(tmp, encoding="utf-8").read(), d.get("sensor"))
         for cid, (kind, ptype, body) in custom.items():
             text = _replace_element(text, kind, cid, _element(kind, ptype, cid, body))
         if custom:
@@ -71,6 +71,21 @@ def _write_xml(d: dict, path: str, custom: Dict[str, tuple]) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _sensor_matrix(text: str, sensor) -> str:
+    """The sensor's ``to_world`` as its full matrix. Mitsuba 3.9's writer decomposes it
+    into scale/rotate/translate, and for the mirrored look-at of a pitched camera (x axis
+    negated, camera.py) writes a uniform ``<scale value="-1"/>`` that reads back as a
+    different matrix (the exported scene then renders empty)."""
+    import re
+    if not isinstance(sensor, dict) or "to_world" not in sensor:
+        return text
+    m = np.array(sensor["to_world"].matrix, np.float64).reshape(4, 4)
+    vals = " ".join(repr(float(x)) for x in m.ravel())
+    pat = re.compile(r'(<sensor\b[^>]*>.*?<transform name="to_world">)(.*?)(</transform>)', re.S)
+    return pat.sub(lambda mm: mm.group(1) + f'\n            <matrix value="{vals}"/>\n        ' + mm.group(3),
+                   text, count=1)
 
 
 def _replace_element(text: str, kind: str, cid: str, new: str) -> str:

@@ -33,9 +33,9 @@ texture on every shape kind (plane, sphere, cylinder, box, mesh), without UVs.
 5      "gradient" noise   COLOR (exact but where the noise is exactly 0, spec §8)
 9      planar image       the image as a grid, bilinear, one texel less per axis (below)
 10     volume image       the same in 3-D (IMAGEDEF volumes)
-3, 4,  marble, wood,      COLOR, with a warning
-6, 7,  cylindrical
-8      checker/image,
+3, 4,  marble, wood,      baked into a grid over the box of the primitives using the
+6, 7,  cylindrical        texture (:mod:`.texbake`, approximate); COLOR with a warning
+8      checker/image,     where a plane, infinite cylinder or SCAPE uses it
        spherical image
 =====  =================  ==============================================================
 
@@ -88,13 +88,13 @@ def _affine_to_world(A: np.ndarray, b: np.ndarray, center) -> list:
     return np.linalg.inv(m).tolist()
 
 
-def _grid(data: np.ndarray, to_world, nearest: bool = False, clip: bool = True) -> dict:
+def _grid(data: np.ndarray, to_world, nearest: bool = False, clip: bool = True, wrap: str = "repeat") -> dict:
     import mitsuba as mi
     if clip:
         data = np.clip(data, 0.0, 1.0)
     return {"type": "volume", "volume": {
         "type": "gridvolume", "data": mi.TensorXf(np.ascontiguousarray(data, np.float32)),
-        "filter_type": "nearest" if nearest else "trilinear", "wrap_mode": "repeat", "raw": True,
+        "filter_type": "nearest" if nearest else "trilinear", "wrap_mode": wrap, "raw": True,
         "to_world": mi.ScalarTransform4f(to_world)}}
 
 
@@ -131,10 +131,12 @@ def _image_grid(tex: model.Texture, image: np.ndarray, factor: float, clip: bool
     return _grid(img, _affine_to_world(A, off, tex.center), clip=clip)
 
 
-def texture_colour(tex: model.Texture, factor: float, image=None, clip: bool = True) -> Optional[dict]:
+def texture_colour(tex: model.Texture, factor: float, image=None, clip: bool = True,
+                   box=None) -> Optional[dict]:
     """Tachyon's texture colour C × ``factor`` as a Mitsuba texture dict (values clipped to
     [0, 1] with ``clip``: a reflectance), or None where the physical look has none for this
-    TEXFUNC (module docstring)."""
+    TEXFUNC (module docstring). ``box``: the bounding box of the primitives using the
+    texture, for the baked ones (:mod:`.texbake`)."""
     f = int(tex.texfunc)
     if f in CONSTANT_FACTOR or f not in range(1, 11):
         c = np.asarray(tex.color, np.float64) * CONSTANT_FACTOR.get(f, 1.0) * factor
@@ -143,32 +145,70 @@ def texture_colour(tex: model.Texture, factor: float, image=None, clip: bool = T
         return _checker(tex, factor, clip)
     if f in (9, 10) and image is not None:
         return _image_grid(tex, image, factor, clip)
+    from .texbake import bake
+    baked = bake(tex, image, box, factor)
+    if baked is not None:
+        return _grid(baked[0], baked[1], clip=clip, wrap="clamp")
     return None
 
 
 def texture_image(tex: model.Texture, images, warn=None):
-    """The image a TEXFUNC 9/10 texture looks up (uint8, Tachyon's row order), as the
+    """The image a TEXFUNC 7..10 texture looks up (uint8, Tachyon's row order), as the
     faithful engine loads it; None for other texture functions."""
-    if tex.texfunc not in (9, 10):
+    if tex.texfunc not in (7, 8, 9, 10):
         return None
     from ..compile import _texture_image
     return _texture_image(tex, {im.name: im for im in images}, warn)
 
 
-def physical_bsdf(tex: model.Texture, reflectance: Optional[dict] = None, image=None) -> dict:
+def _scaled(t: dict, k: float) -> dict:
+    """A reflectance texture dict (rgb, ``volume`` grid, ``mesh_attribute``) times k."""
+    import mitsuba as mi
+    if t["type"] == "rgb":
+        return {"type": "rgb", "value": [float(x) * k for x in t["value"]]}
+    if t["type"] == "mesh_attribute":
+        return {**t, "scale": float(t.get("scale", 1.0)) * k}
+    vol = dict(t["volume"])
+    vol["data"] = mi.TensorXf(np.clip(np.asarray(vol["data"]) * k, 0.0, 1.0).astype(np.float32))
+    return {**t, "volume": vol}
+
+
+def _textured_plastic(refl: dict, rho_max: float, spec: np.ndarray, alpha: float) -> dict:
+    """PHONG over a textured diffuse colour. Mitsuba's ``roughplastic`` needs the mean of
+    its diffuse texture, which ``volume`` and ``mesh_attribute`` textures do not give, so
+    the two lobes are summed through a ``blendbsdf`` of weight w: (1 − w)·diffuse(C/(1 − w))
+    + w·roughplastic(no diffuse, specular/w) = diffuse(C) + the highlight, with w between
+    the specular weight s and 1 − max C where that interval exists (else w = s and the
+    diffuse clipped to 1; Mitsuba refuses reflectances above 1). Differs from one ``roughplastic`` in that the diffuse lobe is not
+    reduced by the coat's Fresnel transmission."""
+    spec = np.clip(np.asarray(spec, np.float64), 0.0, 1.0)     # as _rgb clips it elsewhere
+    s = float(np.max(spec))
+    lo, hi = s, 1.0 - rho_max
+    w = min(max((lo + hi) / 2 if lo <= hi else s, 1e-3), 1 - 1e-3)
+    coat = {"type": "roughplastic", "distribution": "beckmann", "alpha": alpha,
+            "diffuse_reflectance": _rgb((0.0, 0.0, 0.0)), "specular_reflectance": _rgb(spec / w)}
+    return {"type": "blendbsdf", "weight": w,
+            "bsdf_0": {"type": "diffuse", "reflectance": _scaled(refl, 1.0 / (1.0 - w))}, "bsdf_1": coat}
+
+
+def physical_bsdf(tex: model.Texture, reflectance: Optional[dict] = None, image=None, box=None) -> dict:
     """The BSDF dict of one texture; ``reflectance`` replaces C × DIFFUSE (a
-    ``mesh_attribute`` texture for vertex colours); ``image``: what TEXFUNC 9/10 looks up."""
+    ``mesh_attribute`` texture for vertex colours); ``image``: what TEXFUNC 7..10 looks up;
+    ``box``: where its primitives lie (:func:`texture_colour`)."""
     col = np.asarray(tex.color, np.float64)
     if reflectance is not None:
         refl = reflectance
     else:
-        refl = (texture_colour(tex, float(tex.diffuse), image) if tex.diffuse > 0 else None) \
+        refl = (texture_colour(tex, float(tex.diffuse), image, box=box) if tex.diffuse > 0 else None) \
             or _rgb(col * tex.diffuse)
     if tex.phong > 0:
         spec = col * tex.phong if tex.phong_type == "metal" else np.full(3, tex.phong)
-        base = {"type": "roughplastic", "distribution": "beckmann",
-                "alpha": beckmann_alpha(tex.phong_size),
-                "diffuse_reflectance": refl, "specular_reflectance": _rgb(spec)}
+        alpha = beckmann_alpha(tex.phong_size)
+        if refl["type"] == "rgb":
+            base = {"type": "roughplastic", "distribution": "beckmann", "alpha": alpha,
+                    "diffuse_reflectance": refl, "specular_reflectance": _rgb(spec)}
+        else:
+            base = _textured_plastic(refl, min(max(float(tex.diffuse), 0.0), 1.0), spec, alpha)
     else:
         base = {"type": "diffuse", "reflectance": refl}
     if tex.specular > 0:
@@ -179,6 +219,13 @@ def physical_bsdf(tex: model.Texture, reflectance: Optional[dict] = None, image=
     if tex.opacity < 1.0:
         bsdf = {"type": "mask", "opacity": float(max(tex.opacity, 0.0)), "bsdf": bsdf}
     return bsdf
+
+
+def _has_no_texture(tex, image, box) -> bool:
+    from .texbake import BAKED
+    if tex.texfunc in BAKED:
+        return box is None
+    return texture_colour(tex, 1.0, image) is None
 
 
 def _key(obj) -> str:
@@ -196,9 +243,10 @@ class BSDFTable:
     """Deduplicated BSDF dicts. :meth:`ref` gives the reference a shape puts under
     ``bsdf``; :meth:`entries` the top-level ``bsdf_<k>`` entries of the scene dict."""
 
-    def __init__(self, make, prefix: str = "bsdf", images=()):
+    def __init__(self, make, prefix: str = "bsdf", images=(), boxes=None):
         self._make = make
         self._images = images
+        self._boxes = boxes or {}
         self._prefix = prefix
         self._by_key: Dict[str, str] = {}
         self._dicts: Dict[str, dict] = {}
@@ -211,8 +259,9 @@ class BSDFTable:
         tex = textures[index]
         if self._make is physical_bsdf:
             image = texture_image(tex, self._images, warn)
-            d = physical_bsdf(tex, image=image)
-            if warn is not None and texture_colour(tex, 1.0, image) is None:
+            box = self._boxes.get(index)
+            d = physical_bsdf(tex, image=image, box=box)
+            if warn is not None and _has_no_texture(tex, image, box):
                 warn(f"native engine: texture function {tex.texfunc} is drawn with the texture's "
                      "COLOR in the physical look (materials='tachyon' evaluates it)", tex.loc)
         else:
@@ -241,11 +290,11 @@ def vertex_colour_bsdf(tex: model.Texture) -> dict:
     return physical_bsdf(tex, {"type": "mesh_attribute", "name": "vertex_color"})
 
 
-def emission(tex: model.Texture, images) -> dict:
+def emission(tex: model.Texture, images, box=None) -> dict:
     """A self-lit texture's ``area`` emitter radiance: C × AMBIENT (C as in the table;
     COLOR × AMBIENT where the physical look has no texture for it)."""
     image = texture_image(tex, images, None)
-    return texture_colour(tex, float(tex.ambient), image, clip=False) or \
+    return texture_colour(tex, float(tex.ambient), image, clip=False, box=box) or \
         {"type": "rgb", "value": [float(tex.ambient * c) for c in tex.color]}
 
 
