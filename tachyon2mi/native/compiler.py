@@ -236,7 +236,9 @@ def self_lit(tex: model.Texture) -> bool:
 
 def _self_lit(scene: model.Scene, shapes: Dict[str, dict], meshes: Dict[str, tuple]) -> None:
     """Strip the texture tags from the BSDF references; self-lit textures give their
-    shapes an ``area`` emitter of radiance AMBIENT × COLOR (meshes keep only the BSDF)."""
+    shapes an ``area`` emitter of radiance AMBIENT × C (meshes keep only the BSDF)."""
+    from .texbake import texture_boxes
+    boxes = texture_boxes(scene)
     for k, v in shapes.items():
         b = v.get("bsdf") if isinstance(v, dict) else None
         if not isinstance(b, dict) or "_tex" not in b:
@@ -244,7 +246,7 @@ def _self_lit(scene: model.Scene, shapes: Dict[str, dict], meshes: Dict[str, tup
         t = b.pop("_tex")
         tex = scene.textures[t]
         if self_lit(tex):
-            v["emitter"] = {"type": "area", "radiance": matmod.emission(tex, scene.images)}
+            v["emitter"] = {"type": "area", "radiance": matmod.emission(tex, scene.images, boxes.get(t))}
     for k, (m, ref) in meshes.items():
         ref.pop("_tex", None)
 
@@ -296,11 +298,12 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     if options.materials == "tachyon":
         from . import plugins as plug
         plug.register()
-        make = lambda t: plug.tachyon_look_dict(t, settings=scene.settings)
-        make_vc = lambda t: plug.tachyon_look_vertex_dict(t, settings=scene.settings)
+        make = lambda t, index=None: plug.tachyon_look_dict(t, settings=scene.settings)
+        make_vc = lambda t, index=None: plug.tachyon_look_vertex_dict(t, settings=scene.settings)
         plugins.append(plug.BSDF_NAME)
     else:
-        make, make_vc = matmod.physical_maker(scene.images, warn), matmod.vertex_colour_bsdf
+        from .texbake import texture_boxes
+        make, make_vc = matmod.physical_maker(scene.images, texture_boxes(scene), warn), matmod.vertex_colour_bsdf
     if scene.clip_groups and clipping.is_clipped(scene):
         clipping.register()
         make, make_vc = clipping.wrap_maker(make), clipping.wrap_maker(make_vc)
