@@ -229,3 +229,49 @@ def test_integrators_render_through_the_registered_sensor(tmp_path, integrator):
     dr.backward(dr.mean(img[..., :3], axis=None))
     g = np.array(dr.grad(params[key]))
     assert np.isfinite(g).all() and np.abs(g).sum() > 0
+
+
+def test_pinhole_kind_carries_position_gradients():
+    """Mitsuba's projective integrators take the primary-visibility Jacobian through
+    ``projection_transform()``: for the pinhole kind it maps a point to the film position
+    ``sample_direction`` gives, and a sphere-centre gradient comes out finite and non-zero
+    (its agreement with differences is measured in docs/native-sensors.md); the fisheye
+    kind has no projective transform and says so."""
+    import drjit as dr
+    from tachyon2mi.native import camera as cm
+    from tachyon2mi.native import sensors
+    sensors.register()
+    s = _scene(*KINDS["aspectratio"])
+    d = dict(cm.registered_dict(s, W, H), film={"type": "hdrfilm", "width": W, "height": H,
+                                                 "pixel_format": "rgb", "sample_border": True})
+    sen = mi.load_dict(d)
+    rng = np.random.default_rng(3)
+    pts = np.asarray(s.camera.center) + rng.uniform(-1, 1, (50, 3)) + [0, 0, 6]
+    it = mi.Interaction3f()
+    it.p = mi.Point3f(*[mi.Float(pts[:, k]) for k in range(3)])
+    ds, w = sen.sample_direction(it, mi.Point2f(0.5, 0.5))
+    q = sen.projection_transform() @ (sen.world_transform().inverse() @ it.p)
+    ok = np.array(ds.pdf) > 0
+    assert ok.sum() > 10
+    uv = np.array(ds.uv) / np.array([[W], [H]])
+    assert np.abs(np.array([q.x, q.y])[:, ok] - uv[:, ok]).max() < 1e-5
+    T = mi.ScalarTransform4f
+    sc = mi.load_dict({"type": "scene", "sensor": d, "integrator": {"type": "direct_projective"},
+                       "s": {"type": "sphere", "to_world": T().translate([float(v) for v in np.asarray(s.camera.center) + [0.2, -0.3, 5]]),
+                             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.1, 0.1, 0.1]}}},
+                       "e": {"type": "constant"}})
+    p = mi.traverse(sc)
+    x = mi.Float(0.0)
+    dr.enable_grad(x)
+    c0 = [float(v) for v in np.asarray(s.camera.center) + [0.2, -0.3, 5]]
+    p["s.to_world"] = mi.Transform4f().translate(mi.Vector3f(c0[0] + x, c0[1], c0[2]))
+    p.update()
+    img = mi.render(sc, p, spp=16, seed=0)
+    dr.backward(dr.sum(img * mi.TensorXf(np.linspace(0.5, 1.5, W, dtype=np.float32)[None, :, None]
+                                        * np.ones((H, W, 3), np.float32)), axis=None))
+    g = float(np.array(dr.grad(x)).ravel()[0])
+    assert np.isfinite(g) and abs(g) > 0
+    fish = mi.load_dict(dict(cm.registered_dict(_scene(*KINDS["fisheye"]), W, H),
+                             film={"type": "hdrfilm", "width": W, "height": H}))
+    with pytest.raises(Exception, match="projective transform"):
+        fish.projection_transform()

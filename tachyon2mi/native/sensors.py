@@ -23,7 +23,10 @@ pixel's centre is exactly Tachyon's lattice point of that pixel. Directions:
 ``sample_direction`` inverts each mapping (world point -> film position and importance),
 which Mitsuba's projective integrators use for primary-visibility edges. The importance
 is the film's density per solid angle (per area for the orthographic kind) divided by
-the squared distance, as Mitsuba's own perspective sensor reports it.
+the squared distance, as Mitsuba's own perspective sensor reports it. The pinhole kind
+also gives ``projection_transform()`` (local -> film), which Mitsuba's projective
+integrators need for gradients of positions (docs/native-sensors.md). RGB variants
+(the sensor reports no wavelengths).
 """
 from __future__ import annotations
 
@@ -95,7 +98,6 @@ def _class():
             q = tw.inverse() @ it.p
             p = self.projection
             ds = dr.zeros(mi.DirectionSample3f)
-            centre = tw @ mi.Point3f(0.0)
             if p == "orthographic":
                 sx, sy = -q.x, q.y
                 valid = q.z > 0
@@ -137,7 +139,6 @@ def _class():
             ds.dist = dist
             ds.n = dr.normalize(tw @ mi.Vector3f(0.0, 0.0, 1.0))
             ds.pdf = dr.select(valid, pdf, 0.0)
-            del centre
             return ds, dr.select(valid, mi.Color3f(weight), mi.Color3f(0.0))
 
         def projection_transform(self):
@@ -163,8 +164,7 @@ def _class():
             return mi.Color0f(), mi.Color3f(1.0)
 
         def bbox(self):
-            p = self.world_transform() @ mi.ScalarPoint3f(0.0) if False else None
-            return mi.ScalarBoundingBox3f()
+            return mi.ScalarBoundingBox3f()          # sensors do not bound the scene
 
         def traverse(self, cb):
             cb.put("to_world", self.m_to_world, mi.ParamFlags.NonDifferentiable)
