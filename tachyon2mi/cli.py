@@ -151,6 +151,9 @@ OPTIONS: Tuple[Opt, ...] = (
         metavar="LOOK"),
     Opt(("--lights",), "lights", G_RENDER, "--engine mitsuba/--export: physical (built-in emitters, 1/d^2) "
         "or tachyon (registered falloff-free lights)", 1, _choice("physical", "tachyon"), metavar="KIND"),
+    Opt(("--sensor",), "sensor", G_RENDER, "--engine mitsuba/--export: builtin (Mitsuba's sensors, the "
+        "default) or tachyon (the registered sensor where none is exact: FISHEYE, ASPECTRATIO, "
+        "PERSPECTIVE_DOF; docs/native-sensors.md)", 1, _choice("builtin", "tachyon"), metavar="KIND"),
     Opt(("--export",), "export", G_OUTPUT, "write the native Mitsuba scene as XML (meshes as PLY files "
         "beside it) instead of rendering", 1, metavar="FILE.xml"),
     Opt(("--stats",), "stats", G_RENDER, "print render statistics: one JSON line per frame on stderr "
@@ -276,7 +279,7 @@ def overrides_from(args: Args) -> Overrides:
 
 def render_options_from(args: Args) -> RenderOptions:
     keys = ("spp", "seed", "variant", "threads", "max_memory", "progress", "volume", "bvh", "spheres",
-            "engine", "integrator", "materials", "lights")
+            "engine", "integrator", "materials", "lights", "sensor")
     return RenderOptions(**{k: args.values[k] for k in keys if k in args.values})
 
 
@@ -653,7 +656,7 @@ def _run(args: Args, report=None) -> int:
                 _err(e.format())
                 status = EXIT_SCENE
         return status
-    native_only = [n for n in ("integrator", "materials", "lights") if n in args.values]
+    native_only = [n for n in ("integrator", "materials", "lights", "sensor") if n in args.values]
     if native_only and opts.engine != "mitsuba" and not args.get("export"):
         raise UsageError(f"--{native_only[0]} needs --engine mitsuba (or --export)")
     if args.get("export"):

@@ -186,6 +186,23 @@ def test_sensor_option_is_opt_in(tmp_path):
         build(p, sensor="nope")
 
 
+def test_cli_sensor_option(tmp_path, capsys):
+    """``--sensor tachyon`` draws the fisheye with the registered sensor (no nearest-sensor
+    warning), the default warns and names the option, and ``--sensor`` needs the native engine."""
+    from tachyon2mi.cli import main
+    p = _write(tmp_path, FISH)
+    assert main([str(p), "--engine", "mitsuba", "--integrator", "direct", "--spp", "2", "--no-server",
+                 "-o", str(tmp_path / "reg.png"), "--sensor", "tachyon"]) == 0
+    assert "sensor='tachyon'" not in capsys.readouterr().err
+    assert main([str(p), "--engine", "mitsuba", "--integrator", "direct", "--spp", "2", "--no-server",
+                 "-o", str(tmp_path / "near.png")]) == 0
+    assert "sensor='tachyon'" in capsys.readouterr().err
+    assert (tmp_path / "reg.png").stat().st_size > 100 and (tmp_path / "near.png").stat().st_size > 100
+    assert main([str(p), "--sensor", "tachyon", "-o", str(tmp_path / "x.png")]) == 2
+    assert "needs --engine mitsuba" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
+    assert main([str(p), "--engine", "mitsuba", "--sensor", "nope"]) == 2
+
+
 def test_export_names_the_registered_sensor(tmp_path):
     """The XML names ``tachyon_camera`` and says what to import; it renders (mi.load_file)
     to the in-process image; the .builtin.xml beside it has only built-ins."""
