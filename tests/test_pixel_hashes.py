@@ -62,7 +62,8 @@ def test_loop_counts_of_a_sphere_grid_scene(capsys, examples_dir):
     import drjit as dr
     from tachyon2mi.bench import render_profile as rp
     from tachyon2mi.plugins.engine import grid_walk
-    assert rp.main(["--scenes", "2balls", "--loops"]) == 0
+    # balls.dat: a sphere grid (2balls.dat has too few spheres for one: every ray tests both)
+    assert rp.main(["--scenes", "balls", "--loops"]) == 0
     lines = dict(l.strip().split(": ", 1) for l in capsys.readouterr().out.splitlines()[1:])
     entering, called = map(int, lines["tachyon_grid"].split(",")[0].split("/"))
     # every camera ray at 256x256 asks the grid once, and so does every child ray

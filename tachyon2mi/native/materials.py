@@ -173,6 +173,11 @@ def _scaled(t: dict, k: float) -> dict:
     return {**t, "volume": vol}
 
 
+# reflectance textures whose mean() roughplastic can take: constants, and the many-sphere
+# curves' per-segment colours (:data:`.sphere_groups.COLOUR_SLOT`, a registered texture)
+_HAS_MEAN = ("rgb", "tachyon_segment_colors")
+
+
 def _textured_plastic(refl: dict, rho_max: float, spec: np.ndarray, alpha: float) -> dict:
     """PHONG over a textured diffuse colour. Mitsuba's ``roughplastic`` needs the mean of
     its diffuse texture, which ``volume`` and ``mesh_attribute`` textures do not give, so
@@ -204,7 +209,7 @@ def physical_bsdf(tex: model.Texture, reflectance: Optional[dict] = None, image=
     if tex.phong > 0:
         spec = col * tex.phong if tex.phong_type == "metal" else np.full(3, tex.phong)
         alpha = beckmann_alpha(tex.phong_size)
-        if refl["type"] == "rgb":
+        if refl["type"] in _HAS_MEAN:
             base = {"type": "roughplastic", "distribution": "beckmann", "alpha": alpha,
                     "diffuse_reflectance": refl, "specular_reflectance": _rgb(spec)}
         else:
