@@ -1,7 +1,7 @@
 """Native-engine gradients (docs/native_gradients.md): mesh faces wound toward the camera,
 Tachyon's vertex normals kept when vertices move, and, per parameter kind, AD through
-``direct_projective`` against central differences at test size (24×18, 64 spp, 2 seeds;
-the bench ``python -m tachyon2mi.bench.native_gradients`` has the averaged figures).
+``direct_projective`` against central differences at test size (:data:`CASES`; the bench
+``python -m tachyon2mi.bench.native_gradients`` has the averaged figures).
 
 Each gradient test runs in a fresh interpreter: gradient renders trace every live BSDF
 (Dr.Jit virtual calls), so faithful scenes left alive by other test modules must not share
@@ -19,8 +19,16 @@ import pytest
 mi = pytest.importorskip("mitsuba")
 REPO = Path(__file__).resolve().parent.parent
 
-# bounds on |AD − FD| / |FD| at test size (see each test for what they come from)
-BOUND = {"sphere centre": 0.25, "sphere radius": 0.25, "mesh vertices": 0.20, "light position": 0.35}
+# per kind: (measure() arguments, bound on |AD − FD| / |FD|). The bounds are the largest
+# error measured at these settings over three seed sets (one for the sphere centre) plus
+# about twice the AD estimate's seed-to-seed spread there (docs/native_gradients.md, Tests)
+CASES = {
+    "sphere centre": (dict(res=(32, 24), spp=256, fd_spp=1024, seeds=2), 0.28),
+    "sphere radius": (dict(res=(24, 18), spp=64, fd_spp=256, seeds=2), 0.32),
+    "mesh vertices": (dict(res=(24, 18), spp=64, fd_spp=256, seeds=2, without=("floor", "sphere")), 0.30),
+}
+# light.0.position has no case: at test size its AD spread over seeds is 125-286 % (a row
+# takes ~400 s here), so no bound both holds and could fail (docs/native_gradients.md)
 
 
 def _in_own_process(name) -> bool:
@@ -34,10 +42,10 @@ def _in_own_process(name) -> bool:
     return True
 
 
-def _measure(kind, without=()):
+def _measure(kind):
     from tachyon2mi.bench import native_gradients as G
-    return G.measure("point", kind, "direct_projective", res=(24, 18), spp=64, seeds=2, fd_spp=256,
-                     boundary=0.5, without=without)
+    args, _ = CASES[kind]
+    return G.measure("point", kind, "direct_projective", boundary=0.5, **args)
 
 
 def test_mesh_faces_face_the_camera_and_keep_the_vertex_order():
@@ -76,3 +84,17 @@ def test_smooth_normals_survive_moving_the_vertices():
     p.update()
     assert np.allclose(np.array(p["mesh_0.vertex_normals"]).reshape(-1, 3), n0, atol=1e-6)
     assert np.allclose(np.array(p["mesh.0.vertex_positions"]).reshape(-1, 3)[0], [-2.1, -0.9, -0.4], atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", list(CASES))
+def test_gradient_matches_finite_differences(kind):
+    """AD (direct_projective, octree guiding) against central differences with common
+    random numbers, the point light as a small area emitter. The sphere's rows include its
+    shadow on the floor; the mesh row is the lone triangle (its silhouette only), where the
+    faces as the scene file winds them (seen from the back) gave 44-76 % and the faces
+    wound toward the camera 3-17 %."""
+    if _in_own_process(f"test_gradient_matches_finite_differences[{kind}]"):
+        return
+    r = _measure(kind)
+    assert np.sign(r["ad"]) == np.sign(r["fd"]), r
+    assert r["rel_err"] < CASES[kind][1], r
