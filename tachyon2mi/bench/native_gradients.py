@@ -207,6 +207,8 @@ def main(argv=None):
     ap.add_argument("--integrators", nargs="*", default=["direct_projective"])
     ap.add_argument("--tri-y", type=float, default=-1.0,
                     help="height of the triangle's base edge (-1: resting on the floor)")
+    ap.add_argument("--without", nargs="*", default=[], choices=("floor", "sphere", "triangle"),
+                    help="leave these objects out of the scene")
     ap.add_argument("--md", default=None, help="write the table (Markdown) into this file")
     ap.add_argument("--table-from", default=None, metavar="LOG",
                     help="no measurement: make the --md table from the lines earlier runs printed (comma-separated logs)")
@@ -228,7 +230,9 @@ def main(argv=None):
                     t0 = time.perf_counter()
                     try:
                         r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y, a.boundary,
-                                    guiding=a.guiding)
+                                    guiding=a.guiding, without=tuple(a.without))
+                        if a.without:
+                            r["kind"] += " (without " + ", ".join(a.without) + ")"
                     except Exception as e:          # a row that fails is reported, the rest go on
                         msg = str(e).strip().splitlines()
                         r = {"light": light, "kind": kind, "integrator": integ,
