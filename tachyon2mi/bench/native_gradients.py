@@ -252,6 +252,7 @@ def _rows_from_log(paths):
     rows, cmds = [], []
     for path in paths.split(","):
         for line in open(path, encoding="utf-8", errors="replace"):
+            line = re.sub(r"\x1b\[[0-9;]*m", "", line)       # Mitsuba's coloured log lines
             if line.startswith("# command: "):
                 cmds.append(line[len("# command: "):].strip())
             m = pat.match(line.strip())
