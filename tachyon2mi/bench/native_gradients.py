@@ -1,7 +1,8 @@
 """Gradients of the native engine against central finite differences.
 
 ``python -m tachyon2mi.bench.native_gradients [--res 32 24] [--spp 64] [--fd-spp 256]
-[--seeds 4] [--boundary 4] [--lights ...] [--kinds ...] [--md docs/native_gradients.md]``
+[--seeds 4] [--boundary 0.25] [--lights point ...] [--kinds ...] [--integrators ...]
+[--without ...] [--md docs/native_gradients.md] [--table-from LOG,...]``
 measures, for each parameter kind (:data:`KINDS`), light kind
 (:data:`.gradient_scene.LIGHTS`) and integrator (``direct_projective``,
 ``prb_projective``), the derivative of a weighted image loss L = Σ w·I
