@@ -1,7 +1,8 @@
 """Gradients of the native engine against central finite differences.
 
 ``python -m tachyon2mi.bench.native_gradients [--res 32 24] [--spp 64] [--fd-spp 256]
-[--seeds 4] [--boundary 4] [--lights ...] [--kinds ...] [--md docs/native_gradients.md]``
+[--seeds 4] [--boundary 0.25] [--lights point ...] [--kinds ...] [--integrators ...]
+[--without ...] [--md docs/native_gradients.md] [--table-from LOG,...]``
 measures, for each parameter kind (:data:`KINDS`), light kind
 (:data:`.gradient_scene.LIGHTS`) and integrator (``direct_projective``,
 ``prb_projective``), the derivative of a weighted image loss L = Σ w·I
@@ -207,6 +208,8 @@ def main(argv=None):
     ap.add_argument("--integrators", nargs="*", default=["direct_projective"])
     ap.add_argument("--tri-y", type=float, default=-1.0,
                     help="height of the triangle's base edge (-1: resting on the floor)")
+    ap.add_argument("--without", nargs="*", default=[], choices=("floor", "sphere", "triangle"),
+                    help="leave these objects out of the scene")
     ap.add_argument("--md", default=None, help="write the table (Markdown) into this file")
     ap.add_argument("--table-from", default=None, metavar="LOG",
                     help="no measurement: make the --md table from the lines earlier runs printed (comma-separated logs)")
@@ -228,7 +231,9 @@ def main(argv=None):
                     t0 = time.perf_counter()
                     try:
                         r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y, a.boundary,
-                                    guiding=a.guiding)
+                                    guiding=a.guiding, without=tuple(a.without))
+                        if a.without:
+                            r["kind"] += " (without " + ", ".join(a.without) + ")"
                     except Exception as e:          # a row that fails is reported, the rest go on
                         msg = str(e).strip().splitlines()
                         r = {"light": light, "kind": kind, "integrator": integ,
@@ -248,6 +253,7 @@ def _rows_from_log(paths):
     rows, cmds = [], []
     for path in paths.split(","):
         for line in open(path, encoding="utf-8", errors="replace"):
+            line = re.sub(r"\x1b\[[0-9;]*m", "", line)       # Mitsuba's coloured log lines
             if line.startswith("# command: "):
                 cmds.append(line[len("# command: "):].strip())
             m = pat.match(line.strip())
