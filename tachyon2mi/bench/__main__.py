@@ -15,7 +15,9 @@ Parts (``--parts``, comma-separated; default all):
 * ``cluster``  a 200-frame batch serial, on ``--workers 2`` and as tachyon-nox processes, and
   the scaling it predicts; its table goes into docs/cluster.md (:mod:`.cluster`);
 * ``startup``  whole processes of small scenes, first and later invocations (the render
-  server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`).
+  server) and in-process, against tachyon-nox in interleaved pairs (:mod:`.startup`);
+* ``deep_rays`` Sage's cotangent spheres (AA 4, RAYDEPTH 12), whole processes against
+  tachyon-nox in interleaved pairs, wall and CPU seconds (:mod:`.deep_rays`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -47,7 +49,7 @@ from pathlib import Path
 
 from . import common as C
 
-PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup")
+PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "deep_rays")
 
 
 def _res(s: str):
@@ -99,6 +101,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=600, help="seconds per render")
     p.add_argument("--parse-n", type=int, default=1_000_000,
                    help="spheres in the 'parse' part's generated file (default 10^6)")
+    p.add_argument("--deep-pairs", type=int, default=3, help="interleaved pairs in 'deep_rays' (default 3)")
     p.add_argument("--write-docs", type=Path, default=None, metavar="PAGE",
                    help="write each part's table into PAGE's generated section (e.g. docs/performance.md)")
     return p
@@ -247,6 +250,13 @@ def main(argv=None) -> int:
                            a.startup_pairs, a.repeat, a.out, a.timeout)
         section(f"Start-up, whole processes ({startup.cpu()}; medians of interleaved pairs; "
                 f"{time.perf_counter() - t:.0f} s)", C.markdown(rows, startup.COLS))
+    if "deep_rays" in parts:
+        from . import deep_rays, startup
+        print(f"== deep_rays ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = deep_rays.run(a.deep_pairs, timeout=a.timeout)
+        section(f"Deep ray trees, whole processes ({startup.cpu()}; medians of {a.deep_pairs} "
+                f"interleaved pairs; {time.perf_counter() - t:.0f} s)", C.markdown(rows, deep_rays.COLS), "deep_rays")
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))

@@ -191,9 +191,12 @@ class Wavefront:
         5 spp, RAYDEPTH 12) grew to 9·10⁶ rays a level and 3.7 GB; batches of
         ``BATCH_LANES`` camera rays keep every level's arrays small and their memory reused.
         A pixel's adds come in the order they come in one wavefront (level by level, its
-        lanes in the same relative order), so the image is the same. Not batched: renders
-        with ambient occlusion, whose random streams are numbered by a ray's lane in its
-        whole level."""
+        lanes in the same relative order); only where several lanes of one 8-wide packet add
+        to one pixel, which Dr.Jit sums first, may a batch group them differently after the
+        first level (last bits of the float image, as racing threads do already). Renders
+        of up to ``BATCH_LANES`` camera rays are one batch. Not batched: renders with
+        ambient occlusion, whose random streams are numbered by a ray's lane in its whole
+        level."""
         n = dr.width(pixels)
         per = max(16, BATCH_LANES // max(spp, 1) // 16 * 16)   # whole 4×4 tiles
         if n * spp <= BATCH_LANES or self.lights.ao is not None:
