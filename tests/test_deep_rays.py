@@ -110,3 +110,16 @@ def test_cotangent_spheres_match_tachyon(tachyon_nox, tmp_path):
         limit = b.floor_factor * row[fkey] + b.mae
         assert row[key] <= limit, f"{key} {row[key]:.3f} > {limit:.3f}: {line}"
     assert row["status"] == "pass", f"{'; '.join(row['reasons'])}: {line}"
+
+
+def test_the_bench_part_times_both_renderers(tachyon_nox, examples_dir):
+    from tachyon2mi.bench import deep_rays
+    assert deep_rays.SCENE == COTANGENT
+    scene = examples_dir / "2balls.dat"
+    if not scene.is_file():
+        pytest.skip(f"{scene} not found")
+    (row,) = deep_rays.run(pairs=1, scene=scene)
+    assert row["scene"] == "2balls" and row["levels"] >= 1
+    for key in ("tachyon_wall", "ours_wall", "tachyon_cpu", "ours_cpu", "render_s", "ours_mb"):
+        assert row[key] > 0, key
+    assert row["cpu_ratio"] == pytest.approx(row["ours_cpu"] / row["tachyon_cpu"])
