@@ -17,7 +17,8 @@ Clip groups apply as on the proxies' path (the near root, or the far one where t
 one is clipped away). Spheres far larger than the rest (``OUTLIER_RADIUS`` × the median
 radius: a sky dome around small atoms) or far from them (beyond their bulk's box by its own
 size: a stray atom) would make every cell huge; up to ``MAX_OUTLIERS`` of them are kept out
-of the grid and tested by every ray, more send the spheres back to their proxies.
+of the grid and tested by every ray, more send the spheres back to their proxies. Up to
+``FEW_SPHERES`` spheres get no cells at all: every ray tests each of them (docs/deep-rays.md).
 """
 from __future__ import annotations
 
