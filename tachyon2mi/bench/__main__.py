@@ -23,7 +23,9 @@ Parts (``--parts``, comma-separated; default all):
   a fresh process, against the 0.5 s target (:mod:`.compile_phase`);
 * ``sage``     Sage's ``--long`` doctests of its Tachyon interface with passagemath's tachyon,
   tachyon-nox and tachyon2mi as Sage's ``tachyon``, interleaved rounds (``--sage-python``;
-  skipped with the reason where no Sage is found; :mod:`.sage_doctests`).
+  skipped with the reason where no Sage is found; :mod:`.sage_doctests`);
+* ``deep_rays`` Sage's cotangent spheres (AA 4, RAYDEPTH 12), whole processes against
+  tachyon-nox in interleaved pairs, wall and CPU seconds (:mod:`.deep_rays`).
 
 Times are medians of ``--repeat`` runs; every part runs once untimed first or reuses
 Dr.Jit's on-disk kernel cache (``~/.drjit``), so the kernels are warm.  With ``--out DIR``
@@ -56,7 +58,7 @@ from pathlib import Path
 from . import common as C
 
 PARTS = ("scenes", "accuracy", "scaling", "minimal", "frames", "parse", "cluster", "startup", "native", "sage",
-         "compile")
+         "compile", "deep_rays")
 
 
 def _res(s: str):
@@ -117,6 +119,7 @@ def parser() -> argparse.ArgumentParser:
                    help="'native': the largest sphere count (default 1e6)")
     p.add_argument("--native-doc", type=Path, default=None, metavar="PAGE",
                    help="'native': write its table into PAGE (e.g. docs/native-bench.md)")
+    p.add_argument("--deep-pairs", type=int, default=3, help="interleaved pairs in 'deep_rays' (default 3)")
     p.add_argument("--write-docs", type=Path, default=None, metavar="PAGE",
                    help="write each part's table into PAGE's generated section (e.g. docs/performance.md)")
     return p
@@ -298,6 +301,13 @@ def main(argv=None) -> int:
             section(f"Sage's --long doctests of its Tachyon interface ({_cpu()}; medians of interleaved "
                     f"rounds; {time.perf_counter() - t:.0f} s)",
                     C.markdown(rows, sage_doctests.COLS) + "\n\n" + sage_doctests.verdict(rows))
+    if "deep_rays" in parts:
+        from . import deep_rays, startup
+        print(f"== deep_rays ({C.load()})", flush=True)
+        t = time.perf_counter()
+        rows = deep_rays.run(a.deep_pairs, timeout=a.timeout)
+        section(f"Deep ray trees, whole processes ({startup.cpu()}; medians of {a.deep_pairs} "
+                f"interleaved pairs; {time.perf_counter() - t:.0f} s)", C.markdown(rows, deep_rays.COLS), "deep_rays")
     report.append(f"\ntotal {time.perf_counter() - t_all:.0f} s\n")
     if a.out:
         (a.out / "report.md").write_text("".join(report))
