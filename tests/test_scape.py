@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from tachyon2mi.model import Scape
-from tachyon2mi.scape import scape_mesh
+from tachyon2mi.scape import scape_heights, scape_mesh, subdividing_cells
 
 TACHYON = shutil.which("tachyon-nox")
 
@@ -105,6 +105,47 @@ def test_clamped_zero_heights_are_set_again():
     assert resets == 17
     v, _, _ = scape_mesh(Scape(res=(11, 11), scale=(50.0, 50.0), center=(0.0, 0.0, 0.0), texture=0))
     np.testing.assert_array_equal(v[:, 1], h.reshape(-1))
+
+
+# Sizes for the bit-for-bit check: the smallest, thin strips both ways, odd and even,
+# non-square, island.dat's 160×160 at its SCALE 40 and model4.dat's 161×161.
+BIT_CASES = [(2, 2, 1.0, 1.0), (2, 3, 1.0, 1.0), (2, 7, 3.0, 5.0), (9, 2, 5.0, 3.0), (3, 200, 1.0, 9.0),
+             (5, 4, 30.0, 20.0), (37, 5, 12.5, 80.0), (64, 65, 100.0, 10.0), (257, 33, 7.0, 300.0),
+             (160, 160, 40.0, 40.0), (161, 161, 1000.0, 1000.0)]
+
+
+@pytest.mark.parametrize("m,n,wx,wy", BIT_CASES)
+def test_heights_bit_for_bit_against_transcription(m, n, wx, wy):
+    want, resets = reference(m, n, wx, wy, (0.0, 0.0, 0.0))
+    got = scape_heights(m, n, wx, wy)
+    assert got.shape == (n, m) and got.dtype == np.float64
+    np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))
+    if (m, n) in ((160, 160), (161, 161)):
+        assert resets > 0               # the "0.0 is unset" redraws are exercised
+
+
+def recursion_cells(m, n):
+    out = []
+
+    def walk(x1, y1, x2, y2):
+        if x2 - x1 < 2 and y2 - y1 < 2:
+            return
+        out.append((x1, y1, x2, y2))
+        x, y = (x1 + x2) // 2, (y1 + y2) // 2
+        walk(x1, y1, x, y)
+        walk(x, y1, x2, y)
+        walk(x, y, x2, y2)
+        walk(x1, y, x, y2)
+
+    walk(0, 0, m - 1, n - 1)
+    return out
+
+
+@pytest.mark.parametrize("m,n", [(2, 2), (3, 2), (2, 9), (4, 4), (7, 12), (33, 17), (160, 160)])
+def test_cells_come_in_the_recursions_order(m, n):
+    cells = subdividing_cells(m, n)
+    assert cells.shape[0] == 4 and cells.dtype == np.int64
+    assert [tuple(c) for c in cells.T.tolist()] == recursion_cells(m, n)
 
 
 def test_degenerate_and_fast():
