@@ -182,10 +182,12 @@ def scape_mesh(scape):
     return verts.reshape(-1, 3), normals.reshape(-1, 3), faces
 
 
-if __name__ == "__main__":          # python -m tachyon2mi.scape M N: time one landscape
+if __name__ == "__main__":          # python -m tachyon2mi.scape [M N [SCALE]]: time one landscape
     import time
     from .model import Scape
     m, n = (int(a) for a in sys.argv[1:3]) if len(sys.argv) > 2 else (160, 160)
-    t0 = time.perf_counter()
-    v, nrm, fc = scape_mesh(Scape(res=(m, n), scale=(1000.0, 1000.0), center=(0.0, 0.0, 0.0), texture=0))
-    print(f"{m}x{n}: {len(v)} vertices, {len(fc)} faces in {time.perf_counter() - t0:.3f} s")
+    w = float(sys.argv[3]) if len(sys.argv) > 3 else 1000.0
+    t0, c0 = time.perf_counter(), time.process_time()
+    v, nrm, fc = scape_mesh(Scape(res=(m, n), scale=(w, w), center=(0.0, 0.0, 0.0), texture=0))
+    print(f"{m}x{n} SCALE {w:g}: {len(v)} vertices, {len(fc)} faces in "
+          f"{time.process_time() - c0:.3f} s CPU ({time.perf_counter() - t0:.3f} s wall)")
