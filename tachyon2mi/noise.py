@@ -56,19 +56,6 @@ def lcg_values(seed: int, count: int, step_first: bool = LCG_STEP_BEFORE_READ) -
     return out / 4294967296.0
 
 
-class LCG:
-    """The scalar generator, for code that draws one value at a time (SCAPE)."""
-
-    __slots__ = ("state",)
-
-    def __init__(self, seed: int):
-        self.state = seed & 0xFFFFFFFF
-
-    def __call__(self) -> float:
-        self.state = (LCG_MULTIPLIER * self.state) & 0xFFFFFFFF
-        return self.state / 4294967296.0
-
-
 @functools.lru_cache(maxsize=None)
 def noise_table() -> np.ndarray:
     """The final (after the index-27 overwrite) int32 table, shape (28, 28, 28), [x, y, z]."""
