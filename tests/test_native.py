@@ -189,6 +189,40 @@ PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0.3 DIFFUSE 0.6 SPECULAR 0 OPAC
     assert lights.ambient_sky(m) == pytest.approx((0.5 + 0.2 + 0.2) / 3)
 
 
+def test_self_lit_sphere_emits_its_ambient_colour(tmp_path):
+    """A self-lit SPHERE (AMBIENT > 0, DIFFUSE = SPECULAR = PHONG = 0) is a built-in sphere
+    with an ``area`` emitter of radiance AMBIENT·C, as other self-lit shapes: path-traced
+    pixels on it are exactly AMBIENT·C, the faithful engine's value there."""
+    import tachyon2mi
+    body = """BACKGROUND 0.1 0.2 0.3
+SPHERE CENTER 0 0 0 RAD 1 TEXTURE AMBIENT 0.6 DIFFUSE 0 SPECULAR 0 OPACITY 1 COLOR 1 0.5 0.25 TEXFUNC 0
+SPHERE CENTER -1.3 0.7 -1 RAD 0.4 TEXTURE AMBIENT 0.5 DIFFUSE 0 SPECULAR 0 OPACITY 1 COLOR 0 1 0.5 TEXFUNC 0
+SPHERE CENTER 1.5 0 1 RAD 0.5 """ + tex() + "\n"
+    p = _write(tmp_path, scene_text(body))
+    f = tachyon2mi.load(p)
+    ref = f.numpy(f.render())[..., :3]
+    # the curve path (many-sphere representation) leaves self-lit spheres built-in
+    for shapes in ("builtin", "curve"):
+        ts = tachyon2mi.load(p, engine="mitsuba", sphere_shapes=shapes)
+        lit = [k for k, v in ts.built.shapes.items() if k.startswith("sphere_") and "emitter" in v]
+        assert lit == ["sphere_0", "sphere_1"], (shapes, lit)
+        assert len(ts.built.curves) == (shapes == "curve")
+        _check_self_lit(np.array(ts.render(spp=16, integrator="path")), ref)
+
+
+def _check_self_lit(img, ref):
+    for want, n in (([0.6, 0.3, 0.15], 100), ([0.0, 0.5, 0.25], 12)):
+        on = np.all(np.abs(ref - want) < 1e-6, axis=-1)
+        # pixels whose 3x3 neighbourhood is on the sphere (the box filter blends the rim)
+        inner = on.copy()
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                inner &= np.roll(np.roll(on, dy, 0), dx, 1)
+        assert inner.sum() >= n, (want, inner.sum())
+        # an emitter seen directly and a black BSDF: exact (float32)
+        assert np.abs(img[inner] - want).max() < 1e-6, (want, np.abs(img[inner] - want).max())
+
+    
 def _ppm(path, H=48, W=64):
     """A smooth test picture with a sharp bar (row 0 = the file's top row)."""
     y, x = np.mgrid[0:H, 0:W]

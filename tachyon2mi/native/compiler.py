@@ -212,10 +212,14 @@ def _spheres(scene: model.Scene, bsdf_ref, variant: str, built: Built, curve: np
         sel = np.nonzero(mask & ~curve)[0]
         if len(sel):
             ref = bsdf_ref(int(t))
-            ref.pop("_tex", None)
+            tag = ref.pop("_tex", None)
             keys = [f"sphere_{i}" for i in sel]
             out.update(sphere_shapes(s.center[sel].astype(np.float32), s.radius[sel].astype(np.float32),
                                      None, bsdf=ref, variant=variant, keys=keys))
+            if self_lit(scene.textures[int(t)]):
+                # each sphere its own tagged reference: _self_lit gives it the area emitter
+                for key in keys:
+                    out[key]["bsdf"] = dict(ref, _tex=tag)
             built.sphere_keys.update({int(i): f"sphere_{i}" for i in sel})
         csel = np.nonzero(mask & curve)[0]
         if len(csel):
