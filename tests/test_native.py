@@ -222,7 +222,7 @@ def _check_self_lit(img, ref):
         # an emitter seen directly and a black BSDF: exact (float32)
         assert np.abs(img[inner] - want).max() < 1e-6, (want, np.abs(img[inner] - want).max())
 
-    
+
 def _ppm(path, H=48, W=64):
     """A smooth test picture with a sharp bar (row 0 = the file's top row)."""
     y, x = np.mgrid[0:H, 0:W]
