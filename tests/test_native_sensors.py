@@ -292,3 +292,80 @@ def test_pinhole_kind_carries_position_gradients():
                              film={"type": "hdrfilm", "width": W, "height": H}))
     with pytest.raises(Exception, match="projective transform"):
         fish.projection_transform()
+
+
+# camera.* keys through ts.params: (PROJECTION ..., after the frame, ASPECTRATIO, ANTIALIASING,
+# load options); each must give the sensor a scene written with the changed camera gets
+POSE_A = ("0.3 0.7 -5", "0.1 -0.2 1", "0.2 1 0", 1.0)
+POSE_B = ("-0.4 1.2 -4.5", "-0.15 -0.3 1", "-0.1 1 0.2", 1.6)
+DOF = "PROJECTION PERSPECTIVE_DOF FOCALLENGTH 1 APERTURE 0.3"
+SCALED = {"sphere_shapes": "curve", "world_scale": 8.0}
+CAMERA_KEY_CASES = {
+    "perspective": ("", "", 1, 0, {}, "perspective"),
+    "perspective, off-centre frustum": ("", "FRUSTUM -0.2 0.6 -0.1 0.5", 1, 0, {}, "perspective"),
+    "thinlens": (DOF, "", 1, 4, {}, "thinlens"),
+    "thinlens, world scale 8": (DOF, "", 1, 4, SCALED, "thinlens"),
+    "orthographic": ("PROJECTION ORTHOGRAPHIC", "", 2, 0, {}, "orthographic"),
+    "orthographic, off-centre frustum": ("PROJECTION ORTHOGRAPHIC", "FRUSTUM -1 3 -0.5 2", 1, 0, {}, "orthographic"),
+    "orthographic, world scale 8": ("PROJECTION ORTHOGRAPHIC", "FRUSTUM -1 3 -0.5 2", 1, 0, SCALED, "orthographic"),
+    "tachyon_camera fisheye": ("PROJECTION FISHEYE", "", 1, 0, {"sensor": "tachyon"}, "tachyon_camera"),
+    "tachyon_camera aspectratio": ("", "", 1.7, 0, {"sensor": "tachyon"}, "tachyon_camera"),
+    "tachyon_camera dof, world scale 8": (DOF, "", 1.3, 4, {"sensor": "tachyon", **SCALED}, "tachyon_camera"),
+}
+
+
+def _pose_text(pose, proj, after, aspect, aa):
+    c, v, u, z = pose
+    return f"""BEGIN_SCENE RESOLUTION {W} {H}
+CAMERA {proj} ZOOM {z} ASPECTRATIO {aspect} ANTIALIASING {aa} RAYDEPTH 4
+ CENTER {c} VIEWDIR {v} UPDIR {u} {after}
+END_CAMERA
+LIGHT CENTER 2 3 -4 RAD 0 COLOR 1 1 1
+SPHERE CENTER 0 0 0 RAD 1 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 1 0.5 0.2 TEXFUNC 0
+SPHERE CENTER 0.8 0.6 -1 RAD 0.3 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 COLOR 0.2 0.5 1 TEXFUNC 0
+END_SCENE
+"""
+
+
+def _scene_rays(ts, aperture=(0.3, 0.7)):
+    sen = ts.scene.sensors()[0]
+    pix = np.arange(W * H)
+    u = mi.Point2f((pix % W + 0.5) / W, (pix // W + 0.5) / H)
+    a = mi.Point2f(np.full(W * H, aperture[0]), np.full(W * H, aperture[1]))
+    ray, _ = sen.sample_ray(0.0, 0.5, u, a)
+    return _rows(ray.o), _rows(ray.d)
+
+
+@pytest.mark.parametrize("case", list(CAMERA_KEY_CASES))
+def test_camera_keys_give_the_sensor_of_the_changed_camera(tmp_path, case):
+    """camera.center|viewdir|updir|zoom set through ts.params + update() give the sensor the
+    compiler builds from a scene file with that camera: the same rays (pixel centres, an
+    off-centre lens sample) and the same image, for every sensor kind (the orthographic
+    window and off-centre shift, the thin lens's aperture, tachyon_camera's window and lens
+    follow ZOOM; in a scaled world too)."""
+    import tachyon2mi
+    proj, after, aspect, aa, opts, kind = CAMERA_KEY_CASES[case]
+    a = _write(tmp_path, _pose_text(POSE_A, proj, after, aspect, aa), "a.dat")
+    b = _write(tmp_path, _pose_text(POSE_B, proj, after, aspect, aa), "b.dat")
+    ts = tachyon2mi.load(a, engine="mitsuba", **opts)
+    ref = tachyon2mi.load(b, engine="mitsuba", **opts)
+    assert ts.built.sensor["type"] == ref.built.sensor["type"] == kind
+    assert ts.built.world_scale == ref.built.world_scale == (8.0 if "world_scale" in opts else 1.0)
+    o0, d0 = _scene_rays(ts)
+    vec = lambda s: [float(x) for x in s.split()]
+    p = ts.params
+    p["camera.center"] = mi.Point3f(*vec(POSE_B[0]))
+    p["camera.viewdir"] = mi.Vector3f(*vec(POSE_B[1]))
+    p["camera.updir"] = mi.Vector3f(*vec(POSE_B[2]))
+    p["camera.zoom"] = mi.Float(POSE_B[3])
+    p.update()
+    o, d = _scene_rays(ts)
+    o1, d1 = _scene_rays(ref)
+    assert np.abs(d - d0).max() > 0.1                        # the camera did move
+    scale = max(1.0, np.abs(o1).max())
+    # measured: identical (0.0) in every case
+    assert np.abs(o - o1).max() < 1e-6 * scale, np.abs(o - o1).max()
+    assert np.abs(d - d1).max() < 1e-6, np.abs(d - d1).max()
+    img = np.array(ts.render(spp=2, seed=3))
+    want = np.array(ref.render(spp=2, seed=3))
+    assert np.abs(img - want).max() < 1e-5, np.abs(img - want).max()

@@ -27,8 +27,10 @@ it; angles (fields of view, the fisheye window) are not.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -182,6 +184,44 @@ def builtin_dict(scene, width: int, height: int, warn=None, scale: float = 1.0) 
         s["focus_distance"] = k
         del s["principal_point_offset_x"], s["principal_point_offset_y"]
     return s
+
+
+def moved(cam, pose: Pose):
+    """``cam`` (a ``model.Camera``) with the values of the ``camera.*`` keys."""
+    vec = lambda v: tuple(float(x) for x in np.asarray(v, np.float64).ravel())
+    return dataclasses.replace(cam, center=vec(pose.center), viewdir=vec(pose.viewdir),
+                               updir=vec(pose.updir), zoom=float(pose.zoom))
+
+
+def rebuilt_dict(cam, width: int, height: int, kind: str, scale: float = 1.0) -> dict:
+    """The sensor dict (no film/sampler) the compiler builds for camera ``cam`` (the model's
+    units) in a world ``scale`` times larger, of the type it chose (``kind``: the built
+    sensor's type; it does not depend on the pose or ZOOM). The same steps as the compiler:
+    the scaled camera, then :func:`registered_dict` or :func:`builtin_dict`, then the
+    lengths the model does not hold."""
+    from . import world_scale
+    view = SimpleNamespace(camera=world_scale.scaled_camera(cam, scale))
+    d = registered_dict(view, width, height) if kind == "tachyon_camera" else builtin_dict(view, width, height)
+    return world_scale.scale_sensor(d, scale)
+
+
+def sensor_values(d: dict, width: int, height: int) -> dict:
+    """The Mitsuba parameters (``mi.traverse`` names of the sensor) of sensor dict ``d``
+    that a camera change can alter: ``to_world``; ``x_fov`` (the dict's vertical ``fov``
+    as Mitsuba converts it for the film's aspect), ``aperture_radius``, the principal
+    point (perspective kinds); ``window`` and ``lens`` (``tachyon_camera``)."""
+    import mitsuba as mi
+    out = {"to_world": mi.Transform4f(mi.Matrix4f(np.array(d["to_world"].matrix, np.float64)))}
+    if "fov" in d:
+        fy = math.radians(d["fov"])
+        out["x_fov"] = mi.Float(math.degrees(2.0 * math.atan(math.tan(fy / 2.0) * width / height)))
+    for n in ("aperture_radius", "focus_distance", "principal_point_offset_x", "principal_point_offset_y"):
+        if n in d:
+            out[n] = mi.Float(float(d[n]))
+    if d["type"] == "tachyon_camera":
+        out["window"] = mi.Float([float(d[n]) for n in ("left", "right", "bottom", "top")])
+        out["lens"] = mi.Float([float(d.get(n, 0.0)) for n in ("lens_x", "lens_y")])
+    return out
 
 
 def pose_of(scene) -> Pose:

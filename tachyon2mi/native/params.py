@@ -13,8 +13,8 @@ the AD graph, so that ``dr.enable_grad(p[key])`` + ``dr.backward(loss)`` give
 ``light.<i>.position``          ``light_<i>.position`` (point), ``.to_world`` (area sphere, spot, disk)
 ``light.<i>.direction``         ``light_<i>.to_world`` (directional; far sphere with gradients)
 ``light.<i>.color``             intensity / irradiance / radiance = COLOR × the build's scale
-``camera.center|viewdir|updir`` ``sensor.to_world`` (not differentiable in Mitsuba 3.9.1)
-``camera.zoom``                 ``sensor.x_fov``
+``camera.center|viewdir|updir|zoom`` the sensor the compiler builds from the changed camera: ``to_world``
+                                and ``x_fov``, ``aperture_radius`` or ``window``/``lens`` (values only)
 ``texture.<name>.color``        the texture's BSDF reflectance = COLOR × DIFFUSE
 ``texture.<name>.opacity``      its ``mask`` opacity (textures made with OPACITY < 1)
 ==============================  ===============================================================
@@ -187,21 +187,17 @@ def _params_class():
             ts = self._ts
             cam = ts.model.camera
             W, H = ts.built.width, ts.built.height
+            kind = ts.built.sensor["type"]
 
             def apply():
-                c = self._var("camera.center") * self._k
-                v = self._var("camera.viewdir")
-                u = self._var("camera.updir")
-                z = self._var("camera.zoom")
-                view = dr.normalize(mi.Vector3f(v))
-                right = dr.normalize(dr.cross(mi.Vector3f(u), view))
-                up = dr.cross(view, right)
-                tw = T().look_at(origin=mi.Point3f(c), target=mi.Point3f(c) + view, up=up) @ T().scale(mi.Vector3f(-1, 1, 1))
-                out = [(None, "sensor.to_world", tw)]
-                if "sensor.x_fov" in self.properties:
-                    fy = 2 * dr.atan(0.5 / z)
-                    out.append((None, "sensor.x_fov", dr.rad2deg(2 * dr.atan(dr.tan(fy / 2) * W / H))))
-                return out
+                # the sensor the compiler builds from the changed camera (camera.py), so
+                # every kind keeps its window, shift and lens; values only (Mitsuba 3.9.1
+                # gives the sensor's parameters no gradient)
+                val = lambda n: np.array(dr.detach(self._var(f"camera.{n}")), np.float64).ravel()
+                pose = cammod.Pose(val("center"), val("viewdir"), val("updir"), float(val("zoom")[0]))
+                d = cammod.rebuilt_dict(cammod.moved(cam, pose), W, H, kind, self._k)
+                return [(None, f"sensor.{n}", v) for n, v in cammod.sensor_values(d, W, H).items()
+                        if f"sensor.{n}" in self.properties]
             self._add("camera", {"camera.center": P3(cam.center), "camera.viewdir": V3(cam.viewdir),
                                  "camera.updir": V3(cam.updir), "camera.zoom": F1(cam.zoom)}, apply)
 

@@ -49,6 +49,8 @@ def _class():
             g = lambda n, d: float(props.get(n, d))
             self.window = [g("left", -0.5), g("right", 0.5), g("bottom", -0.5), g("top", 0.5)]
             self.lens = [g("lens_x", 0.0), g("lens_y", 0.0)]
+            # the same, as parameters (``camera.zoom`` of ts.params rewrites them)
+            self.m_window, self.m_lens = mi.Float(self.window), mi.Float(self.lens)
             self.focus = g("focus_distance", 1.0)
             self.far_clip = g("far_clip", 1e7)
             self.m_needs_sample_3 = proj == "perspective_dof"
@@ -168,9 +170,14 @@ def _class():
 
         def traverse(self, cb):
             cb.put("to_world", self.m_to_world, mi.ParamFlags.NonDifferentiable)
+            cb.put("window", self.m_window, mi.ParamFlags.NonDifferentiable)    # left right bottom top
+            cb.put("lens", self.m_lens, mi.ParamFlags.NonDifferentiable)        # lens_x lens_y
 
         def parameters_changed(self, keys):
-            pass
+            # the window and lens are baked into the ray code as constants (Python floats)
+            self.window = [float(x) for x in self.m_window]
+            self.lens = [float(x) for x in self.m_lens]
+            self._setup()
 
         def to_string(self):
             # Mitsuba's projective integrators accept a sensor whose name starts with

@@ -62,6 +62,11 @@ def _light(l, k):
     return dataclasses.replace(l, center=_vec(l.center, k), rad=float(l.rad) * k, attenuation=att)
 
 
+def scaled_camera(cam: model.Camera, k) -> model.Camera:
+    """The camera of :func:`scaled_scene` (also for ``camera.*`` keys, :mod:`.params`)."""
+    return _camera(cam, k) if k != 1.0 else cam
+
+
 def _camera(cam: model.Camera, k):
     kw = {"center": _vec(cam.center, k)}
     if cam.projection == "orthographic":
