@@ -297,6 +297,7 @@ class _Relay:
         self.signal = signal
         self.pid = None
         self.pending = []
+        self.stop_pending = False
         self.old = {}
         for name in FORWARDED + ("SIGTSTP", "SIGCONT"):
             sig = getattr(signal, name, None)
@@ -306,13 +307,22 @@ class _Relay:
     def handle(self, sig, frame):
         s = self.signal
         if sig == getattr(s, "SIGTSTP", None):
-            self.send(s.SIGSTOP)
-            s.signal(sig, s.SIG_DFL)
-            os.kill(os.getpid(), sig)          # stop ourselves as the shell expects
+            if self.pid is None:
+                # the worker is not known yet: stopping now would leave it rendering while we
+                # sleep, so stop together once its pid arrives (:meth:`started`)
+                self.stop_pending = True
+                return
+            self._stop()
             return
         if sig == getattr(s, "SIGCONT", None):
             s.signal(s.SIGTSTP, self.handle)
         self.send(sig)
+
+    def _stop(self):
+        s = self.signal
+        self.send(s.SIGSTOP)
+        s.signal(s.SIGTSTP, s.SIG_DFL)
+        os.kill(os.getpid(), s.SIGTSTP)        # stop ourselves as the shell expects
 
     def send(self, sig):
         if self.pid is None:
@@ -328,6 +338,9 @@ class _Relay:
         for sig in self.pending:
             self.send(sig)
         self.pending = []
+        if self.stop_pending:
+            self.stop_pending = False
+            self._stop()
 
     def restore(self):
         for sig, h in self.old.items():

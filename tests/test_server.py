@@ -565,3 +565,18 @@ def test_tachyon_mode_same_bytes(sdir, scenes, case):
 def test_client_knows_the_tachyon_mode_as_compat_does(argv, env):
     from tachyon2mi import compat
     assert client.tachyon_mode(argv, env) == compat.wanted(argv[0], argv[1:], env)
+
+
+def test_ctrl_z_before_the_worker_is_known_stops_both_once_it_is(monkeypatch):
+    """A Ctrl-Z that lands before the server has named the worker must not stop the client
+    alone (the worker would go on rendering): both stop as soon as the pid arrives."""
+    sent = []
+    monkeypatch.setattr(client.os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    relay = client._Relay()
+    try:
+        relay.handle(signal.SIGTSTP, None)
+        assert sent == []
+        relay.started(4242)
+        assert sent == [(4242, signal.SIGSTOP), (os.getpid(), signal.SIGTSTP)]
+    finally:
+        relay.restore()
