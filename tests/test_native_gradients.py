@@ -98,3 +98,41 @@ def test_gradient_matches_finite_differences(kind):
     r = _measure(kind)
     assert np.sign(r["ad"]) == np.sign(r["fd"]), r
     assert r["rel_err"] < CASES[kind][1], r
+
+
+def test_product_loss_gradient_is_unbiased_where_the_squared_error_is_not():
+    """The fit script's loss (:func:`product_loss`) on a synthetic "render" whose noise
+    grows with the parameter, I = θx + θε per pixel (x fixed, ε unit normal, T = θ₀x): the
+    gradient it back-propagates must average to the noise-free loss's, 2·mean((θ−θ₀)x²),
+    while the squared error of one render adds 2θ (the variance's gradient). Pixels play
+    the part of seeds: 200 000 of them give a standard error ~0.006 against 0.053."""
+    import drjit as dr
+    from drjit.llvm.ad import Float, TensorXf
+    from tachyon2mi.bench.native_gradients import product_loss
+
+    rng = np.random.default_rng(7)
+    n, theta0, theta = 200_000, 1.0, 1.2
+    x = rng.uniform(0.0, 1.0, n)
+    e1, e2 = rng.standard_normal(n), rng.standard_normal(n)
+    target = TensorXf(theta0 * x)
+    exact = 2.0 * np.mean((theta - theta0) * x * x)
+
+    def grad(loss_fn):
+        t = Float(theta)
+        dr.enable_grad(t)
+        img = TensorXf(t * Float(x) + t * Float(e1))
+        value = loss_fn(img)
+        return float(dr.grad(t)[0]), value
+
+    img2 = TensorXf(theta * (x + e2))
+    g_prod, value = grad(lambda img: product_loss(img, img2, target))
+    g_mse, _ = grad(lambda img: dr.backward(dr.mean(dr.square(img - target), axis=None)))
+    # standard errors: the spread of the per-pixel terms / sqrt(n)
+    r1, r2 = (theta - theta0) * x + theta * e1, (theta - theta0) * x + theta * e2
+    se = float(np.std(2.0 * r2 * (x + e1)) / np.sqrt(n))
+    assert abs(g_prod - exact) < 5 * se, (g_prod, exact, se)
+    assert abs(g_mse - exact - 2 * theta) < 5 * se, (g_mse, exact, se)   # the bias it removes
+    # the value it returns estimates the noise-free loss mean(((θ−θ₀)x)²), not the MSE's
+    # mean(((θ−θ₀)x)²) + θ²
+    se_v = float(np.std(r1 * r2) / np.sqrt(n))
+    assert abs(float(value.array[0]) - np.mean(((theta - theta0) * x) ** 2)) < 5 * se_v, (value, se_v)

@@ -84,6 +84,20 @@ def render_ad(ts, integ: dict, seed: int):
                                  spp=0, seed=seed))
 
 
+def product_loss(img, img2, target):
+    """mean((I1 - T)(I2 - T)) for two independent renders I1 (differentiated), I2 (detached).
+
+    Its expectation is the noise-free squared error, with no variance term, and the
+    gradient it back-propagates, 2 mean((I2 - T) dI1), has the noise-free loss's gradient
+    as its expectation: the factors are independent, so E[(I2 - T) dI1] = (E I2 - T) E dI1.
+    The mean squared error of one render instead adds the gradient of the pixel variance,
+    which moves its minimum. Returns the loss estimate (after back-propagating)."""
+    import drjit as dr
+    r2 = img2 - target
+    dr.backward(2.0 * dr.mean(r2 * img, axis=None))
+    return dr.mean(dr.detach(img - target) * r2, axis=None)
+
+
 def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=4, fd_spp=None,
             tri_y: float = -1.0, boundary: float = 0.25, h: float = None, guiding: str = "octree",
             without=(), seed0: int = 0):
