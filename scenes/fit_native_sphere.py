@@ -6,9 +6,10 @@ triangle, a point light, a grey BACKGROUND as an emitter), built with ``gradient
 the light is a small area emitter and the sphere's shadow edge has a boundary term. It is
 rendered once as the target (``direct``, 1024 spp); the sphere then starts 0.5 units (83 %
 of its radius) away and ``sphere.0.center`` is fitted by Adam through ``direct_projective``
-(``sppc`` = ``--spp``, a quarter of that for the visibility terms, octree guiding), the step
-decaying geometrically from ``--lr`` to a tenth of it; the answer is the mean of the
-iterates of the last quarter (averaging cancels most of the gradient noise that is left).
+(``sppc`` = ``--spp``, a quarter of that for the visibility terms, octree guiding) with
+momentum ``--beta1`` 0.5 (Adam's usual 0.9 overshoots and then wanders on the noise), the
+step decaying geometrically from ``--lr`` to ``--decay`` (a hundredth) of it; the answer is
+the mean of the iterates of the last quarter.
 
 The loss (``--loss product``, the default) is mean((I1 - T)(I2 - T)) with I2 a second,
 independent ``direct`` render (a primal one, no AD) at the same spp:
@@ -47,7 +48,7 @@ def independent_render(ts, spp, seed):
 
 
 def fit(iters=40, spp=64, res=(48, 36), lr=0.05, integrator="direct_projective", verbose=True,
-        loss_kind="product"):
+        loss_kind="product", decay=0.01, beta1=0.5):
     import drjit as dr
     import mitsuba as mi
     from tachyon2mi.bench.native_gradients import integrator_dict, product_loss, render_ad
@@ -55,7 +56,7 @@ def fit(iters=40, spp=64, res=(48, 36), lr=0.05, integrator="direct_projective",
     p = ts.params
     target = mi.TensorXf(ts.numpy(ts.render(spp=1024, seed=12345, integrator={"type": "direct"})))
     integ = integrator_dict(integrator, spp, 0.25)
-    opt = mi.ad.Adam(lr=lr)
+    opt = mi.ad.Adam(lr=lr, beta_1=beta1)
     opt["c"] = mi.Point3f(*[float(x) for x in START])
     t0 = time.perf_counter()
     tail = []
@@ -69,7 +70,7 @@ def fit(iters=40, spp=64, res=(48, 36), lr=0.05, integrator="direct_projective",
         else:
             loss = product_loss(img, independent_render(ts, spp, SEED2 + it), target)
         opt.step()
-        opt.set_learning_rate(lr * 0.1 ** ((it + 1) / iters))     # a decaying step settles Adam
+        opt.set_learning_rate(lr * decay ** ((it + 1) / iters))     # a decaying step settles Adam
         c = np.array(opt["c"]).ravel()
         if it >= iters - max(1, iters // 4):
             tail.append(c)
@@ -89,8 +90,11 @@ def main(argv=None):
     ap.add_argument("--integrator", default="direct_projective")
     ap.add_argument("--loss", choices=("product", "mse"), default="product",
                     help="product: mean((I1-T)(I2-T)) of two independent renders; mse: mean((I-T)^2)")
+    ap.add_argument("--decay", type=float, default=0.01, help="final step as a fraction of --lr")
+    ap.add_argument("--beta1", type=float, default=0.5, help="Adam's momentum")
     a = ap.parse_args(argv)
-    c, rel, secs = fit(a.iters, a.spp, tuple(a.res), a.lr, integrator=a.integrator, loss_kind=a.loss)
+    c, rel, secs = fit(a.iters, a.spp, tuple(a.res), a.lr, integrator=a.integrator, loss_kind=a.loss,
+                       decay=a.decay, beta1=a.beta1)
     print(f"recovered {c.round(4)} (true {TRUE}); error {rel * 100:.2f} % of the radius; {secs:.0f} s")
     return 0 if rel < 0.01 else 1
 
