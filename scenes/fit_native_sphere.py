@@ -8,7 +8,7 @@ rendered once as the target (``direct``, 1024 spp); the sphere then starts 0.5 u
 of its radius) away and ``sphere.0.center`` is fitted by Adam through ``direct_projective``
 (``sppc`` = ``--spp``, a quarter of that for the visibility terms, octree guiding) with
 momentum ``--beta1`` 0.5 (Adam's usual 0.9 overshoots and then wanders on the noise), the
-step decaying geometrically from ``--lr`` to ``--decay`` (a hundredth) of it; the answer is
+step decaying geometrically from ``--lr`` to ``--decay`` (a tenth) of it; the answer is
 the mean of the iterates of the last quarter.
 
 The loss (``--loss product``, the default) is mean((I1 - T)(I2 - T)) with I2 a second,
@@ -48,7 +48,7 @@ def independent_render(ts, spp, seed):
 
 
 def fit(iters=40, spp=64, res=(48, 36), lr=0.05, integrator="direct_projective", verbose=True,
-        loss_kind="product", decay=0.01, beta1=0.5):
+        loss_kind="product", decay=0.1, beta1=0.5):
     import drjit as dr
     import mitsuba as mi
     from tachyon2mi.bench.native_gradients import integrator_dict, product_loss, render_ad
@@ -90,7 +90,7 @@ def main(argv=None):
     ap.add_argument("--integrator", default="direct_projective")
     ap.add_argument("--loss", choices=("product", "mse"), default="product",
                     help="product: mean((I1-T)(I2-T)) of two independent renders; mse: mean((I-T)^2)")
-    ap.add_argument("--decay", type=float, default=0.01, help="final step as a fraction of --lr")
+    ap.add_argument("--decay", type=float, default=0.1, help="final step as a fraction of --lr")
     ap.add_argument("--beta1", type=float, default=0.5, help="Adam's momentum")
     a = ap.parse_args(argv)
     c, rel, secs = fit(a.iters, a.spp, tuple(a.res), a.lr, integrator=a.integrator, loss_kind=a.loss,
