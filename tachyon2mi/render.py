@@ -38,6 +38,13 @@ def _cuda_works() -> bool:
 CUDA_VERIFIED = False
 
 
+def registration_variant() -> str:
+    """The active Mitsuba variant, the default one selected where none is set yet: Python
+    plugins are registered per variant (:mod:`tachyon2mi.native.plugins` and its kin)."""
+    import mitsuba as mi
+    return mi.variant() or select_variant("auto")
+
+
 def select_variant(name: str = "auto", stream=None) -> str:
     """Set and return the Mitsuba variant.  ``auto``: ``llvm_ad_rgb`` (the CPU backend, on a
     libLLVM that drjit can use, never the 14/15 that abort) -- also where a GPU works, since

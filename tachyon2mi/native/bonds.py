@@ -144,13 +144,8 @@ def curve_shape(base, apex, radius, bsdf):
         with open(path, "w") as f:
             f.write("0 0 0 1\n1 0 0 1\n")
         shape = mi.load_dict({"type": "linearcurve", "filename": path, "bsdf": bsdf})
-    n = len(radius)
-    p = mi.traverse(shape)
-    p["control_points"] = mi.Float(control_points(base, apex, radius).ravel())
-    p["segment_indices"] = mi.UInt32(np.arange(n, dtype=np.uint32) * 2)
-    p["control_point_count"] = 2 * n
-    p.update()
-    return shape
+    from .spheres import fill_curve
+    return fill_curve(shape, control_points(base, apex, radius), len(radius))
 
 
 def write_curve_file(path, base, apex, radius) -> None:

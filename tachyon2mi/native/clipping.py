@@ -275,10 +275,8 @@ def _texture_class():
 def register() -> None:
     """Register ``tachyon_clip`` for the active variant (idempotent)."""
     import mitsuba as mi
-    v = mi.variant()
-    if v is None:
-        from ..render import select_variant
-        v = select_variant("auto")
+    from ..render import registration_variant
+    v = registration_variant()
     if v in _registered:
         return
     cls = _texture_class()

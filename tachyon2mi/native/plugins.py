@@ -341,10 +341,8 @@ def register() -> None:
     """Register ``tachyon_look``, ``tachyon_point``, ``tachyon_directional`` and
     ``tachyon_clip`` (:mod:`.clipping`) for the active Mitsuba variant (idempotent)."""
     import mitsuba as mi
-    v = mi.variant()
-    if v is None:
-        from ..render import select_variant
-        v = select_variant("auto")
+    from ..render import registration_variant
+    v = registration_variant()
     if v in _registered:
         return
     look, point = _classes()

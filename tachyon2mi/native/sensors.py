@@ -192,10 +192,8 @@ def _class():
 def register() -> None:
     """Register ``tachyon_camera`` for the active Mitsuba variant (idempotent)."""
     import mitsuba as mi
-    v = mi.variant()
-    if v is None:
-        from ..render import select_variant
-        v = select_variant("auto")
+    from ..render import registration_variant
+    v = registration_variant()
     if v in _registered:
         return
     cls = _class()

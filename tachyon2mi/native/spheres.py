@@ -236,6 +236,19 @@ def _classes():
 _CLASSES: Dict[str, type] = {}
 
 
+def fill_curve(shape, points, n: int):
+    """Put ``n`` two-point segments into a loaded ``linearcurve`` (``points``: their control
+    points, x y z r per point) and return it. Mitsuba reads curves only from a file, so a
+    two-point seed file is loaded and its buffers replaced (also :mod:`.bonds`)."""
+    import mitsuba as mi
+    p = mi.traverse(shape)
+    p["control_points"] = mi.Float(np.asarray(points).ravel())
+    p["segment_indices"] = mi.UInt32(np.arange(n, dtype=np.uint32) * 2)
+    p["control_point_count"] = 2 * n
+    p.update()
+    return shape
+
+
 def _variant_classes():
     import mitsuba as mi
     v = mi.variant()
@@ -294,13 +307,7 @@ def curve_shape(centers, radii, bsdf, colors=None, *, name: Optional[str] = None
     if colors is not None:
         d[COLOR_ATTRIBUTE] = _variant_classes()(colors)
     shape = mi.load_dict(d)
-    n = int(np.asarray(radii).reshape(-1).shape[0])
-    p = mi.traverse(shape)
-    p["control_points"] = mi.Float(control_points(centers, radii, segment).ravel())
-    p["segment_indices"] = mi.UInt32(np.arange(n, dtype=np.uint32) * 2)
-    p["control_point_count"] = 2 * n
-    p.update()
-    return shape
+    return fill_curve(shape, control_points(centers, radii, segment), int(np.asarray(radii).reshape(-1).shape[0]))
 
 
 def _curve_shape(mi, prim_color, centers, radii, colors, bsdf, segment=SEGMENT):
@@ -308,13 +315,7 @@ def _curve_shape(mi, prim_color, centers, radii, colors, bsdf, segment=SEGMENT):
     file: load a two-point one, then replace its buffers)."""
     shape = mi.load_dict({"type": "linearcurve", "filename": _seed_file(), "bsdf": bsdf,
                           COLOR_ATTRIBUTE: prim_color(colors)})
-    n = centers.shape[0]
-    p = mi.traverse(shape)
-    p["control_points"] = mi.Float(control_points(centers, radii, segment).ravel())
-    p["segment_indices"] = mi.UInt32(np.arange(n, dtype=np.uint32) * 2)
-    p["control_point_count"] = 2 * n
-    p.update()
-    return shape
+    return fill_curve(shape, control_points(centers, radii, segment), centers.shape[0])
 
 
 def sphere_shapes(centers: np.ndarray, radii: np.ndarray, colors: Optional[np.ndarray] = None, *,
