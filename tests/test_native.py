@@ -379,17 +379,22 @@ def test_silhouettes_match_the_faithful_engine(tmp_path, proj, cam):
     assert diff.sum() <= 3, diff.sum()
 
 
+def _export_cli(scene, out):
+    """``tachyon2mi SCENE --export OUT/scene.xml`` in a child process (OUT made here); OUT."""
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(scene), "--export", str(out / "scene.xml")],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0, r.stderr
+    return out
+
+
 def test_export_round_trip(tmp_path):
     """XML + PLY written by --export load with mi.load_file to the in-process image
     (same spp and seed): mean abs error <= 1/255."""
     import tachyon2mi
     from tachyon2mi.native import build
     p = _write(tmp_path, MIXED)
-    out = tmp_path / "out"
-    out.mkdir()
-    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--export", str(out / "scene.xml")],
-                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert r.returncode == 0, r.stderr
+    out = _export_cli(p, tmp_path / "out")
     names = sorted(os.listdir(out))
     assert "scene.xml" in names and sum(n.endswith(".ply") for n in names) == 2
     assert 'type="tachyon' not in (out / "scene.xml").read_text()
@@ -412,11 +417,7 @@ SPHERE CENTER 0 0 1 RAD 1 TEXTURE AMBIENT 0.1 DIFFUSE 0.8 SPECULAR 0 OPACITY 1 C
  TEXFUNC 3 CENTER 0 0 0 ROTATE 0 0 0 SCALE 1 1 1
 """
     p = _write(tmp_path, scene_text(body, cam="CENTER 0 2 -4 VIEWDIR 0 -0.5 1 UPDIR 0 1 0"))
-    out = tmp_path / "out"
-    out.mkdir()
-    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(p), "--export", str(out / "scene.xml")],
-                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert r.returncode == 0, r.stderr
+    out = _export_cli(p, tmp_path / "out")
     assert sorted(n for n in os.listdir(out) if n.endswith(".vol")) == ["scene.grid0.vol", "scene.grid1.vol"]
     a = np.array(mi.render(mi.load_dict(build(p).load_dict()), spp=16, seed=3))
     c = np.array(mi.render(mi.load_file(str(out / "scene.xml")), spp=16, seed=3))

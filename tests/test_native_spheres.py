@@ -326,18 +326,11 @@ def test_sphere_keys_stay_in_model_units_on_the_curve(mi):
 def test_export_round_trip_with_curves(mi, tmp_path):
     """--export writes each curve as Mitsuba's curve text file beside the XML; mi.load_file
     renders the in-process image (same spp, seed): mean abs error <= 1/255."""
-    import subprocess
-    import sys
     import os
-    from pathlib import Path
-    repo = Path(__file__).resolve().parent.parent
+    from tests.test_native import _export_cli
     src = tmp_path / "many.dat"
     src.write_text(_many(transparent=10))
-    out = tmp_path / "out"
-    out.mkdir()
-    r = subprocess.run([sys.executable, "-m", "tachyon2mi", str(src), "--export", str(out / "scene.xml")],
-                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(repo)})
-    assert r.returncode == 0, r.stderr
+    out = _export_cli(src, tmp_path / "out")
     names = sorted(os.listdir(out))
     assert sum(n.endswith(".txt") for n in names) == 3, names          # one file per texture
     ts = _native(src.read_text())
