@@ -172,28 +172,26 @@ class Cursor:
 
     def floats_run(self, k: int, after: str) -> np.ndarray:
         """``k`` float tokens from the cursor, converted in bulk."""
-        if self.i + k > len(self.toks):
-            self.i = len(self.toks)
-            self.error(f"expected {k} numbers after {after}, found end of file")
-        run = self.strings(k)
-        vals, bad = bulk_floats(run)
-        if bad >= 0:
-            self.bad_number(run[bad], after, self.i + bad)
-        if len(run) < k:
-            self.cut_short("numbers", after)
-        self.i += k
-        return vals
+        return self._run(k, after, "numbers", bulk_floats, self.bad_number)
 
     def ints_run(self, k: int, after: str) -> np.ndarray:
+        """``k`` integer tokens from the cursor, converted in bulk."""
+        return self._run(k, after, "integers", bulk_ints, self._bad_int)
+
+    def _bad_int(self, t: str, after: str, j: int):
+        self.error(f"expected an integer after {after}, found {self.found(j)}", j)
+
+    def _run(self, k: int, after: str, noun: str, convert, bad_token) -> np.ndarray:
+        """``k`` tokens through ``convert`` (tokens -> values, index of the first bad one or
+        -1); the first bad token's error, else the cut-short one, else the values."""
         if self.i + k > len(self.toks):
             self.i = len(self.toks)
-            self.error(f"expected {k} integers after {after}, found end of file")
+            self.error(f"expected {k} {noun} after {after}, found end of file")
         run = self.strings(k)
-        vals, bad = bulk_ints(run)
-        if bad < 0 and len(run) < k:
-            self.cut_short("integers", after)
+        vals, bad = convert(run)
         if bad >= 0:
-            self.error(f"expected an integer after {after}, found {self.found(self.i + bad)}",
-                       self.i + bad)
+            bad_token(run[bad], after, self.i + bad)
+        if len(run) < k:
+            self.cut_short(noun, after)
         self.i += k
         return vals
