@@ -95,13 +95,13 @@ class Built:
     curve_objects: Dict[str, object] = field(default_factory=dict)   # curve key -> mi.Shape (load_dict)
     curve_bsdfs: Dict[str, dict] = field(default_factory=dict)       # their colour-free BSDFs
     curve_colors: Dict[str, object] = field(default_factory=dict)    # BSDF id -> colour texture (load_dict)
+    width: int = 0
+    height: int = 0
+    spp: int = 16
 
     def nearest_builtin(self, key: str) -> dict:
         """The built-in plugin that replaces a registered one (export for Mitsuba's CLI)."""
         return self.nearest[key]
-    width: int = 0
-    height: int = 0
-    spp: int = 16
 
     @property
     def transparent(self) -> bool:
@@ -125,14 +125,19 @@ class Built:
         else:
             d = {"type": "volpath" if self.needs_medium or self.transparent else "path",
                  "max_depth": max(2, self.scene.camera.raydepth + 1)}
-        if self.film_background is not None and "environment" in self.emitters:
-            d["hide_emitters"] = True
-        return d
+        return self.with_film_background(d)
+
+    def integrator_for(self, integrator=None):
+        """The integrator a render of this scene uses: the caller's (:meth:`with_film_background`)
+        or, for None, :meth:`default_integrator`."""
+        if integrator is None:
+            return self.default_integrator(self.options.gradients)
+        return self.with_film_background(integrator)
 
     def with_film_background(self, integrator):
-        """An integrator dict given by the caller, with ``hide_emitters`` where the environment
-        lights the scene but camera rays must show the film background (docs/native.md,
-        Ambient), unless the dict sets it; integrator objects are left as they are."""
+        """An integrator dict, with ``hide_emitters`` where the environment lights the scene
+        but camera rays must show the film background (docs/native.md, Ambient), unless the
+        dict sets it; integrator objects are left as they are."""
         from .render import HIDES_EMITTERS
         if (isinstance(integrator, dict) and integrator.get("type") in HIDES_EMITTERS
                 and "hide_emitters" not in integrator and self.film_background is not None
@@ -143,9 +148,7 @@ class Built:
     def abstract_dict(self, integrator: Optional[dict] = None) -> dict:
         """The scene dict with BSDFs as top-level entries referenced by id (export form;
         meshes still as objects)."""
-        integrator = self.with_film_background(integrator) if integrator else None
-        d = {"type": "scene", "integrator": integrator or self.default_integrator(self.options.gradients),
-             "sensor": self.sensor}
+        d = {"type": "scene", "integrator": self.integrator_for(integrator or None), "sensor": self.sensor}
         d.update(self.bsdfs)
         d.update(self.emitters)
         d.update(self.shapes)
@@ -172,10 +175,7 @@ class Built:
                     return objs[v["id"]]
                 return {k: resolve(x) for k, x in v.items()}
             return v
-        d = {"type": "scene", "sensor": self.sensor}
-        if integrator is None:
-            integrator = self.default_integrator(self.options.gradients)
-        d["integrator"] = self.with_film_background(integrator)
+        d = {"type": "scene", "sensor": self.sensor, "integrator": self.integrator_for(integrator)}
         d.update(self.emitters)
         for k, v in self.shapes.items():
             d[k] = resolve(v)
