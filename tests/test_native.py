@@ -183,6 +183,9 @@ PLANE CENTER 0 -1 0 NORMAL 0 1 0 TEXTURE AMBIENT 0.3 DIFFUSE 0.6 SPECULAR 0 OPAC
     rows = [r for r in range(ref.shape[0] - 1) if not floor[r].any() and not floor[r + 1].any()]
     assert len(rows) >= 3
     assert np.allclose(img[rows[:-1]], [0.1, 0.2, 0.3], atol=1e-6)
+    # and so for an integrator given as a dict (the rule lives in Built.with_film_background)
+    as_dict = np.array(ts.render(spp=4, integrator={"type": "path", "max_depth": 3}))
+    assert np.allclose(as_dict[rows[:-1]], [0.1, 0.2, 0.3], atol=1e-6)
     # one sky for all: the mean of AMBIENT/DIFFUSE over the primitives
     two = body + f"SPHERE CENTER 0 0 3 RAD 0.5 {tex(kd=0.5)}\nSPHERE CENTER 1 0 3 RAD 0.5 {tex(kd=0.5)}\n"
     m = tachyon2mi.load(_write(tmp_path, scene_text(two), "two.dat"), engine="mitsuba").model

@@ -64,7 +64,7 @@ class NativeScene:
             from .render import integrator_dict
             d = integrator_dict(integrator, self.built)
         else:
-            d = dict(integrator)
+            d = self.built.with_film_background(dict(integrator))
         key = repr(sorted(d.items()))
         if key not in self._integrators:
             self._integrators[key] = mi.load_dict(d)
