@@ -24,8 +24,6 @@ two-point seed file is loaded and its buffers replaced), so its entry is made at
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,18 +137,12 @@ def control_points(base, apex, radius) -> np.ndarray:
 def curve_shape(base, apex, radius, bsdf):
     """A loaded ``linearcurve`` holding one segment per cylinder, with ``bsdf`` (an object)."""
     import mitsuba as mi
-    with tempfile.TemporaryDirectory() as d:
-        path = os.path.join(d, "seed.txt")
-        with open(path, "w") as f:
-            f.write("0 0 0 1\n1 0 0 1\n")
-        shape = mi.load_dict({"type": "linearcurve", "filename": path, "bsdf": bsdf})
-    from .spheres import fill_curve
+    from .spheres import fill_curve, seed_file
+    shape = mi.load_dict({"type": "linearcurve", "filename": seed_file(), "bsdf": bsdf})
     return fill_curve(shape, control_points(base, apex, radius), len(radius))
 
 
 def write_curve_file(path, base, apex, radius) -> None:
     """The segments as Mitsuba's ``linearcurve`` text file (a blank line between curves)."""
-    cp = control_points(base, apex, radius).reshape(-1, 2, 4)
-    with open(path, "w") as f:
-        for seg in cp:
-            f.write("%.9g %.9g %.9g %.9g\n%.9g %.9g %.9g %.9g\n\n" % tuple(seg.ravel().tolist()))
+    from .spheres import write_segments
+    write_segments(path, control_points(base, apex, radius))

@@ -17,7 +17,6 @@ s.register()``).
 """
 from __future__ import annotations
 
-import copy
 import os
 import sys
 import tempfile
@@ -250,15 +249,7 @@ def _curves_as_files(built, path: str, d: dict) -> List[str]:
         for key, sel, bsdf in parts:
             name = f"{stem}.{key}.txt"
             target = os.path.join(folder, name)
-            fd, tmp = tempfile.mkstemp(suffix=".txt", dir=folder)
-            os.close(fd)
-            try:
-                write_curve_file(tmp, g.centers[sel], g.radii[sel])
-                os.replace(tmp, target)
-            except BaseException:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
-                raise
+            write_curve_file(target, g.centers[sel], g.radii[sel])
             files.append(target)
             d[key] = {"type": "linearcurve", "filename": name, "bsdf": bsdf}
     return files

@@ -175,10 +175,24 @@ def control_points(centers, radii, segment: float = SEGMENT) -> np.ndarray:
 def write_curve_file(path, centers, radii) -> None:
     """The curve spheres as Mitsuba's ``linearcurve`` text file (for XML export: ``{'type':
     'linearcurve', 'filename': path}`` loads the same shape, without the colours)."""
-    cp = control_points(centers, radii).reshape(-1, 2, 4)
-    with open(path, "w") as f:
-        for seg in cp:
-            f.write("%.9g %.9g %.9g %.9g\n%.9g %.9g %.9g %.9g\n\n" % tuple(seg.ravel().tolist()))
+    write_segments(path, control_points(centers, radii))
+
+
+def write_segments(path, points) -> None:
+    """Two-point segments (``points``: their control points, x y z r per point) as Mitsuba's
+    ``linearcurve`` text file, a blank line between curves (also :mod:`.bonds`); written to a
+    temporary file beside ``path`` and renamed into place."""
+    cp = np.asarray(points).reshape(-1, 2, 4)
+    fd, tmp = tempfile.mkstemp(suffix=".txt", dir=os.path.dirname(os.path.abspath(path)))
+    try:
+        with os.fdopen(fd, "w") as f:
+            for seg in cp:
+                f.write("%.9g %.9g %.9g %.9g\n%.9g %.9g %.9g %.9g\n\n" % tuple(seg.ravel().tolist()))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def _classes():
@@ -279,9 +293,9 @@ def segment_colors(colors):
 _SEED: Dict[str, str] = {}
 
 
-def _seed_file() -> str:
+def seed_file() -> str:
     """A two-point curve file, written once per process (Mitsuba reads curves only from a
-    file; the buffers are replaced after loading)."""
+    file; the buffers are replaced after loading: :func:`fill_curve`; also :mod:`.bonds`)."""
     path = _SEED.get("path")
     if path is None or not os.path.exists(path):
         d = tempfile.mkdtemp(prefix="tachyon2mi-curve-")
@@ -301,7 +315,7 @@ def curve_shape(centers, radii, bsdf, colors=None, *, name: Optional[str] = None
     must pass :func:`curve_mask`); ``bsdf`` a loaded BSDF (or dict); ``colors`` (N, 3), when
     given, become its :data:`COLOR_ATTRIBUTE` texture attribute. Needs a variant set."""
     import mitsuba as mi
-    d = {"type": "linearcurve", "filename": _seed_file(), "bsdf": bsdf}
+    d = {"type": "linearcurve", "filename": seed_file(), "bsdf": bsdf}
     if name is not None:
         d["id"] = name
     if colors is not None:
@@ -313,7 +327,7 @@ def curve_shape(centers, radii, bsdf, colors=None, *, name: Optional[str] = None
 def _curve_shape(mi, prim_color, centers, radii, colors, bsdf, segment=SEGMENT):
     """A loaded ``linearcurve`` shape holding the spheres (Mitsuba reads curves only from a
     file: load a two-point one, then replace its buffers)."""
-    shape = mi.load_dict({"type": "linearcurve", "filename": _seed_file(), "bsdf": bsdf,
+    shape = mi.load_dict({"type": "linearcurve", "filename": seed_file(), "bsdf": bsdf,
                           COLOR_ATTRIBUTE: prim_color(colors)})
     return fill_curve(shape, control_points(centers, radii, segment), centers.shape[0])
 
