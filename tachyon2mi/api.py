@@ -113,7 +113,6 @@ class TachyonParams:
 
 
 def _params_class():
-    import drjit as dr
     import mitsuba as mi
 
     class _TachyonParams(mi.SceneParameters):
@@ -328,7 +327,6 @@ class TachyonScene:
         from .render import select_variant
         select_variant(variant)
         import drjit as dr
-        import mitsuba as mi
         if threads:
             dr.set_thread_count(int(threads))
         from .compile import compile_scene, fast_bvh_of, sphere_grid_of
@@ -414,7 +412,6 @@ class TachyonScene:
         (Mitsuba's raw keys too, when theirs are). ``spp`` defaults to the scene's
         ANTIALIASING + 1 (or the ``spp`` given to :func:`load`); 1 spp is deterministic.
         """
-        import drjit as dr
         import mitsuba as mi
         p = self.params
         self._sync()

@@ -57,7 +57,6 @@ def main(argv=None):
     here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     corpus = a.corpus or os.path.join(os.path.dirname(here), "shared", "corpus")
     os.makedirs(a.out, exist_ok=True)
-    env = {**os.environ, "PYTHONPATH": here}
     rows = []
     nox = shutil.which("tachyon-nox")
     for where, name, what in SCENES:

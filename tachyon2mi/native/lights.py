@@ -24,7 +24,7 @@ lobe); a directional light a sphere ``GRAD_SUN_DISTANCE`` diagonals away, subten
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
@@ -61,7 +61,6 @@ def _rgb(c, scale=1.0) -> dict:
 
 def scene_frame(scene: model.Scene) -> Tuple[np.ndarray, float]:
     """Centre and diagonal of the bounded geometry (lights excluded; camera when empty)."""
-    g = scene.geometry
     import dataclasses
     no_lights = dataclasses.replace(scene, lights=())
     bb = no_lights.bounding_box()

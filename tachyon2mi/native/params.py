@@ -21,7 +21,6 @@ the AD graph, so that ``dr.enable_grad(p[key])`` + ``dr.backward(loss)`` give
 """
 from __future__ import annotations
 
-import math
 from typing import Callable, Dict, List, Tuple
 
 import numpy as np
@@ -204,7 +203,6 @@ def _params_class():
         def _textures(self, C3, F1):
             from ..compile.materials import stable_names
             ts = self._ts
-            table = ts.built
             objs = ts.bsdf_objects
             ids = ts.texture_bsdf
             names = stable_names(ts.model.textures)

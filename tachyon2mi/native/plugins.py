@@ -190,7 +190,6 @@ def _classes():
             pd, pm, pt = pd / tot, pm / tot, pt / tot
             pick_s = sample1 < pd
             pick_m = ~pick_s & (sample1 < pd + pm)
-            pick_t = ~pick_s & ~pick_m
             bs = dr.zeros(mi.BSDFSample3f)
             wo_s = mi.warp.square_to_cosine_hemisphere(sample2)
             wo_m = mi.Vector3f(-wi.x, -wi.y, wi.z)

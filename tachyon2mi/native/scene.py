@@ -27,7 +27,6 @@ class NativeScene:
         from ..render import select_variant
         select_variant(variant)
         import drjit as dr
-        import mitsuba as mi
         if threads:
             dr.set_thread_count(int(threads))
         from . import options_from
@@ -74,7 +73,6 @@ class NativeScene:
         """Render and return an ``mi.TensorXf`` (H, W, 3), linear, differentiable through
         ``mi.render``. The film background (``background="film"``) is composited over
         the alpha channel."""
-        import drjit as dr
         import mitsuba as mi
         integ = self.integrator(integrator)
         if params is None:

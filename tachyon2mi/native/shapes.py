@@ -16,7 +16,7 @@ Meshes are numbered in that order (triangle groups by first appearance, then SCA
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Dict, List, Tuple
 
 import numpy as np

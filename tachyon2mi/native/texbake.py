@@ -67,7 +67,6 @@ def bake(tex: model.Texture, image, box, factor: float) -> Optional[Tuple[np.nda
     None without a box."""
     if box is None or tex.texfunc not in BAKED:
         return None
-    import drjit as dr
     import mitsuba as mi
     from .. import texfuncs
     lo, hi = np.asarray(box[0], np.float64), np.asarray(box[1], np.float64)

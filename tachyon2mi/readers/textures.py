@@ -234,7 +234,7 @@ class TextureReader(HandlerGroup):
         name = self.cur.word("an image name after IMAGEDEF")
         self.cur.expect("FORMAT")
         self.cur.expect("RGB24", "after FORMAT")
-        k = self.cur.expect("RESOLUTION")
+        self.cur.expect("RESOLUTION")
         res = []
         for _ in range(3):
             res.append(self.cur.integer("RESOLUTION"))
