@@ -66,7 +66,9 @@ class NativeScene:
             d = self.built.with_film_background(dict(integrator))
         key = repr(sorted(d.items()))
         if key not in self._integrators:
-            self._integrators[key] = mi.load_dict(d)
+            # a projective integrator keeps its shadow boundary term when guiding fails
+            from .guiding import keep_indirect_term
+            self._integrators[key] = keep_indirect_term(mi.load_dict(d))
         return self._integrators[key]
 
     def render(self, spp: Optional[int] = None, seed: int = 0, integrator=None, params=None):
