@@ -26,6 +26,10 @@ CASES = {
     "sphere centre": (dict(res=(32, 24), spp=256, fd_spp=1024, seeds=2), 0.28),
     "sphere radius": (dict(res=(24, 18), spp=64, fd_spp=256, seeds=2), 0.32),
     "mesh vertices": (dict(res=(24, 18), spp=64, fd_spp=256, seeds=2, without=("floor", "sphere")), 0.30),
+    # the whole scene; seeds 0-3 include the render (seed 3) whose octree construction
+    # fails: 5.8 % with the indirect term kept (native/guiding.py; AD spread 4.7 %), 39 %
+    # when Mitsuba drops it
+    "mesh vertices (floor, sphere)": (dict(res=(32, 24), spp=256, fd_spp=1024, seeds=4), 0.16),
 }
 # light.0.position has no case: at test size its AD spread over seeds is 125-286 % (a row
 # takes ~400 s here), so no bound both holds and could fail (docs/native_gradients.md)
@@ -42,10 +46,10 @@ def _in_own_process(name) -> bool:
     return True
 
 
-def _measure(kind):
+def _measure(case):
     from tachyon2mi.bench import native_gradients as G
-    args, _ = CASES[kind]
-    return G.measure("point", kind, "direct_projective", boundary=0.5, **args)
+    args, _ = CASES[case]
+    return G.measure("point", case.split(" (")[0], "direct_projective", boundary=0.5, **args)
 
 
 def test_mesh_faces_face_the_camera_and_keep_the_vertex_order():
@@ -92,12 +96,51 @@ def test_gradient_matches_finite_differences(kind):
     random numbers, the point light as a small area emitter. The sphere's rows include its
     shadow on the floor; the mesh row is the lone triangle (its silhouette only), where the
     faces as the scene file winds them (seen from the back) gave 44-76 % and the faces
-    wound toward the camera 3-17 %."""
+    wound toward the camera 3-17 %; the whole-scene mesh row needs the shadow's boundary
+    term kept where Mitsuba's guiding construction fails (native/guiding.py)."""
     if _in_own_process(f"test_gradient_matches_finite_differences[{kind}]"):
         return
     r = _measure(kind)
     assert np.sign(r["ad"]) == np.sign(r["fd"]), r
     assert r["rel_err"] < CASES[kind][1], r
+
+
+class _Detail:
+    """A stand-in for a projective integrator's ``proj_detail`` whose guiding construction
+    fails on the first ``fails`` calls."""
+    def __init__(self, fails):
+        self.fails, self.seeds, self.guiding_distr = fails, [], None
+
+    def init_indirect_silhouette(self, scene, sensor, seed):
+        self.seeds.append(seed)
+        self.guiding_distr = "built" if len(self.seeds) > self.fails else None
+
+
+class _Integrator:
+    def __init__(self, fails, guiding="octree"):
+        self.guiding, self.proj_detail = guiding, _Detail(fails)
+
+
+@pytest.mark.parametrize("fails", [0, 1, 3, 4, 9])
+def test_failed_guiding_is_retried_then_unguided(fails):
+    """keep_indirect_term: a failed construction is retried with other seeds, and after
+    RETRIES retries the indirect term is sampled without guiding rather than dropped (Mitsuba
+    3.9.1 leaves guiding_distr None and renders no indirect term)."""
+    from tachyon2mi.native.guiding import RETRIES, keep_indirect_term
+    integ = keep_indirect_term(_Integrator(fails))
+    assert keep_indirect_term(integ) is integ
+    integ.proj_detail.init_indirect_silhouette(None, None, 0xAFAFAFAF ^ 1003)
+    d = integ.proj_detail
+    assert len(d.seeds) == min(fails, RETRIES) + 1 and len(set(d.seeds)) == len(d.seeds)
+    if fails <= RETRIES:
+        assert d.guiding_distr == "built"
+    else:
+        assert isinstance(d.guiding_distr, mi.ad.UniformDistr)
+    # guiding 'none' and integrators without projective guiding are left alone
+    plain = _Integrator(9, guiding="none")
+    keep_indirect_term(plain).proj_detail.init_indirect_silhouette(None, None, 1)
+    assert plain.proj_detail.guiding_distr is None
+    assert keep_indirect_term(object) is object
 
 
 def test_product_loss_gradient_is_unbiased_where_the_squared_error_is_not():
