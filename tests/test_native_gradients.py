@@ -179,3 +179,19 @@ def test_product_loss_gradient_is_unbiased_where_the_squared_error_is_not():
     # mean(((θ−θ₀)x)²) + θ²
     se_v = float(np.std(r1 * r2) / np.sqrt(n))
     assert abs(float(value.array[0]) - np.mean(((theta - theta0) * x) ** 2)) < 5 * se_v, (value, se_v)
+
+
+def test_table_from_logs_keeps_the_latest_row_of_each_setting(tmp_path):
+    """--table-from: a row measured again (same light, kind, integrator, samples, seeds) in
+    a later log replaces the earlier one in its place; other rows stay."""
+    from tachyon2mi.bench import native_gradients as G
+    row = ("{:12s} {:15s} {:18s} AD {} (±1.00 %) FD -4 (±1.00 %) err 0 % spp 256x0.5 fd 1024 seeds {}")
+    a, b = tmp_path / "a.log", tmp_path / "b.log"
+    a.write_text("# command: first\n" + row.format("point", "sphere centre", "direct_projective", -7, 6) + "\n"
+                 + row.format("point", "mesh vertices", "direct_projective", -5.2, 6) + "\n")
+    b.write_text("# command: second\n" + row.format("point", "mesh vertices", "direct_projective", -4.2, 6) + "\n"
+                 + row.format("point", "mesh vertices", "direct_projective", -4.4, 8) + "\n")
+    rows, cmds = G._rows_from_log(f"{a},{b}")
+    assert cmds == ["first", "second"]
+    assert [(r["kind"], r["ad"], r["seeds"]) for r in rows] == [
+        ("sphere centre", -7.0, 6), ("mesh vertices", -4.2, 6), ("mesh vertices", -4.4, 8)]

@@ -226,7 +226,8 @@ def main(argv=None):
                     help="leave these objects out of the scene")
     ap.add_argument("--md", default=None, help="write the table (Markdown) into this file")
     ap.add_argument("--table-from", default=None, metavar="LOG",
-                    help="no measurement: make the --md table from the lines earlier runs printed (comma-separated logs)")
+                    help="no measurement: make the --md table from the lines earlier runs printed (comma-separated "
+                         "logs; a later log's row replaces an earlier row of the same settings)")
     a = ap.parse_args(argv)
     args = argv if argv is not None else sys.argv[1:]
     cmd = "python -m tachyon2mi.bench.native_gradients " + " ".join(
@@ -277,7 +278,18 @@ def _rows_from_log(paths):
                              "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100,
                              "rel_err": abs(ad - fd) / max(abs(fd), 1e-30), "spp": int(m[9]),
                              "boundary": float(m[10]), "fd_spp": int(m[11]), "seeds": int(m[12])})
-    return rows, cmds
+    return _latest(rows), cmds
+
+
+def _latest(rows):
+    """One row per setting (light, kind, integrator, samples, seeds): a later log's row
+    replaces an earlier one in its place (a row measured again after a change)."""
+    def key(r):
+        return tuple(r[k] for k in ("light", "kind", "integrator", "spp", "boundary", "fd_spp", "seeds"))
+    out = {}
+    for r in rows:
+        out[key(r)] = r          # a dict keeps the first insertion's place
+    return list(out.values())
 
 
 def _cpu() -> str:
