@@ -1,7 +1,8 @@
 """Plain Mitsuba 3.9.1 (no tachyon2mi): a projective integrator drops the whole indirect
 (shadow) boundary term of a render whose guiding construction fails.
 
-``python scenes/mitsuba_guiding_drop.py [--seeds 16] [--guiding octree] [--res 32 24]``
+``python scenes/mitsuba_guiding_drop.py [--seeds 16] [--guiding octree] [--res 32 24]
+[--sppi 128] [--proj-seed-spp 512]``
 
 The scene is the gradient bench's (docs/native_gradients.md) written directly as a Mitsuba
 dict: a white floor, a blue triangle standing on it, a small spherical area light; the
@@ -13,7 +14,9 @@ render seed the script prints whether the integrator ended up with a guiding dis
 "No valid indirect silhouette samples were found" (or "Failed to build the Octree guiding
 distribution"), the distribution is None and the term is exactly 0, while the other seeds
 agree with each other; ``--guiding none`` (no construction) gives non-zero values on every
-seed. The cause is in ``mitsuba/python/ad/integrators/common.py``,
+seed. At Mitsuba's 512 projected seed rays a pixel the failure is rare in this dict (seeds
+1000-1007 all built one; the bench scene's render seed 1003 fails); ``--proj-seed-spp 32``
+makes it common (6 of 8 seeds, each giving exactly 0). The cause is in ``mitsuba/python/ad/integrators/common.py``,
 ``render_indirect_silhouette``: it renders the term only ``if guiding_distr is not None``.
 """
 from __future__ import annotations

@@ -27,7 +27,7 @@ CASES = {
     "sphere radius": (dict(res=(24, 18), spp=64, fd_spp=256, seeds=2), 0.32),
     "mesh vertices": (dict(res=(24, 18), spp=64, fd_spp=256, seeds=2, without=("floor", "sphere")), 0.30),
     # the whole scene; seeds 0-3 include the render (seed 3) whose octree construction
-    # fails: 5.8 % with the indirect term kept (native/guiding.py; AD spread 4.7 %), 39 %
+    # fails: 5.8 % with the indirect term kept (native/guiding.py; AD spread 4.8 %), 39 %
     # when Mitsuba drops it
     "mesh vertices (floor, sphere)": (dict(res=(32, 24), spp=256, fd_spp=1024, seeds=4), 0.16),
 }
