@@ -14,9 +14,10 @@ render seed the script prints whether the integrator ended up with a guiding dis
 "No valid indirect silhouette samples were found" (or "Failed to build the Octree guiding
 distribution"), the distribution is None and the term is exactly 0, while the other seeds
 agree with each other; ``--guiding none`` (no construction) gives non-zero values on every
-seed. At Mitsuba's 512 projected seed rays a pixel the failure is rare in this dict (seeds
-1000-1007 all built one; the bench scene's render seed 1003 fails); ``--proj-seed-spp 32``
-makes it common (6 of 8 seeds, each giving exactly 0). The cause is in ``mitsuba/python/ad/integrators/common.py``,
+seed. At Mitsuba's 512 projected seed rays a pixel only 1 to 9 of the ~1 400 projected seeds
+of a render contribute here, so a failure is a matter of chance (seeds 1000-1023 all built
+one; the bench scene's render seed 1003 fails); ``--proj-seed-spp 32`` makes it common
+(6 of 8 seeds, each giving exactly 0). The cause is in ``mitsuba/python/ad/integrators/common.py``,
 ``render_indirect_silhouette``: it renders the term only ``if guiding_distr is not None``.
 """
 from __future__ import annotations
