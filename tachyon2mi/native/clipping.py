@@ -68,10 +68,10 @@ def is_clipped(scene: model.Scene) -> bool:
             or any(s.clip >= 0 for s in g.scapes) or any(v.clip >= 0 for v in g.volumes))
 
 
-def split_textures(scene: model.Scene, warn=None) -> model.Scene:
+def split_textures(scene: model.Scene) -> model.Scene:
     """The scene with one texture per (texture, clip group) pair in use; the same scene
-    when nothing is clipped. SCALARVOLs in clip groups are left unclipped (a warning):
-    the volume is a medium inside a null-BSDF box, which a mask cannot cut."""
+    when nothing is clipped. SCALARVOLs are not textured surfaces: their clip is cut into
+    the medium's density grid (:mod:`.volume_clip`)."""
     if not is_clipped(scene):
         return scene
     textures: List[model.Texture] = list(scene.textures)
@@ -101,10 +101,6 @@ def split_textures(scene: model.Scene, warn=None) -> model.Scene:
                    for s in g.scapes)
     if scapes != g.scapes:
         changes["scapes"] = scapes
-    if warn is not None:
-        for v in g.volumes:
-            if v.clip >= 0:
-                warn("native engine: a SCALARVOL in a clip group is not clipped", v.loc)
     return dataclasses.replace(scene, textures=tuple(textures), geometry=dataclasses.replace(g, **changes))
 
 

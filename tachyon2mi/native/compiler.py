@@ -280,9 +280,13 @@ def _volumes(scene: model.Scene, warn) -> Dict[str, dict]:
         return {}
     from ..plugins.tachyon_volume import box_shape_dict, medium_dict
     from ..volumes import load_volumes
+    from .volume_clip import clip_medium
     out = {}
     for i, v in enumerate(load_volumes(scene, warn)):
-        out[f"scalarvol_{i}"] = box_shape_dict(v, None, medium_dict(v, None, albedo="heat"))
+        med = medium_dict(v, None, albedo="heat")
+        if 0 <= v.clip < len(scene.clip_groups):      # spec §3.8: cut into the σ_t grid
+            med = clip_medium(med, v, np.asarray(scene.clip_groups[v.clip].planes, np.float64).reshape(-1, 4))
+        out[f"scalarvol_{i}"] = box_shape_dict(v, None, med)
     return out
 
 
@@ -298,7 +302,7 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     W, H = scene.resolution
     spp = options.spp or max(16, scene.camera.antialiasing + 1)
     plugins = []
-    scene = clipping.split_textures(scene, warn)      # one texture per (texture, clip group)
+    scene = clipping.split_textures(scene)      # one texture per (texture, clip group)
     if options.materials == "tachyon":
         from . import plugins as plug
         plug.register()

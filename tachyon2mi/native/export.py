@@ -212,12 +212,14 @@ def _grids_as_vol(path: str, d: dict) -> List[str]:
         if not isinstance(v, dict):
             return v
         v = {k: walk(x) for k, x in v.items()}
-        if v.get("type") == "gridvolume" and "data" in v:
-            data = v.pop("data")
+        if v.get("type") == "gridvolume" and ("data" in v or "grid" in v):
+            # "data": a texture's tensor; "grid": a SCALARVOL medium's mi.VolumeGrid
+            data = v.pop("data") if "data" in v else v.pop("grid")
             name = done.get(id(data))
             if name is None:
                 name = f"{stem}.grid{len(done)}.vol"
-                mi.VolumeGrid(np.asarray(data, np.float32)).write(os.path.join(folder, name))
+                grid = data if isinstance(data, mi.VolumeGrid) else mi.VolumeGrid(np.asarray(data, np.float32))
+                grid.write(os.path.join(folder, name))
                 files.append(os.path.join(folder, name))
                 done[id(data)] = name
             v["filename"] = name

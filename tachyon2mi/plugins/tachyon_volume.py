@@ -128,15 +128,27 @@ class VolumeMarch:
         ok &= tf > 0.0
         return ok, mi.Float(tn), mi.Float(tf)
 
-    def first_hit(self, o, d, active=True, eps: float = EPSILON_HIT):
+    def first_hit(self, o, d, active=True, eps: float = EPSILON_HIT, clipped=None):
         """The box surface Tachyon's closest-hit search finds: (hit, t) with t > eps.
 
         It is the front face (tn) for a ray from outside, the back face (tf) for a ray
-        from inside."""
+        from inside. ``clipped(p, active) -> Bool`` (the box's clip group, spec §3.8)
+        discards a face hit p on the clipped side: the search then takes the back face,
+        or nothing. The march does not depend on which face was hit (it always runs over
+        the ray's whole slab interval, :meth:`shade`), so a clip plane removes face
+        hits, never part of the segment: tachyon-nox draws a box whose front face is
+        clipped with one pass over the whole chord instead of two."""
         ok, tn, tf = self.slab64(o, d, active)
-        t = dr.select(tn > eps, tn, tf)
-        ok &= t > eps
-        return ok, mi.Float(t)
+        if clipped is None:
+            t = dr.select(tn > eps, tn, tf)
+            ok &= t > eps
+            return ok, mi.Float(t)
+        o32, d32 = mi.Vector3f(o), mi.Vector3f(d)
+        near = ok & (tn > eps)
+        near &= NOT(clipped(o32 + mi.Float(tn) * d32, near))
+        far = ok & (tf > eps)
+        far &= NOT(clipped(o32 + mi.Float(tf) * d32, far))
+        return near | far, mi.Float(dr.select(near, tn, tf))
 
     def shadow_blocked(self, o, d, dist, active=True, eps: float = EPSILON_HIT):
         """True where the shadow segment (eps, dist) crosses a face of the box.

@@ -204,7 +204,11 @@ class ClosestHit:
             found = found | use_a
         # SCALARVOL boxes: analytic slabs (spec §9.2); kinds 200 + i
         for i, vm in enumerate(self.volumes):
-            vh, vt = vm.first_hit(o, d, active)
+            clipped = None
+            if vm.clip >= 0 and self.clipping:
+                group = dr.full(mi.Int32, vm.clip, dr.width(d))
+                clipped = lambda p, m, group=group: self.clipping.clipped(p, group, m)  # noqa: E731
+            vh, vt = vm.first_hit(o, d, active, clipped=clipped)
             use = active & vh & (vt < t_hit)
             found = found | use
             t_hit = dr.select(use, vt, t_hit)
