@@ -125,11 +125,12 @@ def sphere_mesh(planes, nu=96, nv=192):
 
 
 def measure_mesh(cut=True, integrator="prb_projective", res=(32, 24), spp=64, seeds=4, fd_spp=None,
-                 boundary=0.25, seed0=0) -> dict:
+                 boundary=0.25, seed0=0, normals="vertex") -> dict:
     """:func:`measure` for the clipped scene with its sphere replaced by :func:`sphere_mesh`
     (cut to :data:`PLANE`, or whole with ``cut=False``; the mesh gets the sphere's BSDF
     without the mask), moved along x. The plane's normal has no x component, so the cut
-    mesh moves rigidly: its vertex positions are V + t·x̂ on both sides of the differences."""
+    mesh moves rigidly: its vertex positions are V + t·x̂ on both sides of the differences.
+    ``normals``: "vertex" (smooth shading, the sphere's own normals) or "face" (flat)."""
     import drjit as dr
     import mitsuba as mi
     from ..native import build, clipping
@@ -142,7 +143,7 @@ def measure_mesh(cut=True, integrator="prb_projective", res=(32, 24), spp=64, se
     ref = b.shapes[sk]["bsdf"]
     bsdf = clipping.unclipped(b.bsdfs[ref["id"]] if ref.get("type") == "ref" else ref)
     V, F, N = sphere_mesh([PLANE] if cut else [])
-    m = make_mesh("cut_sphere", V, F, N)
+    m = make_mesh("cut_sphere", V, F, N if normals == "vertex" else None)
     m.set_bsdf(mi.load_dict(bsdf))
     del d[sk]
     d["cut_sphere"] = m
@@ -176,7 +177,8 @@ def measure_mesh(cut=True, integrator="prb_projective", res=(32, 24), spp=64, se
             lm = float(np.asarray(loss(mi.render(scene, integrator=plain, spp=n, seed=2000 + seed0 + s))).ravel()[0])
         fd.append((lp - lm) / (2 * H))
     ad, fd = np.array(ad), np.array(fd)
-    return {"light": "area", "case": "cut_mesh" if cut else "full_mesh", "integrator": integrator, "axis": "x",
+    case = ("cut_mesh" if cut else "full_mesh") + ("" if normals == "vertex" else " (face normals)")
+    return {"light": "area", "case": case, "integrator": integrator, "axis": "x",
             "ad": float(ad.mean()), "fd": float(fd.mean()), "ad_spread": _spread(ad), "fd_spread": _spread(fd),
             "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30)),
             "spp": int(spp), "boundary": float(boundary), "fd_spp": int(n), "seeds": int(seeds),
@@ -203,6 +205,8 @@ def main(argv=None):
                     help="cut_mesh, full_mesh: the sphere as a mesh (cut, whole) in the clipped scene (x only)")
     ap.add_argument("--integrators", nargs="*", default=["prb_projective"])
     ap.add_argument("--axes", nargs="*", default=["x"], choices=tuple(AXES))
+    ap.add_argument("--mesh-normals", default="vertex", choices=("vertex", "face"),
+                    help="shading normals of the cut_mesh / full_mesh cases")
     a = ap.parse_args(argv)
     args = argv if argv is not None else sys.argv[1:]
     print("# command: python -m tachyon2mi.bench.clip_gradients " + " ".join(args), flush=True)
@@ -212,7 +216,8 @@ def main(argv=None):
             for axis in (a.axes if case in ("clipped", "unclipped") else ["x"]):
                 t0 = time.perf_counter()
                 if case.endswith("_mesh"):
-                    r = measure_mesh(case == "cut_mesh", integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.boundary)
+                    r = measure_mesh(case == "cut_mesh", integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.boundary,
+                                     normals=a.mesh_normals)
                 else:
                     r = measure(a.light, case == "clipped", integ, axis, tuple(a.res), a.spp, a.seeds,
                                 a.fd_spp, a.boundary)
