@@ -36,6 +36,8 @@ the model.
 from __future__ import annotations
 
 import bisect
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
@@ -47,6 +49,10 @@ MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are a
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
 GIVE_UP = 1                  # chunks without a candidate at the start: not a bulk file
 CHUNK = 1 << 19              # bytes per pass: the temporary arrays stay in the CPU's cache
+THREADS: Optional[int] = None   # chunk threads; None: the CPUs this process may use
+MAX_THREADS = 4              # past this the threads mostly wait for the GIL
+THREAD_BYTES = 8 << 20       # smaller files on one thread: starting threads costs more
+_MARGIN = 1 << 12            # bytes read past a chunk's end for the statements it starts
 _FOLD = np.uint64(0xDFDFDFDFDFDFDFDF)   # ASCII letters to upper case (digits: see _key)
 _BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
 KINDS = grammar.RUNS         # the bulk kinds a name-textured statement can be
@@ -183,14 +189,36 @@ def _tokens(a: np.ndarray, lo: int, hi: int) -> Tuple[np.ndarray, np.ndarray]:
     return starts, ends
 
 
-class _Found:
-    """Candidates of one kind, gathered over the chunks."""
+class _Part:
+    """The candidates of one kind in one chunk, in file order.  ``pos``: token indices
+    within the chunk (the chunk's first token is added when the chunks are joined);
+    named kinds: ``name`` indexes ``uniq`` (the chunk's distinct name keys, sorted);
+    body kinds: ``name`` is each body's key hash and ``check`` what :meth:`settle`
+    needs to compare the bodies with those of earlier chunks."""
 
-    def __init__(self):
-        self.pos: List[np.ndarray] = []
-        self.vals: List[np.ndarray] = []
-        self.names: List[np.ndarray] = []
-        self.bspan: List[np.ndarray] = []     # (byte start of keyword, byte end of name)
+    __slots__ = ("code", "pos", "vals", "name", "uniq", "bspan", "check")
+
+    def __init__(self, code, pos, vals, name, uniq, bspan, check=None):
+        self.code, self.pos, self.vals, self.name = code, pos, vals, name
+        self.uniq, self.bspan, self.check = uniq, bspan, check
+
+    def settle(self, text: str, bodies: "_Bodies") -> None:
+        """Drop the body statements whose key hash an earlier body with other tokens
+        has (file order decides which body a hash stands for, as in a one-pass scan)."""
+        if self.check is None:
+            return
+        keep, uh, inv, reps, spans = self.check
+        self.check = None
+        for j, hv in enumerate(uh):
+            known = bodies.known.get(hv)
+            if known is None:
+                lo, hi = spans[j]
+                bodies.known[hv] = (reps[j], tuple(text[lo:hi].split()))
+            elif known[0] != reps[j]:
+                keep &= inv != j
+        if not keep.all():
+            self.pos, self.vals = self.pos[keep], self.vals[keep]
+            self.name, self.bspan = self.name[keep], self.bspan[keep]
 
 
 class _Window:
@@ -243,15 +271,79 @@ class _Bodies:
         self.known: Dict[int, Tuple[bytes, tuple]] = {}
 
 
-def _body_keys(a, win, text, st, en, L, c, kind, bodies: _Bodies) -> Tuple[np.ndarray, np.ndarray]:
-    """(rows kept, key hash of each kept row) of body candidates c: the key is the body's
-    tokens exactly (case and spelling included), as the parser's body memo compares them."""
+class _File:
+    """What every chunk reads (nothing here changes while the chunks are scanned, so
+    chunks can be scanned on several threads): the text, its bytes, the comment spans."""
+
+    def __init__(self, text: str, a: np.ndarray, comments: List[tuple]):
+        self.text, self.a, self.n = text, a, len(a)
+        self.win = _Window(a)
+        # comment bodies are not tokens: their words are dropped after the boundary search
+        self.c_lo = np.array([s for s, _ in comments], np.int64)
+        self.c_hi = np.array([e for _, e in comments], np.int64)
+
+    def space_from(self, i: int) -> int:
+        """The first byte at or after ``i`` that is C whitespace (or the end)."""
+        a, n = self.a, self.n
+        while i < n and a[i] > 32:
+            step = a[i:i + 4096] <= 32
+            i = i + int(np.argmax(step)) if step.any() else i + len(step)
+        return min(i, n)
+
+    def bounds(self) -> List[int]:
+        """Chunk edges: 0, then a space about every CHUNK bytes, then the end.  No token
+        straddles an edge."""
+        out, i = [0], CHUNK
+        while i < self.n:
+            i = self.space_from(i)
+            if i >= self.n:
+                break
+            out.append(i)
+            i += CHUNK
+        out.append(self.n)
+        return out
+
+    def tokens(self, lo: int, hi: int) -> Tuple[np.ndarray, np.ndarray]:
+        """Token starts and ends in a[lo:hi] (a[lo] and a[hi] spaces or edges), comment
+        bodies left out."""
+        st, en = _tokens(self.a, lo, hi)
+        c_lo, c_hi = self.c_lo, self.c_hi
+        if len(c_lo):
+            k = np.searchsorted(c_lo, st, "right") - 1
+            inside = (k >= 0) & (st > c_lo[np.maximum(k, 0)]) & (st < c_hi[np.maximum(k, 0)])
+            if inside.any():
+                st, en = st[~inside], en[~inside]
+        return st, en
+
+    def chunk(self, lo: int, hi: int) -> Optional[Tuple[int, List[_Part]]]:
+        """(tokens starting in a[lo:hi], the candidates whose keyword is one of them), or
+        None when the bytes hold a control byte.  The tokens are read on past ``hi``
+        until every statement starting before it is complete (_OVERLAP tokens)."""
+        if _control(self.a[lo:hi]):
+            return None
+        margin = _MARGIN
+        while True:
+            top = self.space_from(min(hi + margin, self.n))
+            st, en = self.tokens(lo, top)
+            own = int(np.searchsorted(st, hi)) if top > hi else len(st)
+            if top >= self.n or len(st) - own >= _OVERLAP:
+                break
+            margin *= 4
+        parts: List[_Part] = []
+        _scan_chunk(self, st, en, own, parts)
+        return own, parts
+
+
+def _body_keys(f: _File, st, en, L, c, kind) -> Tuple[np.ndarray, tuple]:
+    """(key hash of each body candidate of c, what :meth:`_Part.settle` checks): the key
+    is the body's tokens exactly (case and spelling included), as the parser's body memo
+    compares them."""
     t = c[:, None] + (kind.body_start + np.arange(BODY_LEN))[None, :]
     Lt = L[t]
     short = np.minimum(Lt, 8)
     mask = _BYTES[short]
-    w1 = win(st[t].ravel()).reshape(t.shape) & mask
-    w2 = win((st[t] + (Lt - short)).ravel()).reshape(t.shape) & mask
+    w1 = f.win(st[t].ravel()).reshape(t.shape) & mask
+    w2 = f.win((st[t] + (Lt - short)).ravel()).reshape(t.shape) & mask
     # the same columns in every chunk, so that one body has one key in the whole file
     K = np.concatenate((w1, np.where(Lt > 8, w2, 0), Lt.astype(np.uint64)), axis=1)
     m = K * _HASH[:K.shape[1]]                          # mixed per column, summed
@@ -260,22 +352,14 @@ def _body_keys(a, win, text, st, en, L, c, kind, bodies: _Bodies) -> Tuple[np.nd
     uh, first, inv = np.unique(h, return_index=True, return_inverse=True)
     inv = inv.ravel()
     keep = (K == K[first][inv]).all(axis=1)
-    for j, hv in enumerate(uh.tolist()):
-        r = int(first[j])
-        rep = K[r].tobytes()
-        known = bodies.known.get(hv)
-        if known is None:
-            lo, hi = int(st[t[r, 0]]), int(en[t[r, -1]])
-            bodies.known[hv] = (rep, tuple(text[lo:hi].split()))
-        elif known[0] != rep:
-            keep &= inv != j
-    return keep, h
+    reps = [K[r].tobytes() for r in first.tolist()]
+    spans = [(int(st[t[r, 0]]), int(en[t[r, -1]])) for r in first.tolist()]
+    return h, (keep, uh.tolist(), inv, reps, spans)
 
 
-def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found], bodies: _Bodies
-                ) -> None:
-    """Candidates among tokens st/en (global token index of st[0]: ``base``) whose
-    keyword is before local index ``limit``."""
+def _scan_chunk(f: _File, st, en, limit, parts: List[_Part]) -> None:
+    """Candidates among tokens st/en whose keyword is before index ``limit``."""
+    a, win = f.a, f.win
     L = en - st
     n = len(st)
     shape = np.minimum(L[:limit], 15)
@@ -300,7 +384,9 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found], bodies: 
         for k in (kind, _KIND_LIST[code + BODY_KINDS]):
             c = c0[c0 + k.stride <= n]
             if len(c):
-                _scan_kind(a, win, text, st, en, L, base, c, k, found, bodies, nf)
+                part = _scan_kind(f, st, en, L, c, k, nf)
+                if part is not None:
+                    parts.append(part)
 
 
 def _fields(win, st, L, c, fields) -> np.ndarray:
@@ -318,12 +404,13 @@ def _fields(win, st, L, c, fields) -> np.ndarray:
     return c
 
 
-def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies, checked) -> None:
+def _scan_kind(f: _File, st, en, L, c, kind, checked) -> Optional[_Part]:
     """Candidates of one kind among statements c whose keyword and first ``checked``
     fields are right."""
+    a, win = f.a, f.win
     c = _fields(win, st, L, c, kind.fields[checked:])
     if not len(c):
-        return
+        return None
     if kind.body:
         t = c + kind.body_start
         wt = win(st[t + BODY_WORD]) & _FOLD
@@ -340,34 +427,42 @@ def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies, checked) -
         ok &= ~((L[t] == 7) & ((win(st[t]) & _BYTES[7] & _FOLD) == np.uint64(_TEXTURE)))
         c = c[ok]
     if not len(c):
-        return
+        return None
     nt = (c[:, None] + kind.numbers[None, :]).ravel()
     vals, good = short_decimals(win(st[nt]), L[nt])
     bad = np.flatnonzero(~good)
     if len(bad):
-        _other_numbers(text, st[nt[bad]], en[nt[bad]], bad, vals, good)
+        _other_numbers(f.text, st[nt[bad]], en[nt[bad]], bad, vals, good)
         rows_ok = good.reshape(len(c), -1).all(axis=1)
         vals = vals.reshape(len(c), -1)[rows_ok]
         c = c[rows_ok]
     else:
         vals = vals.reshape(len(c), -1)
     if not len(c):
-        return
+        return None
     if kind.body:
-        keep, keys = _body_keys(a, win, text, st, en, L, c, kind, bodies)
-        if not keep.all():
-            c, vals, keys = c[keep], vals[keep], keys[keep]
-        vals = vals[:, :kind.width]
-        end = en[c + kind.stride - 1]
-    else:
-        t = c + kind.layout.texture_offset
-        keys = win(st[t]) & _BYTES[L[t]]
-        end = en[t]
-    f = found[kind.code]
-    f.pos.append(c + base)
-    f.vals.append(np.ascontiguousarray(vals))
-    f.names.append(keys)
-    f.bspan.append(np.stack([st[c], end], axis=1))
+        keys, check = _body_keys(f, st, en, L, c, kind)
+        bspan = np.stack([st[c], en[c + kind.stride - 1]], axis=1)
+        return _Part(kind.code, c, np.ascontiguousarray(vals[:, :kind.width]), keys, None,
+                     bspan, check)
+    t = c + kind.layout.texture_offset
+    uniq, inv = _unique(win(st[t]) & _BYTES[L[t]])
+    return _Part(kind.code, c, np.ascontiguousarray(vals), inv, uniq,
+                 np.stack([st[c], en[t]], axis=1))
+
+
+def _workers(nbytes: int) -> int:
+    """Threads for the chunks of a file of ``nbytes``: THREADS, or the CPUs this process
+    may run on (at most MAX_THREADS); one for files below THREAD_BYTES."""
+    if nbytes < THREAD_BYTES:
+        return 1
+    if THREADS is not None:
+        return max(int(THREADS), 1)
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(min(cpus, MAX_THREADS), 1)
 
 
 def scan(text: str, comments: List[tuple], held: Optional[list] = None
@@ -375,49 +470,55 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
     """``(tokens, index)`` for an ASCII text, or None when it has no candidates or
     cannot be scanned.  ``tokens`` is the lexer's token list with ``None`` inside
     segments; ``comments`` the lexer's comment spans; ``held``: ``[the text's bytes]``
-    if the caller has them, emptied here so that they are freed after the scan."""
+    (any buffer) if the caller has them, emptied here so that they are freed after the
+    scan."""
     data = held.pop() if held else None
     if data is None or len(data) != len(text):
         data = text.encode("ascii")
     a = np.frombuffer(data, np.uint8)
-    n = len(a)
-    if n < 8:
+    if len(a) < 8:
         return None
-    win = _Window(a)
-    # comment bodies are not tokens: their words are dropped after the boundary search
-    c_lo = np.array([s for s, _ in comments], np.int64)
-    c_hi = np.array([e for _, e in comments], np.int64)
-    found = [_Found() for _ in _KIND_LIST]
+    f = _File(text, a, comments)
+    edges = f.bounds()
+    ranges = list(zip(edges[:-1], edges[1:]))
+    chunks: List[Tuple[int, List[_Part]]] = []
     bodies = _Bodies()
-    base, lo, ntok, chunks = 0, 0, 0, 0
-    while lo < n:
-        hi = min(lo + CHUNK, n)
-        while hi < n and a[hi] > 32:               # end the chunk on a space
-            step = a[hi:hi + 4096] <= 32
-            hi = hi + int(np.argmax(step)) if step.any() else hi + len(step)
-        if _control(a[lo:hi]):
+    # the first chunks on this thread, until one has a candidate: a file without any
+    # in its first GIVE_UP chunks is not a bulk file, and costs no more than that
+    while len(chunks) < len(ranges):
+        if len(chunks) == GIVE_UP:
             return None
-        st, en = _tokens(a, lo, hi)
-        if len(c_lo):
-            k = np.searchsorted(c_lo, st, "right") - 1
-            inside = (k >= 0) & (st > c_lo[np.maximum(k, 0)]) & (st < c_hi[np.maximum(k, 0)])
-            if inside.any():
-                st, en = st[~inside], en[~inside]
-        last = hi >= n
-        limit = len(st) if last else max(len(st) - _OVERLAP, 0)
-        _scan_chunk(a, win, text, st, en, base, limit, found, bodies)
-        chunks += 1
-        if chunks == GIVE_UP and not any(f.pos for f in found):
+        r = f.chunk(*ranges[len(chunks)])
+        if r is None:
             return None
-        if last:
-            ntok = base + len(st)
+        for p in r[1]:
+            p.settle(text, bodies)
+        chunks.append(r)
+        if r[1]:
             break
-        if limit == 0:                             # a chunk of fewer tokens than the overlap
-            limit = len(st)
-        base += limit
-        lo = int(st[limit]) if limit < len(st) else hi
-    del win, a, data                 # the bytes are not needed for assembling
-    return _assemble(text, comments, ntok, found, bodies)
+    rest = ranges[len(chunks):]
+    los, his = [lo for lo, _ in rest], [hi for _, hi in rest]
+    workers = min(_workers(len(a)), len(rest))
+    pool = None
+    if workers <= 1:
+        results = map(f.chunk, los, his)
+    else:
+        # numpy releases the GIL inside its array operations: the chunks' own work runs
+        # in parallel; the results are taken in file order, so nothing else changes
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="tachyon2mi-scan")
+        results = pool.map(f.chunk, los, his)
+    try:
+        for r in results:
+            if r is None:
+                return None
+            for p in r[1]:
+                p.settle(text, bodies)
+            chunks.append(r)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    del f, a, data, results          # the bytes are not needed for assembling
+    return _assemble(text, comments, chunks, bodies)
 
 
 def _join(parts: List[np.ndarray]) -> np.ndarray:
@@ -434,19 +535,50 @@ def _join(parts: List[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkIndex]]:
+def _by_kind(chunks) -> Tuple[int, List[Optional[tuple]], np.ndarray]:
+    """(token count, per kind code: (pos, vals, name, bspan) over all chunks or None,
+    the sorted distinct name keys).  Named kinds' ``name`` indexes those keys; body
+    kinds' is the body's key hash."""
+    per: List[List[_Part]] = [[] for _ in _KIND_LIST]
+    base = 0
+    for own, parts in chunks:
+        for p in parts:
+            if base:
+                p.pos += base
+            per[p.code].append(p)
+        base += own
+    keys = [p.uniq for ps in per[:BODY_KINDS] for p in ps]
+    uniq = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.uint64)
+    out: List[Optional[tuple]] = []
+    for code, ps in enumerate(per):
+        if not ps:
+            out.append(None)
+            continue
+        if code < BODY_KINDS:          # chunk name indices -> file name indices
+            for p in ps:
+                p.name = np.searchsorted(uniq, p.uniq)[p.name]
+        cols = [[getattr(p, k) for p in ps] for k in ("pos", "vals", "name", "bspan")]
+        ps.clear()
+        out.append(tuple(_join(c) for c in cols))
+    return base, out, uniq
+
+
+def _assemble(text, comments, chunks, bodies) -> Optional[Tuple[List, BulkIndex]]:
+    ntok, per, uniq_names = _by_kind(chunks)
+    chunks.clear()
     pos, kind, row, keys, spans, values = [], [], [], [], [], []
-    for f, k in zip(found, _KIND_LIST):
-        if not f.pos:
+    for got, k in zip(per, _KIND_LIST):
+        if got is None:
             values.append(np.zeros((0, k.width)))
             continue
-        p = _join(f.pos)
+        p, v, nm, sp = got
         pos.append(p)
         kind.append(np.full(len(p), k.code, np.uint8))
         row.append(np.arange(len(p), dtype=np.int64))
-        keys.append(_join(f.names))
-        spans.append(_join(f.bspan))
-        values.append(_join(f.vals))
+        keys.append(nm.astype(np.uint64, copy=False))
+        spans.append(sp)
+        values.append(v)
+    del per
     if not pos:
         return None
     if len(pos) == 1:                 # one kind: already in file order
@@ -458,19 +590,21 @@ def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkI
         pos, kind, row, keys, spans = (pos[order], kind[order], row[order], keys[order],
                                        spans[order])
     is_body = kind >= BODY_KINDS
-    name = np.zeros(len(pos), np.int64)
     names: List[str] = []
     body_tokens: List[tuple] = []
-    if not is_body.all():
-        sel = np.flatnonzero(~is_body)
-        uniq, name[sel] = _unique(keys[sel])
-        names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii")
-                 for u in uniq.tolist()]
     if is_body.any():
+        name = np.zeros(len(pos), np.int64)
+        sel = np.flatnonzero(~is_body)
+        name[sel] = keys[sel]
         sel = np.flatnonzero(is_body)
         uniq, ids = _unique(keys[sel])
         name[sel] = ids
         body_tokens = [bodies.known[int(u)][1] for u in uniq.tolist()]
+    else:
+        name = keys.view(np.int64)
+    if (~is_body).any():
+        names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii")
+                 for u in uniq_names.tolist()]
     keep = np.ones(len(pos), bool)
     refused = [j for j, s in enumerate(names) if s.upper() == "TEXTURE" or s == "#"]
     if refused:                       # an inline texture or a comment: not a candidate
@@ -489,10 +623,10 @@ def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkI
     stride = np.array([k.stride for k in _KIND_LIST], np.int64)[kind]
     linked = np.zeros(len(pos), bool)
     linked[:-1] = pos[:-1] + stride[:-1] == pos[1:]
-    seg = np.zeros(len(pos), np.int64)
-    np.cumsum(~linked[:-1], out=seg[1:])               # segment number of each candidate
-    keep = np.bincount(seg)[seg] >= MIN_SEGMENT
-    if not keep.all():                                 # whole segments go: links stay right
+    ends = np.flatnonzero(~linked)                     # last candidate of each segment
+    size = np.diff(ends, prepend=-1)
+    if (size < MIN_SEGMENT).any():                     # whole segments go: links stay right
+        keep = np.repeat(size >= MIN_SEGMENT, size)
         pos, kind, row, name, spans, stride, linked = (
             x[keep] for x in (pos, kind, row, name, spans, stride, linked))
         if not len(pos):

@@ -34,9 +34,10 @@ _C_SPACE = " \t\n\r\v\f"
 _C_SPLIT = re.compile(r"[ \t\n\r\v\f]+")
 
 
-def decode(data: bytes) -> str:
-    """Text of a scene file: UTF-8, with undecodable bytes replaced (they become junk tokens)."""
-    return data.decode("utf-8", errors="replace")
+def decode(data) -> str:
+    """Text of a scene file (bytes or any buffer): UTF-8, with undecodable bytes replaced
+    (they become junk tokens)."""
+    return str(data, "utf-8", "replace")
 
 
 def _needs_c_split(text: str) -> bool:

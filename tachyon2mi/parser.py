@@ -33,6 +33,8 @@ import gc
 import os
 from typing import List, Optional
 
+import numpy as np
+
 from . import datafiles, grammar, model
 from .errors import SceneError, WarningSink, did_you_mean
 from .lexer import COMMENT, Source, decode
@@ -184,12 +186,15 @@ class _Parser:
         if len(self.include_stack) >= MAX_INCLUDE_DEPTH:
             cur.error(f"INCLUDE nested deeper than {MAX_INCLUDE_DEPTH}", j)
         try:
-            with open(path, "rb") as fh:
-                text = decode(fh.read())
+            with open(path, "rb", buffering=0) as fh:
+                data = _read_all(fh)
         except OSError as e:
             cur.error(f"cannot read included file '{fname}': {e.strerror}", j)
+        text = decode(data)
+        held = [data]                   # for the bulk scan, as in parse()
+        del data
         self.ctx.features.add("include")
-        src = self.ctx.open_source(text, path, path, self.scan)
+        src = self.ctx.open_source(text, path, path, self.scan, held)
         self.include_stack.append(real)
         saved = cur.enter(src)
         self.statements(top=False)      # END_SCENE inside only ends the include (spec §2)
@@ -251,6 +256,33 @@ def parse_string(text, base_dir: str = ".", name: str = "<string>",
     return _run(text, name, None, base_dir, warn)
 
 
+BIG_READ = 1 << 20        # files this large are read into one numpy buffer
+
+
+def _read_all(fh):
+    """The bytes of an unbuffered file (any buffer).  A big regular file is read straight
+    into one numpy array: one copy from the page cache, into memory numpy asks the kernel
+    to map in 2 MiB pages (4 KiB faults cost about 2 µs each, and a bytes object of a
+    56 MB file takes 13,800 of them).  The file is only read."""
+    try:
+        size = os.fstat(fh.fileno()).st_size
+    except OSError:
+        size = 0
+    if size < BIG_READ:
+        return fh.read()
+    buf = np.empty(size + 1, np.uint8)         # one byte more: sees a file that grew
+    view, got = memoryview(buf), 0
+    while got < len(buf):
+        k = fh.readinto(view[got:])
+        if not k:
+            break
+        got += k
+    del view
+    if got == len(buf):                        # still growing: take the rest as well
+        return buf.tobytes() + fh.read()
+    return buf[:got]
+
+
 def parse(path, *, warn: Optional[WarningSink] = None) -> model.Scene:
     """Parse a Tachyon ``.dat`` file into a :class:`~tachyon2mi.model.Scene`."""
     path = os.fspath(path)
@@ -259,8 +291,8 @@ def parse(path, *, warn: Optional[WarningSink] = None) -> model.Scene:
         raise SceneError(f"{grammar.UNSUPPORTED_SUFFIXES[ext]} ({ext}) scene files: format "
                          f"not supported yet", file=path)
     try:
-        with open(path, "rb") as fh:
-            data = fh.read()
+        with open(path, "rb", buffering=0) as fh:
+            data = _read_all(fh)
     except OSError as e:
         raise SceneError(f"cannot open scene file: {e.strerror}", file=path) from None
     text = decode(data)

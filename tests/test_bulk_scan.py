@@ -373,3 +373,47 @@ def test_bodies_that_share_a_hash_stay_tokens(monkeypatch):
     monkeypatch.setattr(bulkscan, "_HASH", np.zeros_like(bulkscan._HASH))
     assert 0 < _scanned(text, 1) < with_hash
     _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def _scan_state(text):
+    """Everything the scan hands to the parser, comparable with ==."""
+    from tachyon2mi.lexer import _comment_spans
+    r = bulkscan.scan(text, _comment_spans(text))
+    if r is None:
+        return None
+    toks, idx = r
+    arrays = [idx.pos, idx.kind, idx.row, idx.name, idx.breaks] + list(idx.values)
+    return (toks, idx.names, idx.body_tokens, [(a.dtype.str, a.shape, a.tobytes()) for a in arrays])
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("chunk", [700, 1 << 13])
+def test_chunks_on_threads_give_the_one_thread_scan(seed, chunk, monkeypatch):
+    """The chunks scanned on several threads (small chunks: many of them, statements and
+    comments across every edge) give the scan of one thread, and the model of the
+    statement readers; with every body hashing alike as well (which body a hash stands
+    for is decided in file order)."""
+    rng = random.Random(3000 + seed)
+    text = _vmd_scene(rng, 400) if seed % 2 else _scene(rng, 400)
+    monkeypatch.setattr(bulkscan, "CHUNK", chunk)
+    monkeypatch.setattr(bulkscan, "GIVE_UP", 1 << 30)
+    monkeypatch.setattr(bulkscan, "MIN_SEGMENT", 1)
+    if seed >= 4:
+        monkeypatch.setattr(bulkscan, "_HASH", np.zeros_like(bulkscan._HASH))
+    monkeypatch.setattr(bulkscan, "THREADS", 1)
+    one = _scan_state(text)
+    assert one is not None and len(one[3][0][2]) >= 8 * 30      # 30 candidates or more
+    monkeypatch.setattr(bulkscan, "THREADS", 3)
+    monkeypatch.setattr(bulkscan, "THREAD_BYTES", 0)
+    assert _scan_state(text) == one
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_a_control_byte_in_a_later_chunk_stops_the_threads(monkeypatch):
+    spheres = "".join(f"SPHERE CENTER {k} 0 0 RAD 0.5 red\n" for k in range(400))
+    text = HEAD + spheres + "SPHERE CENTER 1 2 3 RAD 1 re\x01d\n" + spheres + "END_SCENE\n"
+    monkeypatch.setattr(bulkscan, "CHUNK", 1024)
+    monkeypatch.setattr(bulkscan, "THREADS", 2)
+    monkeypatch.setattr(bulkscan, "THREAD_BYTES", 0)
+    assert _scanned(text) == 0
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
