@@ -556,7 +556,8 @@ def _by_kind(chunks) -> Tuple[int, List[Optional[tuple]], np.ndarray]:
             continue
         if code < BODY_KINDS:          # chunk name indices -> file name indices
             for p in ps:
-                p.name = np.searchsorted(uniq, p.uniq)[p.name]
+                if len(p.uniq) != len(uniq) or not (p.uniq == uniq).all():
+                    p.name = np.searchsorted(uniq, p.uniq)[p.name]
         cols = [[getattr(p, k) for p in ps] for k in ("pos", "vals", "name", "bspan")]
         ps.clear()
         out.append(tuple(_join(c) for c in cols))
@@ -639,15 +640,32 @@ def _assemble(text, comments, chunks, bodies) -> Optional[Tuple[List, BulkIndex]
     return tokens, index
 
 
+_MIX = [np.uint64(m) for m in (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9)]
+
+
 def _unique(keys: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """np.unique(keys, return_inverse=True), fast when a sample holds every distinct key
-    (a file uses a few texture names many times)."""
-    uniq = np.unique(keys[:: max(len(keys) // 4096, 1)])
+    (a file uses a few texture names many times): the sample's keys are told apart by 7
+    bits of a multiplicative hash, looked up in a table of 128, and every key is checked
+    against the one it found (a key the sample missed fails that check)."""
+    uniq = np.unique(keys[:: max(len(keys) // 64, 1)])
+    if len(uniq) <= 32:
+        for mix in _MIX:
+            bucket = (uniq * mix) >> np.uint64(57)
+            if len(np.unique(bucket)) < len(uniq):
+                continue                      # two sample keys share a slot: next mix
+            table = np.zeros(128, np.intp)
+            table[bucket] = np.arange(len(uniq))
+            inv = table[(keys * mix) >> np.uint64(57)]
+            if (uniq[inv] == keys).all():
+                return uniq, inv
+            break
     inv = np.searchsorted(uniq, keys)
     inv[inv == len(uniq)] = 0
     if (uniq[inv] == keys).all():
         return uniq, inv
-    return np.unique(keys, return_inverse=True)
+    uniq, inv = np.unique(keys, return_inverse=True)
+    return uniq, inv.ravel()
 
 
 def _token_list(text, comments, ntok, pos, stride, spans, linked) -> Optional[List]:

@@ -290,7 +290,14 @@ _LOW29 = _U((1 << 29) - 1)
 _MID = _U(1 << 28)
 
 
-_BLOCK = 1 << 14              # elements per pass: the temporaries stay in the CPU's cache
+_PAD = _ZEROS & ~_BYTES                       # PAD[k]: '0' in bytes k..7
+_THREE = _U(3)
+_SIGN = np.array([1.0, -1.0])
+# elements per pass: bounds the temporaries' memory.  Not smaller: each pass costs ~45
+# numpy calls, and below ~10^5 elements their fixed cost outweighs the cache's gain
+# (a 512 KiB chunk of bulkscan has ~37,000 numbers: 0.84 ms in one pass, 1.33 ms in
+# three of 2^14)
+_BLOCK = 1 << 16
 
 
 def short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -327,8 +334,10 @@ def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray,
     Lc = np.minimum(lengths, 8)
     v = words & _BYTES[Lc]
     neg = (v & _U(0xFF)) == _U(45)
-    v >>= neg.astype(np.uint64) << _U(3)
-    Lc -= neg
+    negb = neg.view(np.uint8)
+    # '-' -> '0' (0x2D + 3): a leading zero, so the digits keep their value and the
+    # sign is put back at the end; a sign alone is no digit (nd > negb below)
+    v += negb * _THREE
     # the dot: the lowest byte equal to '.', found with the zero-byte trick on v ^ '....'
     x = v ^ _DOTS
     z = x - _ONES
@@ -341,19 +350,20 @@ def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray,
     q = np.where(has_dot, ((z * _U(0x0001020304050607)) >> _U(56)).astype(np.int64), Lc)
     keep = z - _U(1)                                   # bytes before the dot (none: all)
     v = (v & keep) | ((v >> _U(8)) & ~keep)            # drop the dot byte
-    nd = Lc - has_dot                                  # digits left
-    ok &= nd >= 1
-    v |= _ZEROS & ~_BYTES[nd]                          # pad with '0' to 8 digits
+    nd = Lc - has_dot                                  # digits left, the sign's '0' included
+    ok &= nd > negb
+    v |= _PAD[nd]                                      # pad with '0' to 8 digits
     ok &= (((v + _NINES_UP) | (v - _ZEROS)) & _HIGHS) == 0   # all eight are digits
     # 8 ASCII digits -> integer (byte 0 is the most significant digit)
     v -= _ZEROS
     v = v * _U(10) + (v >> _U(8))
     v = (((v & _U(0x000000FF000000FF)) * _U(100 + (1000000 << 32)))
          + (((v >> _U(16)) & _U(0x000000FF000000FF)) * _U(1 + (10000 << 32)))) >> _U(32)
-    # digits before the dot: q; the value is (8-digit integer) / 10**(8 - q)
+    # digits before the dot: q; the value is (8-digit integer) / 10**(8 - q): the same
+    # rational, and so the same correctly rounded quotient, with or without the sign's '0'
     val = v.astype(np.float64)
     val /= _POW10[8 - q]
-    np.negative(val, out=val, where=neg)
+    val *= _SIGN[negb]                                 # exact; -0 stays -0
     back = val.astype(np.float32).astype(np.float64)
     # a fast token's value is 0 or a normal float32 (1e-7 <= |v| < 1e8), so the float64
     # bits below float32's 24-bit significand are the low 29: a float32 midpoint is

@@ -417,3 +417,17 @@ def test_a_control_byte_in_a_later_chunk_stops_the_threads(monkeypatch):
     monkeypatch.setattr(bulkscan, "THREAD_BYTES", 0)
     assert _scanned(text) == 0
     _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+@pytest.mark.parametrize("distinct", [1, 3, 8, 32, 33, 500])
+def test_unique_name_keys_equal_numpy(distinct):
+    """bulkscan._unique is np.unique with the inverse, whether the sample holds every key
+    or not, for few keys (the hash table) and many (the fallbacks)."""
+    rng = np.random.default_rng(distinct)
+    pool = rng.integers(0, 1 << 63, distinct, dtype=np.uint64)
+    for n in (1, 50, 9000):
+        keys = pool[rng.integers(0, distinct, n)]
+        keys[rng.integers(0, n)] = rng.integers(0, 1 << 63, dtype=np.uint64)  # one rare key
+        u, inv = bulkscan._unique(keys)
+        ru, rinv = np.unique(keys, return_inverse=True)
+        assert u.tobytes() == ru.tobytes() and np.array_equal(inv, rinv.ravel())
