@@ -35,7 +35,6 @@ the model.
 """
 from __future__ import annotations
 
-import bisect
 import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Dict, List, Optional, Tuple
@@ -43,6 +42,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from . import grammar
+from .bulktokens import token_list
 from .numbers import bulk_floats, parse_float, short_decimals
 
 MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are as fast
@@ -634,7 +634,7 @@ def _assemble(text, comments, chunks, bodies) -> Optional[Tuple[List, BulkIndex]
             return None
     index = BulkIndex(pos, kind, row, name.astype(np.int32), names, values, linked,
                       body_tokens)
-    tokens = _token_list(text, comments, ntok, pos, stride, spans, linked)
+    tokens = token_list(text, comments, ntok, pos, stride, spans, linked)
     if tokens is None:
         return None
     return tokens, index
@@ -666,45 +666,3 @@ def _unique(keys: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         return uniq, inv
     uniq, inv = np.unique(keys, return_inverse=True)
     return uniq, inv.ravel()
-
-
-def _token_list(text, comments, ntok, pos, stride, spans, linked) -> Optional[List]:
-    """All tokens as strings, except the inside of each segment after its first statement."""
-    toks: List = [None] * ntok
-    first = np.ones(len(pos), bool)
-    first[1:] = ~linked[:-1]                 # a segment's first candidate
-    lastc = ~linked                          # a segment's last candidate
-    seg_first = np.flatnonzero(first)
-    seg_last = np.flatnonzero(lastc)
-    multi = seg_last > seg_first             # one-statement segments stay tokens
-    a_tok = (pos[seg_first] + stride[seg_first])[multi]      # hole: tokens [a_tok, b_tok)
-    b_tok = (pos[seg_last] + stride[seg_last])[multi]
-    a_byte = spans[(seg_first + 1)[multi], 0]
-    b_byte = spans[seg_last[multi], 1]
-    prev_tok, prev_byte = 0, 0
-    cs = [s for s, _ in comments]
-    for ta, tb, ba, bb in zip(a_tok.tolist(), b_tok.tolist(), a_byte.tolist(), b_byte.tolist()):
-        piece = _split(text, prev_byte, ba, comments, cs)
-        if len(piece) != ta - prev_tok:
-            return None                      # defensive: the scan and the lexer disagree
-        toks[prev_tok:ta] = piece
-        prev_tok, prev_byte = tb, bb
-    piece = _split(text, prev_byte, len(text), comments, cs)
-    if len(piece) != ntok - prev_tok:
-        return None
-    toks[prev_tok:] = piece
-    return toks
-
-
-def _split(text: str, lo: int, hi: int, comments: List[tuple], cs: List[int]) -> List[str]:
-    """The lexer's tokens of text[lo:hi]: a whitespace split, each comment one '#'."""
-    k = bisect.bisect_left(cs, lo)
-    out: List[str] = []
-    while k < len(comments) and comments[k][0] < hi:
-        s, e = comments[k]
-        out.extend(text[lo:s].split())
-        out.append("#")
-        lo = e
-        k += 1
-    out.extend(text[lo:hi].split())
-    return out

@@ -227,6 +227,7 @@ def _run(text: str, name: str, path: Optional[str], base_dir: str,
         p.parse_main(src)
         for s in p.ctx.sources:         # before assembling: the tokens are the most memory
             s.release_tokens()
+        p.cur.toks = []                 # the cursor's reference too (the parser is a cycle)
         return p.ctx.scene(path or name, lambda: sink.items[first:])
     except SceneError:
         raise

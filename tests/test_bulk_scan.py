@@ -383,7 +383,8 @@ def _scan_state(text):
         return None
     toks, idx = r
     arrays = [idx.pos, idx.kind, idx.row, idx.name, idx.breaks] + list(idx.values)
-    return (toks, idx.names, idx.body_tokens, [(a.dtype.str, a.shape, a.tobytes()) for a in arrays])
+    return (list(toks), idx.names, idx.body_tokens,
+            [(a.dtype.str, a.shape, a.tobytes()) for a in arrays])
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -431,3 +432,49 @@ def test_unique_name_keys_equal_numpy(distinct):
         u, inv = bulkscan._unique(keys)
         ru, rinv = np.unique(keys, return_inverse=True)
         assert u.tobytes() == ru.tobytes() and np.array_equal(inv, rinv.ravel())
+
+
+def test_gapped_token_list_reads_as_the_list():
+    """bulktokens.Gapped (pieces between segments, None in the gaps) indexes and slices
+    exactly as the plain list with None in the gaps."""
+    from tachyon2mi.bulktokens import Gapped
+    rng = random.Random(5)
+    for _ in range(30):
+        pieces, starts, full, k = [], [], [], 0
+        for j in range(rng.randint(1, 6)):
+            piece = [f"t{k + i}" for i in range(rng.randint(0 if j else 1, 7))]
+            pieces.append(piece)
+            starts.append(k)
+            full += piece
+            gap = rng.randint(1, 9) if j < 5 else 0
+            full += [None] * gap
+            k += len(piece) + gap
+        g = Gapped(pieces, starts, len(full))
+        assert len(g) == len(full) and list(g) == full
+        for i in range(-len(full) - 2, len(full) + 2):
+            if -len(full) <= i < len(full):
+                assert g[i] == full[i]
+            else:
+                with pytest.raises(IndexError):
+                    g[i]
+        for _ in range(200):
+            a, b = rng.randint(-3, len(full) + 3), rng.randint(-3, len(full) + 3)
+            step = rng.choice([None, 1, 2, 3, -1, -2])
+            assert g[a:b:step] == full[a:b:step]
+            assert g[a:] == full[a:] and g[:b] == full[:b]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_gapped_token_lists_parse_as_plain_ones(seed, monkeypatch):
+    """Every scanned scene read through a Gapped token list (and errors mid-bulk) gives
+    the model, warnings and errors of the statement readers."""
+    from tachyon2mi import bulktokens
+    monkeypatch.setattr(bulktokens, "GAPPED_SHARE", 1.0)
+    rng = random.Random(4000 + seed)
+    n = 300
+    bad = rng.randint(50, n - 1) if seed % 2 else None
+    text = _scene(rng, n, bad_at=bad) if seed < 4 else _vmd_scene(rng, n, bad_at=bad)
+    from tachyon2mi.lexer import _comment_spans
+    monkeypatch.setattr(bulkscan, "MIN_SEGMENT", 1)
+    assert isinstance(bulkscan.scan(text, _comment_spans(text))[0], bulktokens.Gapped)
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
