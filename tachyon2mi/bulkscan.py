@@ -357,6 +357,61 @@ def _body_keys(f: _File, st, en, L, c, kind) -> Tuple[np.ndarray, tuple]:
     return h, (keep, uh.tolist(), inv, reps, spans)
 
 
+class _Rows:
+    """Token indices of candidate statements: an index array, or a *regular* run
+    ``p0 + step*k`` (k < m), the usual case of a chunk of one kind's statements back to
+    back.  :meth:`col` gives a field of every row: for a regular run a strided view of
+    the token arrays, not a gather."""
+
+    __slots__ = ("idx", "p0", "step", "m")
+
+    def __init__(self, idx: Optional[np.ndarray], p0: int = 0, step: int = 0, m: int = 0):
+        self.idx, self.p0, self.step, self.m = idx, p0, step, m
+
+    @classmethod
+    def of(cls, c: np.ndarray, step: int) -> "_Rows":
+        """``c`` (increasing), as a regular run when its rows are ``step`` apart."""
+        m = len(c)
+        if m > 1 and int(c[-1]) - int(c[0]) == step * (m - 1) and \
+                (c[1:] - c[:-1] == step).all():
+            return cls(None, int(c[0]), step, m)
+        return cls(c)
+
+    def __len__(self) -> int:
+        return self.m if self.idx is None else len(self.idx)
+
+    def index(self) -> np.ndarray:
+        if self.idx is None:
+            return np.arange(self.p0, self.p0 + self.step * self.m, self.step, dtype=np.int64)
+        return self.idx
+
+    def col(self, arr: np.ndarray, off: int) -> np.ndarray:
+        """``arr`` at token ``row + off`` of every row."""
+        if self.idx is None:
+            a = self.p0 + off
+            return arr[a:a + self.step * self.m:self.step]
+        return arr[self.idx + off]
+
+    def cols(self, arr: np.ndarray, offs: np.ndarray) -> np.ndarray:
+        """(rows, len(offs)) of ``arr`` at ``row + offs``."""
+        if self.idx is None:
+            blk = arr[self.p0:self.p0 + self.step * self.m].reshape(self.m, self.step)
+            return np.take(blk, offs, axis=1)
+        return arr[self.idx[:, None] + offs[None, :]]
+
+    def keep(self, ok: np.ndarray) -> "_Rows":
+        """The rows where ``ok``."""
+        return self if ok.all() else _Rows(self.index()[ok])
+
+    def within(self, n: int, stride: int) -> "_Rows":
+        """The rows whose ``stride`` tokens end at or before token ``n``."""
+        if self.idx is None:
+            if not self.m or self.p0 + self.step * (self.m - 1) + stride <= n:
+                return self
+            return self.keep(self.index() + stride <= n)
+        return _Rows(self.idx[self.idx + stride <= n])
+
+
 def _scan_chunk(f: _File, st, en, limit, parts: List[_Part]) -> None:
     """Candidates among tokens st/en whose keyword is before index ``limit``."""
     a, win = f.a, f.win
@@ -375,43 +430,46 @@ def _scan_chunk(f: _File, st, en, limit, parts: List[_Part]) -> None:
     for code in kinds.tolist():
         c0 = cand if len(kinds) == 1 else cand[ccodes == code]
         kind = _KIND_LIST[code]
-        w = win(st[c0]) & _BYTES[min(kind.length, 8)] & _FOLD
-        ok = w == np.uint64(kind.key[0])
+        s0 = st[c0]
+        ok = (win(s0) & _BYTES[min(kind.length, 8)] & _FOLD) == np.uint64(kind.key[0])
         if kind.length > 8:
-            ok &= (a[st[c0] + 8] & 0xDF) == kind.key[1]
-        c0 = _fields(win, st, L, c0[ok][c0[ok] + kind.stride <= n], kind.fields)
+            ok &= (a[s0 + 8] & 0xDF) == kind.key[1]
+        if not ok.all():
+            c0 = c0[ok]
+        rows = _Rows.of(c0, kind.stride).within(n, kind.stride)
+        rows = _fields(win, st, L, rows, kind.fields)
         nf = len(kind.fields)                 # the body variant's fields start the same
         for k in (kind, _KIND_LIST[code + BODY_KINDS]):
-            c = c0[c0 + k.stride <= n]
-            if len(c):
-                part = _scan_kind(f, st, en, L, c, k, nf)
+            r = rows.within(n, k.stride)
+            if len(r):
+                part = _scan_kind(f, st, en, L, r, k, nf)
                 if part is not None:
                     parts.append(part)
 
 
-def _fields(win, st, L, c, fields) -> np.ndarray:
-    """The statements of c whose field keywords are right (lengths first: cheap)."""
+def _fields(win, st, L, rows: _Rows, fields) -> _Rows:
+    """The rows whose field keywords are right."""
     for off, flen, fk, fk2 in fields:
-        if not len(c):
+        if not len(rows):
             break
-        t = c + off
-        c = c[L[t] == flen]
-        t = c + off
-        ok = (win(st[t]) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk)
+        s = rows.col(st, off)
+        ok = rows.col(L, off) == flen
+        ok &= (win(s) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk)
         if fk2 is not None:
-            ok &= (win(st[t] + (flen - 8)) & _FOLD) == np.uint64(fk2)
-        c = c[ok]
-    return c
+            ok &= (win(s + (flen - 8)) & _FOLD) == np.uint64(fk2)
+        rows = rows.keep(ok)
+    return rows
 
 
-def _scan_kind(f: _File, st, en, L, c, kind, checked) -> Optional[_Part]:
-    """Candidates of one kind among statements c whose keyword and first ``checked``
-    fields are right."""
+def _scan_kind(f: _File, st, en, L, rows: _Rows, kind, checked) -> Optional[_Part]:
+    """Candidates of one kind among statements ``rows`` whose keyword and first
+    ``checked`` fields are right."""
     a, win = f.a, f.win
-    c = _fields(win, st, L, c, kind.fields[checked:])
-    if not len(c):
+    rows = _fields(win, st, L, rows, kind.fields[checked:])
+    if not len(rows):
         return None
     if kind.body:
+        c = rows.index()
         t = c + kind.body_start
         wt = win(st[t + BODY_WORD]) & _FOLD
         lw = L[t + BODY_WORD]
@@ -420,35 +478,38 @@ def _scan_kind(f: _File, st, en, L, c, kind, checked) -> Optional[_Part]:
         last = t + BODY_LEN - 1
         ok &= (L[last] == 1) & (a[st[last]] == ord("0"))
         ok &= (L[t[:, None] + np.arange(BODY_LEN)] <= BODY_MAX_TOKEN).all(axis=1)
-        c = c[ok]
+        rows = _Rows(c[ok])
     else:
-        t = c + kind.layout.texture_offset                       # the name
-        ok = L[t] <= 8
-        ok &= ~((L[t] == 7) & ((win(st[t]) & _BYTES[7] & _FOLD) == np.uint64(_TEXTURE)))
-        c = c[ok]
-    if not len(c):
+        T = kind.layout.texture_offset                           # the name
+        lt = rows.col(L, T)
+        ok = lt <= 8
+        ok &= ~((lt == 7) & ((win(rows.col(st, T)) & _BYTES[7] & _FOLD) == np.uint64(_TEXTURE)))
+        rows = rows.keep(ok)
+    if not len(rows):
         return None
-    nt = (c[:, None] + kind.numbers[None, :]).ravel()
-    vals, good = short_decimals(win(st[nt]), L[nt])
+    vals, good = short_decimals(win(rows.cols(st, kind.numbers).ravel()),
+                                rows.cols(L, kind.numbers).ravel())
     bad = np.flatnonzero(~good)
     if len(bad):
+        nt = (rows.index()[:, None] + kind.numbers[None, :]).ravel()
         _other_numbers(f.text, st[nt[bad]], en[nt[bad]], bad, vals, good)
-        rows_ok = good.reshape(len(c), -1).all(axis=1)
-        vals = vals.reshape(len(c), -1)[rows_ok]
-        c = c[rows_ok]
+        rows_ok = good.reshape(len(rows), -1).all(axis=1)
+        vals = vals.reshape(len(rows), -1)[rows_ok]
+        rows = rows.keep(rows_ok)
     else:
-        vals = vals.reshape(len(c), -1)
-    if not len(c):
+        vals = vals.reshape(len(rows), -1)
+    if not len(rows):
         return None
+    c = rows.index()
     if kind.body:
         keys, check = _body_keys(f, st, en, L, c, kind)
         bspan = np.stack([st[c], en[c + kind.stride - 1]], axis=1)
         return _Part(kind.code, c, np.ascontiguousarray(vals[:, :kind.width]), keys, None,
                      bspan, check)
-    t = c + kind.layout.texture_offset
-    uniq, inv = _unique(win(st[t]) & _BYTES[L[t]])
+    T = kind.layout.texture_offset
+    uniq, inv = _unique(win(rows.col(st, T)) & _BYTES[rows.col(L, T)])
     return _Part(kind.code, c, np.ascontiguousarray(vals), inv, uniq,
-                 np.stack([st[c], en[t]], axis=1))
+                 np.stack([rows.col(st, 0), rows.col(en, T)], axis=1))
 
 
 def _workers(nbytes: int) -> int:
