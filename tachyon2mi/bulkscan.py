@@ -49,7 +49,7 @@ MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are a
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
 GIVE_UP = 1                  # chunks without a candidate at the start: not a bulk file
 CHUNK = 1 << 19              # bytes per pass: the temporary arrays stay in the CPU's cache
-THREADS: Optional[int] = None   # chunk threads; None: the CPUs this process may use
+THREADS: Optional[int] = None   # chunk threads; None: the idle CPUs (see _workers)
 MAX_THREADS = 4              # past this the threads mostly wait for the GIL
 THREAD_BYTES = 8 << 20       # smaller files on one thread: starting threads costs more
 _MARGIN = 1 << 12            # bytes read past a chunk's end for the statements it starts
@@ -513,8 +513,11 @@ def _scan_kind(f: _File, st, en, L, rows: _Rows, kind, checked) -> Optional[_Par
 
 
 def _workers(nbytes: int) -> int:
-    """Threads for the chunks of a file of ``nbytes``: THREADS, or the CPUs this process
-    may run on (at most MAX_THREADS); one for files below THREAD_BYTES."""
+    """Threads for the chunks of a file of ``nbytes``: THREADS if set; otherwise the CPUs
+    this process may run on that the load average leaves idle, counting this one (at
+    most MAX_THREADS).  One below THREAD_BYTES.  On a busy machine a second thread only
+    waits for the GIL and the CPU: on 2 busy CPUs it cost 12 % more CPU time and no
+    wall time (docs/parsing.md)."""
     if nbytes < THREAD_BYTES:
         return 1
     if THREADS is not None:
@@ -523,7 +526,11 @@ def _workers(nbytes: int) -> int:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         cpus = os.cpu_count() or 1
-    return max(min(cpus, MAX_THREADS), 1)
+    try:
+        idle = cpus + 1 - os.getloadavg()[0]      # this process is part of the load
+    except (AttributeError, OSError):
+        idle = cpus
+    return max(min(int(idle), cpus, MAX_THREADS), 1)
 
 
 def scan(text: str, comments: List[tuple], held: Optional[list] = None

@@ -478,3 +478,18 @@ def test_gapped_token_lists_parse_as_plain_ones(seed, monkeypatch):
     monkeypatch.setattr(bulkscan, "MIN_SEGMENT", 1)
     assert isinstance(bulkscan.scan(text, _comment_spans(text))[0], bulktokens.Gapped)
     _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_thread_count_follows_the_idle_cpus(monkeypatch):
+    import os
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    big = bulkscan.THREAD_BYTES
+    for load, want in ((0.0, 2), (0.9, 2), (1.5, 1), (7.0, 1)):
+        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, load, load))
+        assert bulkscan._workers(big) == want
+        assert bulkscan._workers(big - 1) == 1          # small files: one thread
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(64)), raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert bulkscan._workers(big) == bulkscan.MAX_THREADS
+    monkeypatch.setattr(bulkscan, "THREADS", 3)
+    assert bulkscan._workers(big) == 3
