@@ -37,13 +37,14 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from . import grammar
 from .bulktokens import token_list
-from .numbers import bulk_floats, parse_float, short_decimals
+from .numbers import SMALL_RUN, bulk_floats, parse_float, short_decimals
 
 MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are as fast
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
@@ -242,12 +243,40 @@ class _Window:
         return w
 
 
-def _other_numbers(text, starts, ends, where, vals, good) -> None:
+class _Texts(Sequence):
+    """Tokens ``text[s:e]``, each made when it is read (most never are)."""
+
+    def __init__(self, text: str, starts: List[int], ends: List[int]):
+        self.text, self.starts, self.ends = text, starts, ends
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[j] for j in range(*k.indices(len(self)))]
+        return self.text[self.starts[k]:self.ends[k]]
+
+
+def _joined(a: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
+    """The bytes of tokens a[s:e] joined by single spaces (one gather, no strings)."""
+    L = ends - starts
+    width = L + 1                                      # each token and a space
+    at = np.cumsum(width) - width                      # where each token goes
+    src = np.arange(int(at[-1] + width[-1]), dtype=np.int64)
+    src -= np.repeat(at - starts, width)               # the byte each output byte copies
+    out = a[src]
+    out[at + L] = 32
+    return out[:-1].tobytes()
+
+
+def _other_numbers(f: "_File", starts, ends, where, vals, good) -> None:
     """The tokens :func:`short_decimals` left (longer numbers, exponents, midpoints, bad
     ones): all at once through :func:`bulk_floats` when they are all numbers, else one by
     one; ``vals``/``good`` at ``where`` are updated."""
-    toks = [text[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
-    v, first_bad = bulk_floats(toks)
+    toks = _Texts(f.text, starts.tolist(), ends.tolist())
+    v, first_bad = bulk_floats(toks, _joined(f.a, starts, ends) if len(toks) > SMALL_RUN
+                               else None)
     if first_bad < 0:
         vals[where] = v
         good[where] = True
@@ -492,7 +521,7 @@ def _scan_kind(f: _File, st, en, L, rows: _Rows, kind, checked) -> Optional[_Par
     bad = np.flatnonzero(~good)
     if len(bad):
         nt = (rows.index()[:, None] + kind.numbers[None, :]).ravel()
-        _other_numbers(f.text, st[nt[bad]], en[nt[bad]], bad, vals, good)
+        _other_numbers(f, st[nt[bad]], en[nt[bad]], bad, vals, good)
         rows_ok = good.reshape(len(rows), -1).all(axis=1)
         vals = vals.reshape(len(rows), -1)[rows_ok]
         rows = rows.keep(rows_ok)

@@ -190,12 +190,15 @@ def parse_int(tok: str) -> Optional[int]:
 SMALL_RUN = 16
 
 
-def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
+def bulk_floats(tokens: Sequence[str], joined: Optional[bytes] = None
+                ) -> Tuple[np.ndarray, int]:
     """Convert many float tokens at once.
 
     Returns ``(values, bad)``: ``values`` float64 holding float32-rounded numbers, and
     ``bad`` = -1 when every token is fine, else the index of the first bad token (then
-    ``values`` is meaningless).
+    ``values`` is meaningless).  ``joined``: the tokens joined by single spaces, as
+    ASCII bytes, if the caller has them (:mod:`tachyon2mi.bulkscan` takes them from the
+    file's bytes); ``tokens`` is then read only where a token is needed alone.
     """
     n = len(tokens)
     if n == 0:
@@ -204,15 +207,15 @@ def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
         # a TEXDEF body's dozen numbers: numpy's per-call overhead (~25 µs) is more than the
         # token-by-token path (~1.2 µs a number), which is also the reference for the bulk one
         return _slow_floats(tokens)
-    joined = " ".join(tokens)
-    arr = None
-    try:
-        raw = joined.encode("ascii")
-    except UnicodeEncodeError:
-        raw = None
+    arr, raw = None, joined
+    if raw is None:
+        try:
+            raw = " ".join(tokens).encode("ascii")
+        except UnicodeEncodeError:
+            raw = None
     if raw is not None and not raw.translate(None, _DECIMAL_CHARS):
         try:
-            arr = np.fromstring(joined, dtype=np.float64, sep=" ")
+            arr = np.fromstring(raw, dtype=np.float64, sep=" ")
         except ValueError:
             arr = None
         if arr is not None and arr.shape[0] != n:
