@@ -77,27 +77,23 @@ def token_list(text, comments, ntok, pos, stride, spans, linked) -> Optional[Seq
     b_tok = (pos[seg_last] + stride[seg_last])[multi]
     a_byte = spans[(seg_first + 1)[multi], 0]
     b_byte = spans[seg_last[multi], 1]
+    gapped = ntok - int((b_tok - a_tok).sum()) <= GAPPED_SHARE * ntok
+    toks: List = [] if gapped else [None] * ntok
     pieces, starts = [], []
     prev_tok, prev_byte = 0, 0
     cs = [s for s, _ in comments]
-    for ta, tb, ba, bb in zip(a_tok.tolist(), b_tok.tolist(), a_byte.tolist(), b_byte.tolist()):
+    for ta, tb, ba, bb in zip(a_tok.tolist() + [ntok], b_tok.tolist() + [ntok],
+                              a_byte.tolist() + [len(text)], b_byte.tolist() + [0]):
         piece = split(text, prev_byte, ba, comments, cs)
         if len(piece) != ta - prev_tok:
             return None                      # defensive: the scan and the lexer disagree
-        pieces.append(piece)
-        starts.append(prev_tok)
+        if gapped:
+            pieces.append(piece)
+            starts.append(prev_tok)
+        else:
+            toks[prev_tok:ta] = piece
         prev_tok, prev_byte = tb, bb
-    piece = split(text, prev_byte, len(text), comments, cs)
-    if len(piece) != ntok - prev_tok:
-        return None
-    pieces.append(piece)
-    starts.append(prev_tok)
-    if sum(len(p) for p in pieces) <= GAPPED_SHARE * ntok:
-        return Gapped(pieces, starts, ntok)
-    toks: List = [None] * ntok
-    for p, s in zip(pieces, starts):
-        toks[s:s + len(p)] = p
-    return toks
+    return Gapped(pieces, starts, ntok) if gapped else toks
 
 
 def split(text: str, lo: int, hi: int, comments: List[tuple], cs: List[int]) -> List[str]:
