@@ -37,14 +37,13 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from collections.abc import Sequence
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from . import grammar
 from .bulktokens import token_list
-from .numbers import SMALL_RUN, bulk_floats, parse_float, short_decimals
+from .numbers import floats_at, short_decimals
 
 MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are as fast
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
@@ -243,49 +242,13 @@ class _Window:
         return w
 
 
-class _Texts(Sequence):
-    """Tokens ``text[s:e]``, each made when it is read (most never are)."""
-
-    def __init__(self, text: str, starts: List[int], ends: List[int]):
-        self.text, self.starts, self.ends = text, starts, ends
-
-    def __len__(self) -> int:
-        return len(self.starts)
-
-    def __getitem__(self, k):
-        if isinstance(k, slice):
-            return [self[j] for j in range(*k.indices(len(self)))]
-        return self.text[self.starts[k]:self.ends[k]]
-
-
-def _joined(a: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
-    """The bytes of tokens a[s:e] joined by single spaces (one gather, no strings)."""
-    L = ends - starts
-    width = L + 1                                      # each token and a space
-    at = np.cumsum(width) - width                      # where each token goes
-    src = np.arange(int(at[-1] + width[-1]), dtype=np.int64)
-    src -= np.repeat(at - starts, width)               # the byte each output byte copies
-    out = a[src]
-    out[at + L] = 32
-    return out[:-1].tobytes()
-
-
 def _other_numbers(f: "_File", starts, ends, where, vals, good) -> None:
     """The tokens :func:`short_decimals` left (longer numbers, exponents, midpoints, bad
-    ones): all at once through :func:`bulk_floats` when they are all numbers, else one by
-    one; ``vals``/``good`` at ``where`` are updated."""
-    toks = _Texts(f.text, starts.tolist(), ends.tolist())
-    v, first_bad = bulk_floats(toks, _joined(f.a, starts, ends) if len(toks) > SMALL_RUN
-                               else None)
-    if first_bad < 0:
-        vals[where] = v
-        good[where] = True
-        return
-    for k, tok in zip(where.tolist(), toks):
-        x = parse_float(tok)
-        good[k] = x is not None
-        if x is not None:
-            vals[k] = x
+    ones), through :func:`~tachyon2mi.numbers.floats_at`; ``vals``/``good`` at ``where``
+    are updated."""
+    v, ok = floats_at(f.text, f.a, starts, ends)
+    vals[where] = v
+    good[where] = ok
 
 
 _HASH = np.random.default_rng(19).integers(1, 1 << 63, 3 * BODY_LEN, np.uint64) | np.uint64(1)
@@ -578,22 +541,21 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
     f = _File(text, a, comments)
     edges = f.bounds()
     ranges = list(zip(edges[:-1], edges[1:]))
-    chunks: List[Tuple[int, List[_Part]]] = []
-    bodies = _Bodies()
+    got = _Collected(text, len(ranges))
     # the first chunks on this thread, until one has a candidate: a file without any
     # in its first GIVE_UP chunks is not a bulk file, and costs no more than that
-    while len(chunks) < len(ranges):
-        if len(chunks) == GIVE_UP:
+    done = 0
+    while done < len(ranges):
+        if done == GIVE_UP:
             return None
-        r = f.chunk(*ranges[len(chunks)])
+        r = f.chunk(*ranges[done])
         if r is None:
             return None
-        for p in r[1]:
-            p.settle(text, bodies)
-        chunks.append(r)
+        got.add(r, done)
+        done += 1
         if r[1]:
             break
-    rest = ranges[len(chunks):]
+    rest = ranges[done:]
     los, his = [lo for lo, _ in rest], [hi for _, hi in rest]
     workers = min(_workers(len(a)), len(rest))
     pool = None
@@ -605,78 +567,111 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
         pool = ThreadPoolExecutor(workers, thread_name_prefix="tachyon2mi-scan")
         results = pool.map(f.chunk, los, his)
     try:
-        for r in results:
+        for k, r in enumerate(results, done):
             if r is None:
                 return None
-            for p in r[1]:
-                p.settle(text, bodies)
-            chunks.append(r)
+            got.add(r, k)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     del f, a, data, results          # the bytes are not needed for assembling
-    return _assemble(text, comments, chunks, bodies)
+    return _assemble(text, comments, got)
 
 
-def _join(parts: List[np.ndarray]) -> np.ndarray:
-    """np.concatenate(parts), emptying ``parts`` as it copies (peak: the result and one
-    part, not twice the data)."""
-    n = sum(len(p) for p in parts)
-    out = np.empty((n,) + parts[0].shape[1:], parts[0].dtype)
-    k = 0
-    parts.reverse()
-    while parts:
-        p = parts.pop()
-        out[k:k + len(p)] = p
-        k += len(p)
-    return out
+class _Store:
+    """One kind's candidates over all chunks: (pos, vals, name, bspan) copied in as the
+    chunks come, into arrays of the estimated final size (grown by half when short).
+    Each chunk's own arrays are then freed at once, and their memory serves the next
+    chunk: numpy maps arrays of 4 MiB or more in 2 MiB pages, while 108 chunks' arrays
+    kept until the end took 16,000 faults of 4 KiB (~2 µs each) and a second copy."""
+
+    def __init__(self):
+        self.n = 0
+        self.cols: List[np.ndarray] = []
+
+    def add(self, part: "_Part", base: int, name: np.ndarray, expect: int) -> None:
+        new = (part.pos, part.vals, name, part.bspan)
+        m = len(part.pos)
+        if not self.cols or self.n + m > len(self.cols[0]):
+            cap = max(expect, self.n + m, int(1.5 * len(self.cols[0])) if self.cols else 0)
+            grown = [np.empty((cap,) + c.shape[1:], c.dtype) for c in new]
+            for g, c in zip(grown, self.cols):
+                g[:self.n] = c[:self.n]
+            self.cols = grown
+        pos, vals, nm, bspan = self.cols
+        a, b = self.n, self.n + m
+        np.add(part.pos, base, out=pos[a:b])
+        vals[a:b] = part.vals
+        nm[a:b] = name
+        bspan[a:b] = part.bspan
+        self.n = b
+
+    def arrays(self) -> Tuple[np.ndarray, ...]:
+        return tuple(c[:self.n] for c in self.cols)
 
 
-def _by_kind(chunks) -> Tuple[int, List[Optional[tuple]], np.ndarray]:
-    """(token count, per kind code: (pos, vals, name, bspan) over all chunks or None,
-    the sorted distinct name keys).  Named kinds' ``name`` indexes those keys; body
-    kinds' is the body's key hash."""
-    per: List[List[_Part]] = [[] for _ in _KIND_LIST]
-    base = 0
-    for own, parts in chunks:
+class _Collected:
+    """The chunks' candidates, taken in file order: each chunk's parts settled (inline
+    bodies), their token indices made the file's, their names numbered as first met in
+    the file (renumbered in sorted order at the end), and copied into one store per
+    kind."""
+
+    def __init__(self, text: str, chunks: int):
+        self.text, self.chunks = text, chunks
+        self.bodies = _Bodies()
+        self.stores: List[Optional[_Store]] = [None] * len(_KIND_LIST)
+        self.names: Dict[int, int] = {}              # name key -> number, first met first
+        self.ntok = 0
+
+    def add(self, r: Tuple[int, List["_Part"]], k: int) -> None:
+        """The result of chunk ``k`` (of ``chunks``)."""
+        own, parts = r
         for p in parts:
-            if base:
-                p.pos += base
-            per[p.code].append(p)
-        base += own
-    keys = [p.uniq for ps in per[:BODY_KINDS] for p in ps]
-    uniq = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.uint64)
-    out: List[Optional[tuple]] = []
-    for code, ps in enumerate(per):
-        if not ps:
-            out.append(None)
-            continue
-        if code < BODY_KINDS:          # chunk name indices -> file name indices
-            for p in ps:
-                if len(p.uniq) != len(uniq) or not (p.uniq == uniq).all():
-                    p.name = np.searchsorted(uniq, p.uniq)[p.name]
-        cols = [[getattr(p, k) for p in ps] for k in ("pos", "vals", "name", "bspan")]
-        ps.clear()
-        out.append(tuple(_join(c) for c in cols))
-    return base, out, uniq
+            p.settle(self.text, self.bodies)
+            if p.code < BODY_KINDS:
+                ids = np.array([self.names.setdefault(u, len(self.names))
+                                for u in p.uniq.tolist()], np.int64)
+                name = ids[p.name]
+            else:
+                name = p.name
+            store = self.stores[p.code]
+            if store is None:
+                store = self.stores[p.code] = _Store()
+            # the final size if the other chunks hold as many
+            store.add(p, self.ntok, name, len(p.pos) * (self.chunks - k) * 9 // 8 + 16)
+        self.ntok += own
+
+    def sorted_names(self) -> np.ndarray:
+        """The name keys in sorted order; the named kinds' name numbers are renumbered
+        to index them (np.unique's order, as a one-pass scan numbers them)."""
+        keys = np.array(list(self.names), np.uint64)
+        order = np.argsort(keys, kind="stable")
+        if (order != np.arange(len(order))).any():
+            rank = np.empty(len(order), np.int64)
+            rank[order] = np.arange(len(order))
+            for code in range(BODY_KINDS):
+                st = self.stores[code]
+                if st is not None:
+                    st.cols[2][:st.n] = rank[st.cols[2][:st.n]]
+        return keys[order]
 
 
-def _assemble(text, comments, chunks, bodies) -> Optional[Tuple[List, BulkIndex]]:
-    ntok, per, uniq_names = _by_kind(chunks)
-    chunks.clear()
+def _assemble(text, comments, got: _Collected) -> Optional[Tuple[List, BulkIndex]]:
+    ntok, bodies = got.ntok, got.bodies
+    uniq_names = got.sorted_names()
     pos, kind, row, keys, spans, values = [], [], [], [], [], []
-    for got, k in zip(per, _KIND_LIST):
-        if got is None:
+    for store, k in zip(got.stores, _KIND_LIST):
+        if store is None:
             values.append(np.zeros((0, k.width)))
             continue
-        p, v, nm, sp = got
+        p, v, nm, sp = store.arrays()
         pos.append(p)
         kind.append(np.full(len(p), k.code, np.uint8))
         row.append(np.arange(len(p), dtype=np.int64))
         keys.append(nm.astype(np.uint64, copy=False))
         spans.append(sp)
         values.append(v)
-    del per
+    del got
     if not pos:
         return None
     if len(pos) == 1:                 # one kind: already in file order

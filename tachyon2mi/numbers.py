@@ -26,8 +26,9 @@ from __future__ import annotations
 import math
 import re
 import struct
+from collections.abc import Sequence
 from fractions import Fraction
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -240,6 +241,52 @@ def bulk_floats(tokens: Sequence[str], joined: Optional[bytes] = None
                 return back, k
             back[k] = round_fraction_to_f32(Fraction(tokens[k]))
     return back, -1
+
+
+class _Texts(Sequence):
+    """Tokens ``text[s:e]``, each made when it is read (most never are)."""
+
+    def __init__(self, text: str, starts: List[int], ends: List[int]):
+        self.text, self.starts, self.ends = text, starts, ends
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[j] for j in range(*k.indices(len(self)))]
+        return self.text[self.starts[k]:self.ends[k]]
+
+
+def _joined(data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
+    """The bytes data[s:e] of the tokens joined by single spaces (one gather, no strings)."""
+    L = ends - starts
+    width = L + 1                                      # each token and a space
+    at = np.cumsum(width) - width                      # where each token goes
+    src = np.arange(int(at[-1] + width[-1]), dtype=np.int64)
+    src -= np.repeat(at - starts, width)               # the byte each output byte copies
+    out = data[src]
+    out[at + L] = 32
+    return out[:-1].tobytes()
+
+
+def floats_at(text: str, data: np.ndarray, starts: np.ndarray, ends: np.ndarray
+              ) -> Tuple[np.ndarray, np.ndarray]:
+    """strtof of the tokens ``text[s:e]`` (``data``: the text's ASCII bytes, uint8):
+    ``(values, ok)``.  All at once through :func:`bulk_floats`, given the tokens' bytes
+    joined (token strings are made only where one is needed alone); when some token is
+    not a number, each through :func:`parse_float` (``ok`` False where it is None)."""
+    toks = _Texts(text, starts.tolist(), ends.tolist())
+    n = len(toks)
+    v, first_bad = bulk_floats(toks, _joined(data, starts, ends) if n > SMALL_RUN else None)
+    if first_bad < 0:
+        return v, np.ones(n, bool)
+    vals, ok = np.zeros(n), np.zeros(n, bool)
+    for k, tok in enumerate(toks):
+        x = parse_float(tok)
+        if x is not None:
+            vals[k], ok[k] = x, True
+    return vals, ok
 
 
 def _slow_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:

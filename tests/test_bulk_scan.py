@@ -493,3 +493,29 @@ def test_thread_count_follows_the_idle_cpus(monkeypatch):
     assert bulkscan._workers(big) == bulkscan.MAX_THREADS
     monkeypatch.setattr(bulkscan, "THREADS", 3)
     assert bulkscan._workers(big) == 3
+
+
+@pytest.mark.parametrize("n", [3, 40])
+def test_floats_at_the_file_bytes_equal_parse_float(n):
+    """numbers.floats_at (the bytes joined by one gather, strings only where needed)
+    gives parse_float's value of every token, and ok False where it gives None."""
+    from tachyon2mi.numbers import floats_at
+    rng = random.Random(n)
+    for bad in (False, True):
+        toks = [rng.choice(HARD) if rng.random() < 0.5 else _num(rng) for _ in range(n)]
+        if bad:
+            toks[rng.randrange(n)] = rng.choice(["1e", "x", "1.2.3", "inf", "--1"])
+        text = "  ".join(toks) + "\n"
+        a = np.frombuffer(text.encode(), np.uint8)
+        starts, pos = [], 0
+        for t in toks:
+            pos = text.index(t, pos)
+            starts.append(pos)
+            pos += len(t)
+        starts = np.array(starts)
+        ends = starts + np.array([len(t) for t in toks])
+        vals, ok = floats_at(text, a, starts, ends)
+        want = [parse_float(t) for t in toks]
+        assert ok.tolist() == [w is not None for w in want]
+        assert [struct.pack("<d", v) for v, w in zip(vals, want) if w is not None] == \
+            [struct.pack("<d", w) for w in want if w is not None]
