@@ -167,9 +167,8 @@ _CONTROL[list(range(9)) + list(range(14, 32))] = True
 
 def _control(c: np.ndarray) -> bool:
     """Does c hold a control byte that is not C whitespace?  Usually settled by counting:
-    the bytes <= 32 are all spaces and newlines."""
-    low = np.count_nonzero(c <= 32)
-    if low == np.count_nonzero(c == 32) + np.count_nonzero(c == 10):
+    the bytes below 32 are all newlines."""
+    if np.count_nonzero(c < 32) == np.count_nonzero(c == 10):
         return False
     return bool(_CONTROL[c].any())
 
@@ -411,8 +410,8 @@ def _scan_chunk(f: _File, st, en, limit, parts: List[_Part]) -> None:
     n = len(st)
     shape = np.minimum(L[:limit], 15)
     shape <<= 8
-    shape += a[st[:limit]]
-    codes = _SHAPE_LUT[shape]
+    shape += np.take(a, st[:limit])          # take: a table lookup, faster than a[...]
+    codes = np.take(_SHAPE_LUT, shape)
     cand = np.flatnonzero(codes >= 0)
     if not len(cand):
         return
