@@ -35,18 +35,24 @@ the model.
 """
 from __future__ import annotations
 
-import bisect
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from . import grammar
-from .numbers import bulk_floats, parse_float, short_decimals
+from .bulktokens import token_list
+from .numbers import floats_at, short_decimals
 
 MIN_BYTES = 1 << 20          # smaller files: the plain split and the runs are as fast
 MIN_SEGMENT = 16             # shorter segments stay tokens (the runs read them as fast)
 GIVE_UP = 1                  # chunks without a candidate at the start: not a bulk file
 CHUNK = 1 << 19              # bytes per pass: the temporary arrays stay in the CPU's cache
+THREADS: Optional[int] = None   # chunk threads; None: the idle CPUs (see _workers)
+MAX_THREADS = 4              # past this the threads mostly wait for the GIL
+THREAD_BYTES = 8 << 20       # smaller files on one thread: starting threads costs more
+_MARGIN = 1 << 12            # bytes read past a chunk's end for the statements it starts
 _FOLD = np.uint64(0xDFDFDFDFDFDFDFDF)   # ASCII letters to upper case (digits: see _key)
 _BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
 KINDS = grammar.RUNS         # the bulk kinds a name-textured statement can be
@@ -161,9 +167,8 @@ _CONTROL[list(range(9)) + list(range(14, 32))] = True
 
 def _control(c: np.ndarray) -> bool:
     """Does c hold a control byte that is not C whitespace?  Usually settled by counting:
-    the bytes <= 32 are all spaces and newlines."""
-    low = np.count_nonzero(c <= 32)
-    if low == np.count_nonzero(c == 32) + np.count_nonzero(c == 10):
+    the bytes below 32 are all newlines."""
+    if np.count_nonzero(c < 32) == np.count_nonzero(c == 10):
         return False
     return bool(_CONTROL[c].any())
 
@@ -183,14 +188,36 @@ def _tokens(a: np.ndarray, lo: int, hi: int) -> Tuple[np.ndarray, np.ndarray]:
     return starts, ends
 
 
-class _Found:
-    """Candidates of one kind, gathered over the chunks."""
+class _Part:
+    """The candidates of one kind in one chunk, in file order.  ``pos``: token indices
+    within the chunk (the chunk's first token is added when the chunks are joined);
+    named kinds: ``name`` indexes ``uniq`` (the chunk's distinct name keys, sorted);
+    body kinds: ``name`` is each body's key hash and ``check`` what :meth:`settle`
+    needs to compare the bodies with those of earlier chunks."""
 
-    def __init__(self):
-        self.pos: List[np.ndarray] = []
-        self.vals: List[np.ndarray] = []
-        self.names: List[np.ndarray] = []
-        self.bspan: List[np.ndarray] = []     # (byte start of keyword, byte end of name)
+    __slots__ = ("code", "pos", "vals", "name", "uniq", "bspan", "check")
+
+    def __init__(self, code, pos, vals, name, uniq, bspan, check=None):
+        self.code, self.pos, self.vals, self.name = code, pos, vals, name
+        self.uniq, self.bspan, self.check = uniq, bspan, check
+
+    def settle(self, text: str, bodies: "_Bodies") -> None:
+        """Drop the body statements whose key hash an earlier body with other tokens
+        has (file order decides which body a hash stands for, as in a one-pass scan)."""
+        if self.check is None:
+            return
+        keep, uh, inv, reps, spans = self.check
+        self.check = None
+        for j, hv in enumerate(uh):
+            known = bodies.known.get(hv)
+            if known is None:
+                lo, hi = spans[j]
+                bodies.known[hv] = (reps[j], tuple(text[lo:hi].split()))
+            elif known[0] != reps[j]:
+                keep &= inv != j
+        if not keep.all():
+            self.pos, self.vals = self.pos[keep], self.vals[keep]
+            self.name, self.bspan = self.name[keep], self.bspan[keep]
 
 
 class _Window:
@@ -214,21 +241,13 @@ class _Window:
         return w
 
 
-def _other_numbers(text, starts, ends, where, vals, good) -> None:
+def _other_numbers(f: "_File", starts, ends, where, vals, good) -> None:
     """The tokens :func:`short_decimals` left (longer numbers, exponents, midpoints, bad
-    ones): all at once through :func:`bulk_floats` when they are all numbers, else one by
-    one; ``vals``/``good`` at ``where`` are updated."""
-    toks = [text[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
-    v, first_bad = bulk_floats(toks)
-    if first_bad < 0:
-        vals[where] = v
-        good[where] = True
-        return
-    for k, tok in zip(where.tolist(), toks):
-        x = parse_float(tok)
-        good[k] = x is not None
-        if x is not None:
-            vals[k] = x
+    ones), through :func:`~tachyon2mi.numbers.floats_at`; ``vals``/``good`` at ``where``
+    are updated."""
+    v, ok = floats_at(f.text, f.a, starts, ends)
+    vals[where] = v
+    good[where] = ok
 
 
 _HASH = np.random.default_rng(19).integers(1, 1 << 63, 3 * BODY_LEN, np.uint64) | np.uint64(1)
@@ -243,15 +262,79 @@ class _Bodies:
         self.known: Dict[int, Tuple[bytes, tuple]] = {}
 
 
-def _body_keys(a, win, text, st, en, L, c, kind, bodies: _Bodies) -> Tuple[np.ndarray, np.ndarray]:
-    """(rows kept, key hash of each kept row) of body candidates c: the key is the body's
-    tokens exactly (case and spelling included), as the parser's body memo compares them."""
+class _File:
+    """What every chunk reads (nothing here changes while the chunks are scanned, so
+    chunks can be scanned on several threads): the text, its bytes, the comment spans."""
+
+    def __init__(self, text: str, a: np.ndarray, comments: List[tuple]):
+        self.text, self.a, self.n = text, a, len(a)
+        self.win = _Window(a)
+        # comment bodies are not tokens: their words are dropped after the boundary search
+        self.c_lo = np.array([s for s, _ in comments], np.int64)
+        self.c_hi = np.array([e for _, e in comments], np.int64)
+
+    def space_from(self, i: int) -> int:
+        """The first byte at or after ``i`` that is C whitespace (or the end)."""
+        a, n = self.a, self.n
+        while i < n and a[i] > 32:
+            step = a[i:i + 4096] <= 32
+            i = i + int(np.argmax(step)) if step.any() else i + len(step)
+        return min(i, n)
+
+    def bounds(self) -> List[int]:
+        """Chunk edges: 0, then a space about every CHUNK bytes, then the end.  No token
+        straddles an edge."""
+        out, i = [0], CHUNK
+        while i < self.n:
+            i = self.space_from(i)
+            if i >= self.n:
+                break
+            out.append(i)
+            i += CHUNK
+        out.append(self.n)
+        return out
+
+    def tokens(self, lo: int, hi: int) -> Tuple[np.ndarray, np.ndarray]:
+        """Token starts and ends in a[lo:hi] (a[lo] and a[hi] spaces or edges), comment
+        bodies left out."""
+        st, en = _tokens(self.a, lo, hi)
+        c_lo, c_hi = self.c_lo, self.c_hi
+        if len(c_lo):
+            k = np.searchsorted(c_lo, st, "right") - 1
+            inside = (k >= 0) & (st > c_lo[np.maximum(k, 0)]) & (st < c_hi[np.maximum(k, 0)])
+            if inside.any():
+                st, en = st[~inside], en[~inside]
+        return st, en
+
+    def chunk(self, lo: int, hi: int) -> Optional[Tuple[int, List[_Part]]]:
+        """(tokens starting in a[lo:hi], the candidates whose keyword is one of them), or
+        None when the bytes hold a control byte.  The tokens are read on past ``hi``
+        until every statement starting before it is complete (_OVERLAP tokens)."""
+        if _control(self.a[lo:hi]):
+            return None
+        margin = _MARGIN
+        while True:
+            top = self.space_from(min(hi + margin, self.n))
+            st, en = self.tokens(lo, top)
+            own = int(np.searchsorted(st, hi)) if top > hi else len(st)
+            if top >= self.n or len(st) - own >= _OVERLAP:
+                break
+            margin *= 4
+        parts: List[_Part] = []
+        _scan_chunk(self, st, en, own, parts)
+        return own, parts
+
+
+def _body_keys(f: _File, st, en, L, c, kind) -> Tuple[np.ndarray, tuple]:
+    """(key hash of each body candidate of c, what :meth:`_Part.settle` checks): the key
+    is the body's tokens exactly (case and spelling included), as the parser's body memo
+    compares them."""
     t = c[:, None] + (kind.body_start + np.arange(BODY_LEN))[None, :]
     Lt = L[t]
     short = np.minimum(Lt, 8)
     mask = _BYTES[short]
-    w1 = win(st[t].ravel()).reshape(t.shape) & mask
-    w2 = win((st[t] + (Lt - short)).ravel()).reshape(t.shape) & mask
+    w1 = f.win(st[t].ravel()).reshape(t.shape) & mask
+    w2 = f.win((st[t] + (Lt - short)).ravel()).reshape(t.shape) & mask
     # the same columns in every chunk, so that one body has one key in the whole file
     K = np.concatenate((w1, np.where(Lt > 8, w2, 0), Lt.astype(np.uint64)), axis=1)
     m = K * _HASH[:K.shape[1]]                          # mixed per column, summed
@@ -260,28 +343,75 @@ def _body_keys(a, win, text, st, en, L, c, kind, bodies: _Bodies) -> Tuple[np.nd
     uh, first, inv = np.unique(h, return_index=True, return_inverse=True)
     inv = inv.ravel()
     keep = (K == K[first][inv]).all(axis=1)
-    for j, hv in enumerate(uh.tolist()):
-        r = int(first[j])
-        rep = K[r].tobytes()
-        known = bodies.known.get(hv)
-        if known is None:
-            lo, hi = int(st[t[r, 0]]), int(en[t[r, -1]])
-            bodies.known[hv] = (rep, tuple(text[lo:hi].split()))
-        elif known[0] != rep:
-            keep &= inv != j
-    return keep, h
+    reps = [K[r].tobytes() for r in first.tolist()]
+    spans = [(int(st[t[r, 0]]), int(en[t[r, -1]])) for r in first.tolist()]
+    return h, (keep, uh.tolist(), inv, reps, spans)
 
 
-def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found], bodies: _Bodies
-                ) -> None:
-    """Candidates among tokens st/en (global token index of st[0]: ``base``) whose
-    keyword is before local index ``limit``."""
+class _Rows:
+    """Token indices of candidate statements: an index array, or a *regular* run
+    ``p0 + step*k`` (k < m), the usual case of a chunk of one kind's statements back to
+    back.  :meth:`col` gives a field of every row: for a regular run a strided view of
+    the token arrays, not a gather."""
+
+    __slots__ = ("idx", "p0", "step", "m")
+
+    def __init__(self, idx: Optional[np.ndarray], p0: int = 0, step: int = 0, m: int = 0):
+        self.idx, self.p0, self.step, self.m = idx, p0, step, m
+
+    @classmethod
+    def of(cls, c: np.ndarray, step: int) -> "_Rows":
+        """``c`` (increasing), as a regular run when its rows are ``step`` apart."""
+        m = len(c)
+        if m > 1 and int(c[-1]) - int(c[0]) == step * (m - 1) and \
+                (c[1:] - c[:-1] == step).all():
+            return cls(None, int(c[0]), step, m)
+        return cls(c)
+
+    def __len__(self) -> int:
+        return self.m if self.idx is None else len(self.idx)
+
+    def index(self) -> np.ndarray:
+        if self.idx is None:
+            return np.arange(self.p0, self.p0 + self.step * self.m, self.step, dtype=np.int64)
+        return self.idx
+
+    def col(self, arr: np.ndarray, off: int) -> np.ndarray:
+        """``arr`` at token ``row + off`` of every row."""
+        if self.idx is None:
+            a = self.p0 + off
+            return arr[a:a + self.step * self.m:self.step]
+        return arr[self.idx + off]
+
+    def cols(self, arr: np.ndarray, offs: np.ndarray) -> np.ndarray:
+        """(rows, len(offs)) of ``arr`` at ``row + offs``."""
+        if self.idx is None:
+            blk = arr[self.p0:self.p0 + self.step * self.m].reshape(self.m, self.step)
+            return np.take(blk, offs, axis=1)
+        return arr[self.idx[:, None] + offs[None, :]]
+
+    def keep(self, ok: np.ndarray) -> "_Rows":
+        """The rows where ``ok``."""
+        return self if ok.all() else _Rows(self.index()[ok])
+
+    def within(self, n: int, stride: int) -> "_Rows":
+        """The rows whose ``stride`` tokens end at or before token ``n``."""
+        if self.idx is None:
+            if not self.m or self.p0 + self.step * (self.m - 1) + stride <= n:
+                return self
+            return self.keep(self.index() + stride <= n)
+        return _Rows(self.idx[self.idx + stride <= n])
+
+
+def _scan_chunk(f: _File, st, en, limit, parts: List[_Part]) -> None:
+    """Candidates among tokens st/en whose keyword is before index ``limit``."""
+    a, win = f.a, f.win
     L = en - st
     n = len(st)
     shape = np.minimum(L[:limit], 15)
     shape <<= 8
-    shape += a[st[:limit]]
-    codes = _SHAPE_LUT[shape]
+    shape += np.take(a, st[:limit])          # take: a table lookup, faster than a[...]
+    codes = np.take(_SHAPE_LUT, shape)
     cand = np.flatnonzero(codes >= 0)
     if not len(cand):
         return
@@ -291,40 +421,46 @@ def _scan_chunk(a, win, text, st, en, base, limit, found: List[_Found], bodies: 
     for code in kinds.tolist():
         c0 = cand if len(kinds) == 1 else cand[ccodes == code]
         kind = _KIND_LIST[code]
-        w = win(st[c0]) & _BYTES[min(kind.length, 8)] & _FOLD
-        ok = w == np.uint64(kind.key[0])
+        s0 = st[c0]
+        ok = (win(s0) & _BYTES[min(kind.length, 8)] & _FOLD) == np.uint64(kind.key[0])
         if kind.length > 8:
-            ok &= (a[st[c0] + 8] & 0xDF) == kind.key[1]
-        c0 = _fields(win, st, L, c0[ok][c0[ok] + kind.stride <= n], kind.fields)
+            ok &= (a[s0 + 8] & 0xDF) == kind.key[1]
+        if not ok.all():
+            c0 = c0[ok]
+        rows = _Rows.of(c0, kind.stride).within(n, kind.stride)
+        rows = _fields(win, st, L, rows, kind.fields)
         nf = len(kind.fields)                 # the body variant's fields start the same
         for k in (kind, _KIND_LIST[code + BODY_KINDS]):
-            c = c0[c0 + k.stride <= n]
-            if len(c):
-                _scan_kind(a, win, text, st, en, L, base, c, k, found, bodies, nf)
+            r = rows.within(n, k.stride)
+            if len(r):
+                part = _scan_kind(f, st, en, L, r, k, nf)
+                if part is not None:
+                    parts.append(part)
 
 
-def _fields(win, st, L, c, fields) -> np.ndarray:
-    """The statements of c whose field keywords are right (lengths first: cheap)."""
+def _fields(win, st, L, rows: _Rows, fields) -> _Rows:
+    """The rows whose field keywords are right."""
     for off, flen, fk, fk2 in fields:
-        if not len(c):
+        if not len(rows):
             break
-        t = c + off
-        c = c[L[t] == flen]
-        t = c + off
-        ok = (win(st[t]) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk)
+        s = rows.col(st, off)
+        ok = rows.col(L, off) == flen
+        ok &= (win(s) & _BYTES[min(flen, 8)] & _FOLD) == np.uint64(fk)
         if fk2 is not None:
-            ok &= (win(st[t] + (flen - 8)) & _FOLD) == np.uint64(fk2)
-        c = c[ok]
-    return c
+            ok &= (win(s + (flen - 8)) & _FOLD) == np.uint64(fk2)
+        rows = rows.keep(ok)
+    return rows
 
 
-def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies, checked) -> None:
-    """Candidates of one kind among statements c whose keyword and first ``checked``
-    fields are right."""
-    c = _fields(win, st, L, c, kind.fields[checked:])
-    if not len(c):
-        return
+def _scan_kind(f: _File, st, en, L, rows: _Rows, kind, checked) -> Optional[_Part]:
+    """Candidates of one kind among statements ``rows`` whose keyword and first
+    ``checked`` fields are right."""
+    a, win = f.a, f.win
+    rows = _fields(win, st, L, rows, kind.fields[checked:])
+    if not len(rows):
+        return None
     if kind.body:
+        c = rows.index()
         t = c + kind.body_start
         wt = win(st[t + BODY_WORD]) & _FOLD
         lw = L[t + BODY_WORD]
@@ -333,41 +469,59 @@ def _scan_kind(a, win, text, st, en, L, base, c, kind, found, bodies, checked) -
         last = t + BODY_LEN - 1
         ok &= (L[last] == 1) & (a[st[last]] == ord("0"))
         ok &= (L[t[:, None] + np.arange(BODY_LEN)] <= BODY_MAX_TOKEN).all(axis=1)
-        c = c[ok]
+        rows = _Rows(c[ok])
     else:
-        t = c + kind.layout.texture_offset                       # the name
-        ok = L[t] <= 8
-        ok &= ~((L[t] == 7) & ((win(st[t]) & _BYTES[7] & _FOLD) == np.uint64(_TEXTURE)))
-        c = c[ok]
-    if not len(c):
-        return
-    nt = (c[:, None] + kind.numbers[None, :]).ravel()
-    vals, good = short_decimals(win(st[nt]), L[nt])
+        T = kind.layout.texture_offset                           # the name
+        lt = rows.col(L, T)
+        ok = lt <= 8
+        ok &= ~((lt == 7) & ((win(rows.col(st, T)) & _BYTES[7] & _FOLD) == np.uint64(_TEXTURE)))
+        rows = rows.keep(ok)
+    if not len(rows):
+        return None
+    vals, good = short_decimals(win(rows.cols(st, kind.numbers).ravel()),
+                                rows.cols(L, kind.numbers).ravel())
     bad = np.flatnonzero(~good)
     if len(bad):
-        _other_numbers(text, st[nt[bad]], en[nt[bad]], bad, vals, good)
-        rows_ok = good.reshape(len(c), -1).all(axis=1)
-        vals = vals.reshape(len(c), -1)[rows_ok]
-        c = c[rows_ok]
+        nt = (rows.index()[:, None] + kind.numbers[None, :]).ravel()
+        _other_numbers(f, st[nt[bad]], en[nt[bad]], bad, vals, good)
+        rows_ok = good.reshape(len(rows), -1).all(axis=1)
+        vals = vals.reshape(len(rows), -1)[rows_ok]
+        rows = rows.keep(rows_ok)
     else:
-        vals = vals.reshape(len(c), -1)
-    if not len(c):
-        return
+        vals = vals.reshape(len(rows), -1)
+    if not len(rows):
+        return None
+    c = rows.index()
     if kind.body:
-        keep, keys = _body_keys(a, win, text, st, en, L, c, kind, bodies)
-        if not keep.all():
-            c, vals, keys = c[keep], vals[keep], keys[keep]
-        vals = vals[:, :kind.width]
-        end = en[c + kind.stride - 1]
-    else:
-        t = c + kind.layout.texture_offset
-        keys = win(st[t]) & _BYTES[L[t]]
-        end = en[t]
-    f = found[kind.code]
-    f.pos.append(c + base)
-    f.vals.append(np.ascontiguousarray(vals))
-    f.names.append(keys)
-    f.bspan.append(np.stack([st[c], end], axis=1))
+        keys, check = _body_keys(f, st, en, L, c, kind)
+        bspan = np.stack([st[c], en[c + kind.stride - 1]], axis=1)
+        return _Part(kind.code, c, np.ascontiguousarray(vals[:, :kind.width]), keys, None,
+                     bspan, check)
+    T = kind.layout.texture_offset
+    uniq, inv = _unique(win(rows.col(st, T)) & _BYTES[rows.col(L, T)])
+    return _Part(kind.code, c, np.ascontiguousarray(vals), inv, uniq,
+                 np.stack([rows.col(st, 0), rows.col(en, T)], axis=1))
+
+
+def _workers(nbytes: int) -> int:
+    """Threads for the chunks of a file of ``nbytes``: THREADS if set; otherwise the CPUs
+    this process may run on that the load average leaves idle, counting this one (at
+    most MAX_THREADS).  One below THREAD_BYTES.  On a busy machine a second thread only
+    waits for the GIL and the CPU: on 2 busy CPUs it cost 12 % more CPU time and no
+    wall time (docs/parsing.md)."""
+    if nbytes < THREAD_BYTES:
+        return 1
+    if THREADS is not None:
+        return max(int(THREADS), 1)
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    try:
+        idle = cpus + 1 - os.getloadavg()[0]      # this process is part of the load
+    except (AttributeError, OSError):
+        idle = cpus
+    return max(min(int(idle), cpus, MAX_THREADS), 1)
 
 
 def scan(text: str, comments: List[tuple], held: Optional[list] = None
@@ -375,78 +529,148 @@ def scan(text: str, comments: List[tuple], held: Optional[list] = None
     """``(tokens, index)`` for an ASCII text, or None when it has no candidates or
     cannot be scanned.  ``tokens`` is the lexer's token list with ``None`` inside
     segments; ``comments`` the lexer's comment spans; ``held``: ``[the text's bytes]``
-    if the caller has them, emptied here so that they are freed after the scan."""
+    (any buffer) if the caller has them, emptied here so that they are freed after the
+    scan."""
     data = held.pop() if held else None
     if data is None or len(data) != len(text):
         data = text.encode("ascii")
     a = np.frombuffer(data, np.uint8)
-    n = len(a)
-    if n < 8:
+    if len(a) < 8:
         return None
-    win = _Window(a)
-    # comment bodies are not tokens: their words are dropped after the boundary search
-    c_lo = np.array([s for s, _ in comments], np.int64)
-    c_hi = np.array([e for _, e in comments], np.int64)
-    found = [_Found() for _ in _KIND_LIST]
-    bodies = _Bodies()
-    base, lo, ntok, chunks = 0, 0, 0, 0
-    while lo < n:
-        hi = min(lo + CHUNK, n)
-        while hi < n and a[hi] > 32:               # end the chunk on a space
-            step = a[hi:hi + 4096] <= 32
-            hi = hi + int(np.argmax(step)) if step.any() else hi + len(step)
-        if _control(a[lo:hi]):
+    f = _File(text, a, comments)
+    edges = f.bounds()
+    ranges = list(zip(edges[:-1], edges[1:]))
+    got = _Collected(text, len(ranges))
+    # the first chunks on this thread, until one has a candidate: a file without any
+    # in its first GIVE_UP chunks is not a bulk file, and costs no more than that
+    done = 0
+    while done < len(ranges):
+        if done == GIVE_UP:
             return None
-        st, en = _tokens(a, lo, hi)
-        if len(c_lo):
-            k = np.searchsorted(c_lo, st, "right") - 1
-            inside = (k >= 0) & (st > c_lo[np.maximum(k, 0)]) & (st < c_hi[np.maximum(k, 0)])
-            if inside.any():
-                st, en = st[~inside], en[~inside]
-        last = hi >= n
-        limit = len(st) if last else max(len(st) - _OVERLAP, 0)
-        _scan_chunk(a, win, text, st, en, base, limit, found, bodies)
-        chunks += 1
-        if chunks == GIVE_UP and not any(f.pos for f in found):
+        r = f.chunk(*ranges[done])
+        if r is None:
             return None
-        if last:
-            ntok = base + len(st)
+        got.add(r, done)
+        done += 1
+        if r[1]:
             break
-        if limit == 0:                             # a chunk of fewer tokens than the overlap
-            limit = len(st)
-        base += limit
-        lo = int(st[limit]) if limit < len(st) else hi
-    del win, a, data                 # the bytes are not needed for assembling
-    return _assemble(text, comments, ntok, found, bodies)
+    rest = ranges[done:]
+    los, his = [lo for lo, _ in rest], [hi for _, hi in rest]
+    workers = min(_workers(len(a)), len(rest))
+    pool = None
+    if workers <= 1:
+        results = map(f.chunk, los, his)
+    else:
+        # numpy releases the GIL inside its array operations: the chunks' own work runs
+        # in parallel; the results are taken in file order, so nothing else changes
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="tachyon2mi-scan")
+        results = pool.map(f.chunk, los, his)
+    try:
+        for k, r in enumerate(results, done):
+            if r is None:
+                return None
+            got.add(r, k)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    del f, a, data, results          # the bytes are not needed for assembling
+    return _assemble(text, comments, got)
 
 
-def _join(parts: List[np.ndarray]) -> np.ndarray:
-    """np.concatenate(parts), emptying ``parts`` as it copies (peak: the result and one
-    part, not twice the data)."""
-    n = sum(len(p) for p in parts)
-    out = np.empty((n,) + parts[0].shape[1:], parts[0].dtype)
-    k = 0
-    parts.reverse()
-    while parts:
-        p = parts.pop()
-        out[k:k + len(p)] = p
-        k += len(p)
-    return out
+class _Store:
+    """One kind's candidates over all chunks: (pos, vals, name, bspan) copied in as the
+    chunks come, into arrays of the estimated final size (grown by half when short).
+    Each chunk's own arrays are then freed at once, and their memory serves the next
+    chunk: numpy maps arrays of 4 MiB or more in 2 MiB pages, while 108 chunks' arrays
+    kept until the end took 16,000 faults of 4 KiB (~2 µs each) and a second copy."""
+
+    def __init__(self):
+        self.n = 0
+        self.cols: List[np.ndarray] = []
+
+    def add(self, part: "_Part", base: int, name: np.ndarray, expect: int) -> None:
+        new = (part.pos, part.vals, name, part.bspan)
+        m = len(part.pos)
+        if not self.cols or self.n + m > len(self.cols[0]):
+            cap = max(expect, self.n + m, int(1.5 * len(self.cols[0])) if self.cols else 0)
+            grown = [np.empty((cap,) + c.shape[1:], c.dtype) for c in new]
+            for g, c in zip(grown, self.cols):
+                g[:self.n] = c[:self.n]
+            self.cols = grown
+        pos, vals, nm, bspan = self.cols
+        a, b = self.n, self.n + m
+        np.add(part.pos, base, out=pos[a:b])
+        vals[a:b] = part.vals
+        nm[a:b] = name
+        bspan[a:b] = part.bspan
+        self.n = b
+
+    def arrays(self) -> Tuple[np.ndarray, ...]:
+        return tuple(c[:self.n] for c in self.cols)
 
 
-def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkIndex]]:
+class _Collected:
+    """The chunks' candidates, taken in file order: each chunk's parts settled (inline
+    bodies), their token indices made the file's, their names numbered as first met in
+    the file (renumbered in sorted order at the end), and copied into one store per
+    kind."""
+
+    def __init__(self, text: str, chunks: int):
+        self.text, self.chunks = text, chunks
+        self.bodies = _Bodies()
+        self.stores: List[Optional[_Store]] = [None] * len(_KIND_LIST)
+        self.names: Dict[int, int] = {}              # name key -> number, first met first
+        self.ntok = 0
+
+    def add(self, r: Tuple[int, List["_Part"]], k: int) -> None:
+        """The result of chunk ``k`` (of ``chunks``)."""
+        own, parts = r
+        for p in parts:
+            p.settle(self.text, self.bodies)
+            if p.code < BODY_KINDS:
+                ids = np.array([self.names.setdefault(u, len(self.names))
+                                for u in p.uniq.tolist()], np.int64)
+                name = ids[p.name]
+            else:
+                name = p.name
+            store = self.stores[p.code]
+            if store is None:
+                store = self.stores[p.code] = _Store()
+            # the final size if the other chunks hold as many
+            store.add(p, self.ntok, name, len(p.pos) * (self.chunks - k) * 9 // 8 + 16)
+        self.ntok += own
+
+    def sorted_names(self) -> np.ndarray:
+        """The name keys in sorted order; the named kinds' name numbers are renumbered
+        to index them (np.unique's order, as a one-pass scan numbers them)."""
+        keys = np.array(list(self.names), np.uint64)
+        order = np.argsort(keys, kind="stable")
+        if (order != np.arange(len(order))).any():
+            rank = np.empty(len(order), np.int64)
+            rank[order] = np.arange(len(order))
+            for code in range(BODY_KINDS):
+                st = self.stores[code]
+                if st is not None:
+                    st.cols[2][:st.n] = rank[st.cols[2][:st.n]]
+        return keys[order]
+
+
+def _assemble(text, comments, got: _Collected) -> Optional[Tuple[List, BulkIndex]]:
+    ntok, bodies = got.ntok, got.bodies
+    uniq_names = got.sorted_names()
     pos, kind, row, keys, spans, values = [], [], [], [], [], []
-    for f, k in zip(found, _KIND_LIST):
-        if not f.pos:
+    for store, k in zip(got.stores, _KIND_LIST):
+        if store is None:
             values.append(np.zeros((0, k.width)))
             continue
-        p = _join(f.pos)
+        p, v, nm, sp = store.arrays()
         pos.append(p)
         kind.append(np.full(len(p), k.code, np.uint8))
         row.append(np.arange(len(p), dtype=np.int64))
-        keys.append(_join(f.names))
-        spans.append(_join(f.bspan))
-        values.append(_join(f.vals))
+        keys.append(nm.astype(np.uint64, copy=False))
+        spans.append(sp)
+        values.append(v)
+    del got
     if not pos:
         return None
     if len(pos) == 1:                 # one kind: already in file order
@@ -458,19 +682,21 @@ def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkI
         pos, kind, row, keys, spans = (pos[order], kind[order], row[order], keys[order],
                                        spans[order])
     is_body = kind >= BODY_KINDS
-    name = np.zeros(len(pos), np.int64)
     names: List[str] = []
     body_tokens: List[tuple] = []
-    if not is_body.all():
-        sel = np.flatnonzero(~is_body)
-        uniq, name[sel] = _unique(keys[sel])
-        names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii")
-                 for u in uniq.tolist()]
     if is_body.any():
+        name = np.zeros(len(pos), np.int64)
+        sel = np.flatnonzero(~is_body)
+        name[sel] = keys[sel]
         sel = np.flatnonzero(is_body)
         uniq, ids = _unique(keys[sel])
         name[sel] = ids
         body_tokens = [bodies.known[int(u)][1] for u in uniq.tolist()]
+    else:
+        name = keys.view(np.int64)
+    if (~is_body).any():
+        names = [int(u).to_bytes(8, "little").rstrip(b"\0").decode("ascii")
+                 for u in uniq_names.tolist()]
     keep = np.ones(len(pos), bool)
     refused = [j for j, s in enumerate(names) if s.upper() == "TEXTURE" or s == "#"]
     if refused:                       # an inline texture or a comment: not a candidate
@@ -489,70 +715,45 @@ def _assemble(text, comments, ntok, found, bodies) -> Optional[Tuple[List, BulkI
     stride = np.array([k.stride for k in _KIND_LIST], np.int64)[kind]
     linked = np.zeros(len(pos), bool)
     linked[:-1] = pos[:-1] + stride[:-1] == pos[1:]
-    seg = np.zeros(len(pos), np.int64)
-    np.cumsum(~linked[:-1], out=seg[1:])               # segment number of each candidate
-    keep = np.bincount(seg)[seg] >= MIN_SEGMENT
-    if not keep.all():                                 # whole segments go: links stay right
+    ends = np.flatnonzero(~linked)                     # last candidate of each segment
+    size = np.diff(ends, prepend=-1)
+    if (size < MIN_SEGMENT).any():                     # whole segments go: links stay right
+        keep = np.repeat(size >= MIN_SEGMENT, size)
         pos, kind, row, name, spans, stride, linked = (
             x[keep] for x in (pos, kind, row, name, spans, stride, linked))
         if not len(pos):
             return None
     index = BulkIndex(pos, kind, row, name.astype(np.int32), names, values, linked,
                       body_tokens)
-    tokens = _token_list(text, comments, ntok, pos, stride, spans, linked)
+    tokens = token_list(text, comments, ntok, pos, stride, spans, linked)
     if tokens is None:
         return None
     return tokens, index
 
 
+_MIX = [np.uint64(m) for m in (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9)]
+
+
 def _unique(keys: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """np.unique(keys, return_inverse=True), fast when a sample holds every distinct key
-    (a file uses a few texture names many times)."""
-    uniq = np.unique(keys[:: max(len(keys) // 4096, 1)])
+    (a file uses a few texture names many times): the sample's keys are told apart by 7
+    bits of a multiplicative hash, looked up in a table of 128, and every key is checked
+    against the one it found (a key the sample missed fails that check)."""
+    uniq = np.unique(keys[:: max(len(keys) // 64, 1)])
+    if len(uniq) <= 32:
+        for mix in _MIX:
+            bucket = (uniq * mix) >> np.uint64(57)
+            if len(np.unique(bucket)) < len(uniq):
+                continue                      # two sample keys share a slot: next mix
+            table = np.zeros(128, np.intp)
+            table[bucket] = np.arange(len(uniq))
+            inv = table[(keys * mix) >> np.uint64(57)]
+            if (uniq[inv] == keys).all():
+                return uniq, inv
+            break
     inv = np.searchsorted(uniq, keys)
     inv[inv == len(uniq)] = 0
     if (uniq[inv] == keys).all():
         return uniq, inv
-    return np.unique(keys, return_inverse=True)
-
-
-def _token_list(text, comments, ntok, pos, stride, spans, linked) -> Optional[List]:
-    """All tokens as strings, except the inside of each segment after its first statement."""
-    toks: List = [None] * ntok
-    first = np.ones(len(pos), bool)
-    first[1:] = ~linked[:-1]                 # a segment's first candidate
-    lastc = ~linked                          # a segment's last candidate
-    seg_first = np.flatnonzero(first)
-    seg_last = np.flatnonzero(lastc)
-    multi = seg_last > seg_first             # one-statement segments stay tokens
-    a_tok = (pos[seg_first] + stride[seg_first])[multi]      # hole: tokens [a_tok, b_tok)
-    b_tok = (pos[seg_last] + stride[seg_last])[multi]
-    a_byte = spans[(seg_first + 1)[multi], 0]
-    b_byte = spans[seg_last[multi], 1]
-    prev_tok, prev_byte = 0, 0
-    cs = [s for s, _ in comments]
-    for ta, tb, ba, bb in zip(a_tok.tolist(), b_tok.tolist(), a_byte.tolist(), b_byte.tolist()):
-        piece = _split(text, prev_byte, ba, comments, cs)
-        if len(piece) != ta - prev_tok:
-            return None                      # defensive: the scan and the lexer disagree
-        toks[prev_tok:ta] = piece
-        prev_tok, prev_byte = tb, bb
-    piece = _split(text, prev_byte, len(text), comments, cs)
-    if len(piece) != ntok - prev_tok:
-        return None
-    toks[prev_tok:] = piece
-    return toks
-
-
-def _split(text: str, lo: int, hi: int, comments: List[tuple], cs: List[int]) -> List[str]:
-    """The lexer's tokens of text[lo:hi]: a whitespace split, each comment one '#'."""
-    k = bisect.bisect_left(cs, lo)
-    out: List[str] = []
-    while k < len(comments) and comments[k][0] < hi:
-        s, e = comments[k]
-        out.extend(text[lo:s].split())
-        out.append("#")
-        lo = e
-        k += 1
-    out.extend(text[lo:hi].split())
-    return out
+    uniq, inv = np.unique(keys, return_inverse=True)
+    return uniq, inv.ravel()

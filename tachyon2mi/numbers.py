@@ -26,8 +26,9 @@ from __future__ import annotations
 import math
 import re
 import struct
+from collections.abc import Sequence
 from fractions import Fraction
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -190,12 +191,15 @@ def parse_int(tok: str) -> Optional[int]:
 SMALL_RUN = 16
 
 
-def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
+def bulk_floats(tokens: Sequence[str], joined: Optional[bytes] = None
+                ) -> Tuple[np.ndarray, int]:
     """Convert many float tokens at once.
 
     Returns ``(values, bad)``: ``values`` float64 holding float32-rounded numbers, and
     ``bad`` = -1 when every token is fine, else the index of the first bad token (then
-    ``values`` is meaningless).
+    ``values`` is meaningless).  ``joined``: the tokens joined by single spaces, as
+    ASCII bytes, if the caller has them (:mod:`tachyon2mi.bulkscan` takes them from the
+    file's bytes); ``tokens`` is then read only where a token is needed alone.
     """
     n = len(tokens)
     if n == 0:
@@ -204,15 +208,15 @@ def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
         # a TEXDEF body's dozen numbers: numpy's per-call overhead (~25 µs) is more than the
         # token-by-token path (~1.2 µs a number), which is also the reference for the bulk one
         return _slow_floats(tokens)
-    joined = " ".join(tokens)
-    arr = None
-    try:
-        raw = joined.encode("ascii")
-    except UnicodeEncodeError:
-        raw = None
+    arr, raw = None, joined
+    if raw is None:
+        try:
+            raw = " ".join(tokens).encode("ascii")
+        except UnicodeEncodeError:
+            raw = None
     if raw is not None and not raw.translate(None, _DECIMAL_CHARS):
         try:
-            arr = np.fromstring(joined, dtype=np.float64, sep=" ")
+            arr = np.fromstring(raw, dtype=np.float64, sep=" ")
         except ValueError:
             arr = None
         if arr is not None and arr.shape[0] != n:
@@ -237,6 +241,52 @@ def bulk_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
                 return back, k
             back[k] = round_fraction_to_f32(Fraction(tokens[k]))
     return back, -1
+
+
+class _Texts(Sequence):
+    """Tokens ``text[s:e]``, each made when it is read (most never are)."""
+
+    def __init__(self, text: str, starts: List[int], ends: List[int]):
+        self.text, self.starts, self.ends = text, starts, ends
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[j] for j in range(*k.indices(len(self)))]
+        return self.text[self.starts[k]:self.ends[k]]
+
+
+def _joined(data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
+    """The bytes data[s:e] of the tokens joined by single spaces (one gather, no strings)."""
+    L = ends - starts
+    width = L + 1                                      # each token and a space
+    at = np.cumsum(width) - width                      # where each token goes
+    src = np.arange(int(at[-1] + width[-1]), dtype=np.int64)
+    src -= np.repeat(at - starts, width)               # the byte each output byte copies
+    out = data[src]
+    out[at + L] = 32
+    return out[:-1].tobytes()
+
+
+def floats_at(text: str, data: np.ndarray, starts: np.ndarray, ends: np.ndarray
+              ) -> Tuple[np.ndarray, np.ndarray]:
+    """strtof of the tokens ``text[s:e]`` (``data``: the text's ASCII bytes, uint8):
+    ``(values, ok)``.  All at once through :func:`bulk_floats`, given the tokens' bytes
+    joined (token strings are made only where one is needed alone); when some token is
+    not a number, each through :func:`parse_float` (``ok`` False where it is None)."""
+    toks = _Texts(text, starts.tolist(), ends.tolist())
+    n = len(toks)
+    v, first_bad = bulk_floats(toks, _joined(data, starts, ends) if n > SMALL_RUN else None)
+    if first_bad < 0:
+        return v, np.ones(n, bool)
+    vals, ok = np.zeros(n), np.zeros(n, bool)
+    for k, tok in enumerate(toks):
+        x = parse_float(tok)
+        if x is not None:
+            vals[k], ok[k] = x, True
+    return vals, ok
 
 
 def _slow_floats(tokens: Sequence[str]) -> Tuple[np.ndarray, int]:
@@ -290,7 +340,14 @@ _LOW29 = _U((1 << 29) - 1)
 _MID = _U(1 << 28)
 
 
-_BLOCK = 1 << 14              # elements per pass: the temporaries stay in the CPU's cache
+_PAD = _ZEROS & ~_BYTES                       # PAD[k]: '0' in bytes k..7
+_THREE = _U(3)
+_SIGN = np.array([1.0, -1.0])
+# elements per pass: bounds the temporaries' memory.  Not smaller: each pass costs ~45
+# numpy calls, and below ~10^5 elements their fixed cost outweighs the cache's gain
+# (a 512 KiB chunk of bulkscan has ~37,000 numbers: 0.84 ms in one pass, 1.33 ms in
+# three of 2^14)
+_BLOCK = 1 << 16
 
 
 def short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -327,8 +384,10 @@ def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray,
     Lc = np.minimum(lengths, 8)
     v = words & _BYTES[Lc]
     neg = (v & _U(0xFF)) == _U(45)
-    v >>= neg.astype(np.uint64) << _U(3)
-    Lc -= neg
+    negb = neg.view(np.uint8)
+    # '-' -> '0' (0x2D + 3): a leading zero, so the digits keep their value and the
+    # sign is put back at the end; a sign alone is no digit (nd > negb below)
+    v += negb * _THREE
     # the dot: the lowest byte equal to '.', found with the zero-byte trick on v ^ '....'
     x = v ^ _DOTS
     z = x - _ONES
@@ -341,19 +400,20 @@ def _short_decimals(words: np.ndarray, lengths: np.ndarray) -> Tuple[np.ndarray,
     q = np.where(has_dot, ((z * _U(0x0001020304050607)) >> _U(56)).astype(np.int64), Lc)
     keep = z - _U(1)                                   # bytes before the dot (none: all)
     v = (v & keep) | ((v >> _U(8)) & ~keep)            # drop the dot byte
-    nd = Lc - has_dot                                  # digits left
-    ok &= nd >= 1
-    v |= _ZEROS & ~_BYTES[nd]                          # pad with '0' to 8 digits
+    nd = Lc - has_dot                                  # digits left, the sign's '0' included
+    ok &= nd > negb
+    v |= _PAD[nd]                                      # pad with '0' to 8 digits
     ok &= (((v + _NINES_UP) | (v - _ZEROS)) & _HIGHS) == 0   # all eight are digits
     # 8 ASCII digits -> integer (byte 0 is the most significant digit)
     v -= _ZEROS
     v = v * _U(10) + (v >> _U(8))
     v = (((v & _U(0x000000FF000000FF)) * _U(100 + (1000000 << 32)))
          + (((v >> _U(16)) & _U(0x000000FF000000FF)) * _U(1 + (10000 << 32)))) >> _U(32)
-    # digits before the dot: q; the value is (8-digit integer) / 10**(8 - q)
+    # digits before the dot: q; the value is (8-digit integer) / 10**(8 - q): the same
+    # rational, and so the same correctly rounded quotient, with or without the sign's '0'
     val = v.astype(np.float64)
     val /= _POW10[8 - q]
-    np.negative(val, out=val, where=neg)
+    val *= _SIGN[negb]                                 # exact; -0 stays -0
     back = val.astype(np.float32).astype(np.float64)
     # a fast token's value is 0 or a normal float32 (1e-7 <= |v| < 1e8), so the float64
     # bits below float32's 24-bit significand are the low 29: a float32 midpoint is

@@ -373,3 +373,149 @@ def test_bodies_that_share_a_hash_stay_tokens(monkeypatch):
     monkeypatch.setattr(bulkscan, "_HASH", np.zeros_like(bulkscan._HASH))
     assert 0 < _scanned(text, 1) < with_hash
     _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def _scan_state(text):
+    """Everything the scan hands to the parser, comparable with ==."""
+    from tachyon2mi.lexer import _comment_spans
+    r = bulkscan.scan(text, _comment_spans(text))
+    if r is None:
+        return None
+    toks, idx = r
+    arrays = [idx.pos, idx.kind, idx.row, idx.name, idx.breaks] + list(idx.values)
+    return (list(toks), idx.names, idx.body_tokens,
+            [(a.dtype.str, a.shape, a.tobytes()) for a in arrays])
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("chunk", [700, 1 << 13])
+def test_chunks_on_threads_give_the_one_thread_scan(seed, chunk, monkeypatch):
+    """The chunks scanned on several threads (small chunks: many of them, statements and
+    comments across every edge) give the scan of one thread, and the model of the
+    statement readers; with every body hashing alike as well (which body a hash stands
+    for is decided in file order)."""
+    rng = random.Random(3000 + seed)
+    text = _vmd_scene(rng, 400) if seed % 2 else _scene(rng, 400)
+    monkeypatch.setattr(bulkscan, "CHUNK", chunk)
+    monkeypatch.setattr(bulkscan, "GIVE_UP", 1 << 30)
+    monkeypatch.setattr(bulkscan, "MIN_SEGMENT", 1)
+    if seed >= 4:
+        monkeypatch.setattr(bulkscan, "_HASH", np.zeros_like(bulkscan._HASH))
+    monkeypatch.setattr(bulkscan, "THREADS", 1)
+    one = _scan_state(text)
+    assert one is not None and len(one[3][0][2]) >= 8 * 30      # 30 candidates or more
+    monkeypatch.setattr(bulkscan, "THREADS", 3)
+    monkeypatch.setattr(bulkscan, "THREAD_BYTES", 0)
+    assert _scan_state(text) == one
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_a_control_byte_in_a_later_chunk_stops_the_threads(monkeypatch):
+    spheres = "".join(f"SPHERE CENTER {k} 0 0 RAD 0.5 red\n" for k in range(400))
+    text = HEAD + spheres + "SPHERE CENTER 1 2 3 RAD 1 re\x01d\n" + spheres + "END_SCENE\n"
+    monkeypatch.setattr(bulkscan, "CHUNK", 1024)
+    monkeypatch.setattr(bulkscan, "THREADS", 2)
+    monkeypatch.setattr(bulkscan, "THREAD_BYTES", 0)
+    assert _scanned(text) == 0
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+@pytest.mark.parametrize("distinct", [1, 3, 8, 32, 33, 500])
+def test_unique_name_keys_equal_numpy(distinct):
+    """bulkscan._unique is np.unique with the inverse, whether the sample holds every key
+    or not, for few keys (the hash table) and many (the fallbacks)."""
+    rng = np.random.default_rng(distinct)
+    pool = rng.integers(0, 1 << 63, distinct, dtype=np.uint64)
+    for n in (1, 50, 9000):
+        keys = pool[rng.integers(0, distinct, n)]
+        keys[rng.integers(0, n)] = rng.integers(0, 1 << 63, dtype=np.uint64)  # one rare key
+        u, inv = bulkscan._unique(keys)
+        ru, rinv = np.unique(keys, return_inverse=True)
+        assert u.tobytes() == ru.tobytes() and np.array_equal(inv, rinv.ravel())
+
+
+def test_gapped_token_list_reads_as_the_list():
+    """bulktokens.Gapped (pieces between segments, None in the gaps) indexes and slices
+    exactly as the plain list with None in the gaps."""
+    from tachyon2mi.bulktokens import Gapped
+    rng = random.Random(5)
+    for _ in range(30):
+        pieces, starts, full, k = [], [], [], 0
+        for j in range(rng.randint(1, 6)):
+            piece = [f"t{k + i}" for i in range(rng.randint(0 if j else 1, 7))]
+            pieces.append(piece)
+            starts.append(k)
+            full += piece
+            gap = rng.randint(1, 9) if j < 5 else 0
+            full += [None] * gap
+            k += len(piece) + gap
+        g = Gapped(pieces, starts, len(full))
+        assert len(g) == len(full) and list(g) == full
+        for i in range(-len(full) - 2, len(full) + 2):
+            if -len(full) <= i < len(full):
+                assert g[i] == full[i]
+            else:
+                with pytest.raises(IndexError):
+                    g[i]
+        for _ in range(200):
+            a, b = rng.randint(-3, len(full) + 3), rng.randint(-3, len(full) + 3)
+            step = rng.choice([None, 1, 2, 3, -1, -2])
+            assert g[a:b:step] == full[a:b:step]
+            assert g[a:] == full[a:] and g[:b] == full[:b]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_gapped_token_lists_parse_as_plain_ones(seed, monkeypatch):
+    """Every scanned scene read through a Gapped token list (and errors mid-bulk) gives
+    the model, warnings and errors of the statement readers."""
+    from tachyon2mi import bulktokens
+    monkeypatch.setattr(bulktokens, "GAPPED_SHARE", 1.0)
+    rng = random.Random(4000 + seed)
+    n = 300
+    bad = rng.randint(50, n - 1) if seed % 2 else None
+    text = _scene(rng, n, bad_at=bad) if seed < 4 else _vmd_scene(rng, n, bad_at=bad)
+    from tachyon2mi.lexer import _comment_spans
+    monkeypatch.setattr(bulkscan, "MIN_SEGMENT", 1)
+    assert isinstance(bulkscan.scan(text, _comment_spans(text))[0], bulktokens.Gapped)
+    _same(_parse(text, True, monkeypatch), _parse(text, False, monkeypatch))
+
+
+def test_thread_count_follows_the_idle_cpus(monkeypatch):
+    import os
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    big = bulkscan.THREAD_BYTES
+    for load, want in ((0.0, 2), (0.9, 2), (1.5, 1), (7.0, 1)):
+        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, load, load))
+        assert bulkscan._workers(big) == want
+        assert bulkscan._workers(big - 1) == 1          # small files: one thread
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(64)), raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert bulkscan._workers(big) == bulkscan.MAX_THREADS
+    monkeypatch.setattr(bulkscan, "THREADS", 3)
+    assert bulkscan._workers(big) == 3
+
+
+@pytest.mark.parametrize("n", [3, 40])
+def test_floats_at_the_file_bytes_equal_parse_float(n):
+    """numbers.floats_at (the bytes joined by one gather, strings only where needed)
+    gives parse_float's value of every token, and ok False where it gives None."""
+    from tachyon2mi.numbers import floats_at
+    rng = random.Random(n)
+    for bad in (False, True):
+        toks = [rng.choice(HARD) if rng.random() < 0.5 else _num(rng) for _ in range(n)]
+        if bad:
+            toks[rng.randrange(n)] = rng.choice(["1e", "x", "1.2.3", "inf", "--1"])
+        text = "  ".join(toks) + "\n"
+        a = np.frombuffer(text.encode(), np.uint8)
+        starts, pos = [], 0
+        for t in toks:
+            pos = text.index(t, pos)
+            starts.append(pos)
+            pos += len(t)
+        starts = np.array(starts)
+        ends = starts + np.array([len(t) for t in toks])
+        vals, ok = floats_at(text, a, starts, ends)
+        want = [parse_float(t) for t in toks]
+        assert ok.tolist() == [w is not None for w in want]
+        assert [struct.pack("<d", v) for v, w in zip(vals, want) if w is not None] == \
+            [struct.pack("<d", w) for w in want if w is not None]
