@@ -136,3 +136,40 @@ def test_product_loss_gradient_is_unbiased_where_the_squared_error_is_not():
     # mean(((θ−θ₀)x)²) + θ²
     se_v = float(np.std(r1 * r2) / np.sqrt(n))
     assert abs(float(value.array[0]) - np.mean(((theta - theta0) * x) ** 2)) < 5 * se_v, (value, se_v)
+
+
+def test_sampler_option_reaches_the_sensor():
+    """``sampler=`` picks the sensor's Mitsuba sampler (the bench's ``--sampler``); an
+    unknown name is a one-line SceneError."""
+    from tachyon2mi.bench import gradient_scene as GS
+    from tachyon2mi.errors import SceneError
+    assert "LowDiscrepancySampler" in str(GS.load((8, 6), "point", sampler="ldsampler").scene.sensors()[0].sampler())
+    assert "IndependentSampler" in str(GS.load((8, 6), "point").scene.sensors()[0].sampler())
+    with pytest.raises(SceneError, match="sampler='sobol' is not one of"):
+        GS.load((8, 6), "point", sampler="sobol")
+
+
+def test_table_from_markdown_keeps_rows_and_later_rows_replace(tmp_path):
+    """``--table-from`` reads a Markdown table back (old and new settings cells) and a later
+    source's row replaces the same light/parameter/integrator row of an earlier one."""
+    from tachyon2mi.bench import native_gradients as G
+    old = {"light": "point", "kind": "sphere centre", "integrator": "direct_projective", "ad": -7.127, "fd": -6.977,
+           "ad_spread": 0.0458, "fd_spread": 0.017, "rel_err": 0.0215, "spp": 256, "boundary": 0.5,
+           "fd_spp": 1024, "seeds": 6}
+    spot = {**old, "light": "spot", "ad": -6.399, "fd": -6.359, "rel_err": 0.0063}
+    md = tmp_path / "t.md"
+    G.write_md(str(md), G.table([G._with_defaults(dict(old)), G._with_defaults(dict(spot))], "python -m x --a", "cpu"))
+    rows, cmds = G._rows_from_md(str(md))
+    assert cmds == ["python -m x --a"]
+    assert [(r["light"], r["spp"], r["sppp"], r["sppi"], r["seeds"], r["h"]) for r in rows] == \
+        [("point", 256, 128, 128, 6, 0.1), ("spot", 256, 128, 128, 6, 0.1)]
+    assert abs(rows[0]["rel_err"] - 0.0215) < 5e-4 and abs(rows[0]["ad"] + 7.127) < 1e-9
+    log = tmp_path / "new.log"
+    new = {**old, "ad": -7.0, "ad_spread": 0.01, "spp": 1024, "sppp": 64, "sppi": 256, "sampler": "ldsampler",
+           "h": 0.05, "fd_spp": 4096, "seeds": 24, "rel_err": 0.0033}
+    log.write_text("# command: python -m y\n" + G._line(new) + " [9 s]\n", encoding="utf-8")
+    rows, cmds = G._rows_from_log(f"{md},{log}")
+    assert cmds == ["python -m x --a", "python -m y"]
+    assert [(r["light"], r["spp"], r["sampler"], r["h"]) for r in rows] == \
+        [("spot", 256, "independent", 0.1), ("point", 1024, "ldsampler", 0.05)]
+    assert "| 1024 / 64 / 256 / 4096 / 24, ldsampler, h 0.05 |" in G.table(rows, "c", "cpu")

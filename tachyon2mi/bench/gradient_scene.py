@@ -63,11 +63,13 @@ def scene_text(res: Tuple[int, int] = (32, 24), light: str = "point", *, tri_y: 
     return "\n".join(lines) + "\n"
 
 
-def load(res=(32, 24), light="point", *, gradients=True, background_mode="auto", **text_options):
-    """The scene through ``tachyon2mi.load_string(..., engine="mitsuba")``."""
+def load(res=(32, 24), light="point", *, gradients=True, background_mode="auto", sampler="independent",
+         **text_options):
+    """The scene through ``tachyon2mi.load_string(..., engine="mitsuba")`` (``sampler``: the
+    sensor's Mitsuba sampler)."""
     import tachyon2mi
     return tachyon2mi.load_string(scene_text(res, light, **text_options), engine="mitsuba",
-                                  gradients=gradients, background=background_mode)
+                                  gradients=gradients, background=background_mode, sampler=sampler)
 
 
 def ramp_weights(res):

@@ -1,7 +1,7 @@
 """Gradients of the native engine against central finite differences.
 
 ``python -m tachyon2mi.bench.native_gradients [--res 32 24] [--spp 64] [--fd-spp 256]
-[--seeds 4] [--boundary 0.25] [--lights point ...] [--kinds ...] [--integrators ...]
+[--seeds 4] [--boundary 0.25] [--sppp N] [--sppi N] [--sampler ldsampler] [--h H] [--lights point ...] [--kinds ...] [--integrators ...]
 [--without ...] [--md docs/native_gradients.md] [--table-from LOG,...]``
 measures, for each parameter kind (:data:`KINDS`), light kind
 (:data:`.gradient_scene.LIGHTS`) and integrator (``direct_projective``,
@@ -11,8 +11,10 @@ direction, by AD and by central differences.
 
 Variance reduction: AD renders take ``--spp`` samples for the interior term (the
 integrator's ``sppc``) and ``--boundary`` times as many for the visibility terms
-(``sppp``, ``sppi``); the differences use common random numbers (the same seed on both
-sides of the step) at ``--fd-spp``. Each estimate is averaged over ``--seeds`` seeds; the
+(``sppp``, ``sppi``; ``--sppp``/``--sppi`` set them directly); ``--sampler`` picks the
+sensor's Mitsuba sampler for both estimates (``ldsampler``: randomised low-discrepancy
+points, unbiased, a new scramble per seed); the differences use common random numbers (the
+same seed on both sides of the step) at ``--fd-spp``, with the kind's step h or ``--h``. Each estimate is averaged over ``--seeds`` seeds; the
 table gives both means, their seed-to-seed spreads (standard error of the mean / |mean|)
 and |AD − FD| / |FD|. ``camera centre`` takes AD through :class:`..native.world_shift.WorldShift`
 (the world moves by −t) and differences through ``camera.center`` itself.
@@ -20,7 +22,10 @@ and |AD − FD| / |FD|. ``camera centre`` takes AD through :class:`..native.worl
 The scene is :mod:`.gradient_scene` built with ``gradients=True``, so every light is a
 small area emitter (or the constant environment of SKY_LIGHT) and casts a shadow edge the
 integrators see. ``--md`` writes the table between the ``native-gradients-table``
-markers of that file (the whole file when it has none), with the command line and CPU.
+markers of that file (the whole file when it has none), with the command line and CPU;
+``--table-from`` makes it from earlier runs' printed lines instead (a ``.md`` source: the
+rows and command of its table), a later source's row replacing an earlier source's row of
+the same light, parameter and integrator.
 """
 from __future__ import annotations
 
@@ -66,15 +71,16 @@ def _setter(ts, key, direction):
 PRIMAL = {"direct_projective": "direct", "prb_projective": "path"}
 
 
-def integrator_dict(name: str, spp: int, boundary: float, guiding: str = "octree") -> dict:
+def integrator_dict(name: str, spp: int, boundary: float, guiding: str = "octree", sppp=None, sppi=None) -> dict:
     """The projective integrator with ``spp`` interior and ``boundary``·spp visibility
     samples a pixel (they count only when ``mi.render`` gets spp=0, :func:`render_ad`).
     Guiding stays Mitsuba's default ``octree``: ``grid`` is 4× faster here but loses most
     of the shadow's boundary term (sphere radius: −1.7 against −34 by ``octree``, one
     seed at 24×18, 64 spp; the differences give −59 at 32×24), and ``none`` has ~10×
-    the spread."""
+    the spread. ``sppp``/``sppi``: the visibility samples instead of ``boundary``·spp."""
     n = max(1, int(round(spp * boundary)))
-    return {"type": name, "max_depth": 3, "sppc": int(spp), "sppp": n, "sppi": n, "guiding": guiding}
+    return {"type": name, "max_depth": 3, "sppc": int(spp), "sppp": int(n if sppp is None else sppp),
+            "sppi": int(n if sppi is None else sppi), "guiding": guiding}
 
 
 def render_ad(ts, integ: dict, seed: int):
@@ -100,16 +106,17 @@ def product_loss(img, img2, target):
 
 def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=4, fd_spp=None,
             tri_y: float = -1.0, boundary: float = 0.25, h: float = None, guiding: str = "octree",
-            without=(), seed0: int = 0):
+            without=(), seed0: int = 0, sampler: str = "independent", sppp=None, sppi=None):
     """AD and FD of one row (a dict); ``without``: objects of the scene left out,
-    ``seed0``: first seed (AD seeds 1000 + seed0 + s, FD seeds 2000 + seed0 + s)."""
+    ``seed0``: first seed (AD seeds 1000 + seed0 + s, FD seeds 2000 + seed0 + s);
+    ``sampler``: the sensor's sampler; ``sppp``/``sppi``: :func:`integrator_dict`."""
     import drjit as dr
     import mitsuba as mi
     key, direction, h0 = KINDS[kind]
     h = h0 if h is None else h
-    ts = GS.load(tuple(res), light, tri_y=tri_y, without=without)
+    ts = GS.load(tuple(res), light, tri_y=tri_y, without=without, sampler=sampler)
     w = GS.ramp_weights(res)
-    integ = integrator_dict(integrator, spp, boundary, guiding)
+    integ = integrator_dict(integrator, spp, boundary, guiding, sppp, sppi)
     plain = {"type": PRIMAL.get(integrator, integrator)}
     if plain["type"] != "direct":
         plain["max_depth"] = 3
@@ -152,7 +159,9 @@ def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=
     return {"light": light, "kind": kind, "integrator": integrator, "ad": float(ad.mean()),
             "fd": float(fd.mean()), "ad_spread": _spread(ad), "fd_spread": _spread(fd),
             "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30)),
-            "spp": int(spp), "boundary": float(boundary), "fd_spp": int(fd_spp or spp * 4), "seeds": int(seeds)}
+            "spp": int(spp), "boundary": float(boundary), "fd_spp": int(fd_spp or spp * 4), "seeds": int(seeds),
+            "sppp": integ["sppp"], "sppi": integ["sppi"], "sampler": sampler, "h": float(h),
+            "ad_values": [float(x) for x in ad], "fd_values": [float(x) for x in fd]}
 
 
 def _spread(a) -> float:
@@ -172,12 +181,22 @@ def _line(r) -> str:
         return f"{r['light']:12s} {r['kind']:15s} {r['integrator']:18s} failed: {r['error']}"
     return (f"{r['light']:12s} {r['kind']:15s} {r['integrator']:18s} AD {r['ad']:+.5g} (±{100 * r['ad_spread']:.2f} %) "
             f"FD {r['fd']:+.5g} (±{100 * r['fd_spread']:.2f} %) err {100 * r['rel_err']:.1f} % "
-            f"spp {r['spp']}x{r['boundary']:g} fd {r['fd_spp']} seeds {r['seeds']}")
+            f"spp {r['spp']}x{r['boundary']:g} fd {r['fd_spp']} seeds {r['seeds']} "
+            f"sppp {r['sppp']} sppi {r['sppi']} sampler {r['sampler']} h {r['h']:g}")
+
+
+def _settings(r) -> str:
+    """The table's settings cell: sppc / sppp / sppi / FD spp / seeds (, sampler, h)."""
+    n = max(1, int(round(r["spp"] * r["boundary"])))
+    cell = f"{r['spp']} / {r.get('sppp', n)} / {r.get('sppi', n)} / {r['fd_spp']} / {r['seeds']}"
+    extra = [x for x in (r.get("sampler", "independent") != "independent" and r["sampler"],
+                         r.get("h") is not None and f"h {r['h']:g}") if x]
+    return cell + (", " + ", ".join(extra) if extra else "")
 
 
 def table(rows, cmd: str, cpu: str) -> str:
     lines = [f"Command: `{cmd}`; CPU: {cpu}.", "",
-             "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| | spp (interior × boundary factor) / FD spp / seeds |",
+             "| light | parameter | integrator | AD | FD | AD spread | FD spread | \\|AD−FD\\|/\\|FD\\| | sppc / sppp / sppi / FD spp / seeds |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
@@ -185,7 +204,7 @@ def table(rows, cmd: str, cpu: str) -> str:
             continue
         lines.append(f"| {r['light']} | {r['kind']} | `{r['integrator']}` | {r['ad']:+.4g} | {r['fd']:+.4g} | "
                      f"{100 * r['ad_spread']:.2f} % | {100 * r['fd_spread']:.2f} % | **{100 * r['rel_err']:.1f} %** | "
-                     f"{r['spp']} × {r['boundary']:g} / {r['fd_spp']} / {r['seeds']} |")
+                     f"{_settings(r)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -214,7 +233,12 @@ def main(argv=None):
     ap.add_argument("--res", type=int, nargs=2, default=(32, 24))
     ap.add_argument("--spp", type=int, default=64, help="AD interior samples a pixel (sppc)")
     ap.add_argument("--boundary", type=float, default=0.25, help="visibility samples (sppp, sppi) = this × --spp")
+    ap.add_argument("--sppp", type=int, default=None, help="primary visibility samples (default: --boundary × --spp)")
+    ap.add_argument("--sppi", type=int, default=None, help="indirect visibility samples (default: --boundary × --spp)")
     ap.add_argument("--guiding", default="octree", choices=("octree", "grid", "none"))
+    ap.add_argument("--sampler", default="independent", choices=("independent", "ldsampler", "stratified", "multijitter"),
+                    help="the sensor's Mitsuba sampler (both estimates)")
+    ap.add_argument("--h", type=float, default=None, help="finite-difference step (default: the kind's, KINDS)")
     ap.add_argument("--fd-spp", type=int, default=None, help="samples of each side of a difference (4 × --spp)")
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--lights", nargs="*", default=["point"])
@@ -245,7 +269,8 @@ def main(argv=None):
                     t0 = time.perf_counter()
                     try:
                         r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y, a.boundary,
-                                    guiding=a.guiding, without=tuple(a.without))
+                                    guiding=a.guiding, without=tuple(a.without), h=a.h, sampler=a.sampler,
+                                    sppp=a.sppp, sppi=a.sppi)
                         if a.without:
                             r["kind"] += " (without " + ", ".join(a.without) + ")"
                     except Exception as e:          # a row that fails is reported, the rest go on
@@ -254,29 +279,101 @@ def main(argv=None):
                              "error": msg[-1] if msg else type(e).__name__}
                     rows.append(r)
                     print(_line(r) + f" [{time.perf_counter() - t0:.0f} s]", flush=True)
+                    if "ad_values" in r:        # per seed, for a look at the tails (not parsed)
+                        print("#   AD per seed: " + " ".join(f"{x:+.4g}" for x in r["ad_values"])
+                              + "; FD per seed: " + " ".join(f"{x:+.4g}" for x in r["fd_values"]), flush=True)
     if a.md:
         write_md(a.md, table(rows, cmd, _cpu()))
     return 0
 
 
+def _key(r):
+    return (r["light"], r["kind"], r["integrator"])
+
+
 def _rows_from_log(paths):
-    """Rows and command lines printed by earlier runs (comma-separated logs)."""
-    import re
-    pat = re.compile(r"^(\S+)\s+(.+?)\s+(direct_projective|prb_projective)\s+AD (\S+) \(±(\S+) %\) "
-                     r"FD (\S+) \(±(\S+) %\) err (\S+) % spp (\d+)x(\S+) fd (\d+) seeds (\d+)")
+    """Rows and command lines printed by earlier runs (comma-separated logs; a ``.md``
+    file gives its table's rows and command). A row of a later source replaces the rows of
+    earlier sources with the same light, parameter and integrator; one source's rows all stay."""
     rows, cmds = [], []
     for path in paths.split(","):
-        for line in open(path, encoding="utf-8", errors="replace"):
-            line = re.sub(r"\x1b\[[0-9;]*m", "", line)       # Mitsuba's coloured log lines
-            if line.startswith("# command: "):
-                cmds.append(line[len("# command: "):].strip())
-            m = pat.match(line.strip())
-            if m:
-                ad, fd = float(m[4]), float(m[6])
-                rows.append({"light": m[1], "kind": m[2].strip(), "integrator": m[3], "ad": ad, "fd": fd,
-                             "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100,
-                             "rel_err": abs(ad - fd) / max(abs(fd), 1e-30), "spp": int(m[9]),
-                             "boundary": float(m[10]), "fd_spp": int(m[11]), "seeds": int(m[12])})
+        new, c = _rows_from_md(path) if path.endswith(".md") else _rows_from_one_log(path)
+        keys = {_key(r) for r in new}
+        rows = [r for r in rows if _key(r) not in keys] + new
+        cmds += [x for x in c if x not in cmds]
+    return rows, cmds
+
+
+def _with_defaults(r):
+    """Old rows name no sppp/sppi/h: the boundary factor's and the kind's."""
+    n = max(1, int(round(r["spp"] * r["boundary"])))
+    r.setdefault("sppp", n)
+    r.setdefault("sppi", n)
+    r.setdefault("sampler", "independent")
+    base = r["kind"].split(" (")[0]
+    if r.get("h") is None and base in KINDS:
+        r["h"] = KINDS[base][2]
+    if "rel_err" not in r:
+        r["rel_err"] = abs(r["ad"] - r["fd"]) / max(abs(r["fd"]), 1e-30)
+    return r
+
+
+def _rows_from_md(path):
+    """The rows and command of the table between :data:`MARK` in a Markdown file."""
+    import re
+    text = open(path, encoding="utf-8").read()
+    if MARK[0] not in text:
+        return [], []
+    body = text.split(MARK[0], 1)[1].split(MARK[1], 1)[0]
+    m = re.search(r"^Command: `(.*)`; CPU:", body, re.M)
+    cmds = [c.strip() for c in m[1].split("; python ")] if m else []
+    cmds = [c if c.startswith("python ") else "python " + c for c in cmds]
+    rows = []
+    for line in body.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")] if line.startswith("| ") else []
+        if len(cells) < 9 or cells[0] == "light" or "failed" in cells[3]:
+            continue
+        pct = lambda c: float(c.replace("%", "").replace("*", "").strip()) / 100
+        r = {"light": cells[0], "kind": cells[1], "integrator": cells[2].strip("`"),
+             "ad": float(cells[3]), "fd": float(cells[4]), "ad_spread": pct(cells[5]), "fd_spread": pct(cells[6]),
+             "rel_err": pct(cells[7])}          # as the table states it (AD, FD are rounded there)
+        head, *extra = [x.strip() for x in cells[-1].split(",")]
+        nums = [x.strip() for x in head.split("/")]
+        if "×" in nums[0]:                    # old cell: interior × boundary factor / FD spp / seeds
+            sppc, b = (x.strip() for x in nums[0].split("×"))
+            r.update(spp=int(sppc), boundary=float(b), fd_spp=int(nums[1]), seeds=int(nums[2]))
+        else:                                 # sppc / sppp / sppi / FD spp / seeds
+            r.update(spp=int(nums[0]), sppp=int(nums[1]), sppi=int(nums[2]), fd_spp=int(nums[3]), seeds=int(nums[4]))
+            r["boundary"] = r["sppp"] / max(r["spp"], 1)
+        for x in extra:
+            if x.startswith("h "):
+                r["h"] = float(x[2:])
+            elif x:
+                r["sampler"] = x
+        rows.append(_with_defaults(r))
+    return rows, cmds
+
+
+def _rows_from_one_log(path):
+    """The rows and command lines one earlier run printed."""
+    import re
+    pat = re.compile(r"^(\S+)\s+(.+?)\s+(direct_projective|prb_projective)\s+AD (\S+) \(±(\S+) %\) "
+                     r"FD (\S+) \(±(\S+) %\) err (\S+) % spp (\d+)x(\S+) fd (\d+) seeds (\d+)"
+                     r"(?: sppp (\d+) sppi (\d+) sampler (\S+) h (\S+))?")
+    rows, cmds = [], []
+    for line in open(path, encoding="utf-8", errors="replace"):
+        line = re.sub(r"\x1b\[[0-9;]*m", "", line)       # Mitsuba's coloured log lines
+        if line.startswith("# command: "):
+            cmds.append(line[len("# command: "):].strip())
+        m = pat.match(line.strip())
+        if m:
+            ad, fd = float(m[4]), float(m[6])
+            r = {"light": m[1], "kind": m[2].strip(), "integrator": m[3], "ad": ad, "fd": fd,
+                 "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100, "spp": int(m[9]),
+                 "boundary": float(m[10]), "fd_spp": int(m[11]), "seeds": int(m[12])}
+            if m[13]:
+                r.update(sppp=int(m[13]), sppi=int(m[14]), sampler=m[15], h=float(m[16]))
+            rows.append(_with_defaults(r))
     return rows, cmds
 
 

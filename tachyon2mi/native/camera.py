@@ -80,6 +80,8 @@ def fov_y(zoom: float, frustum=None) -> float:
 
 
 SENSORS = ("builtin", "tachyon")
+# Mitsuba samplers a native scene may use (NativeOptions.sampler)
+SAMPLERS = ("independent", "ldsampler", "stratified", "multijitter")
 
 
 def window(cam, width: int, height: int):
@@ -128,9 +130,10 @@ def registered_dict(scene, width: int, height: int, scale: float = 1.0) -> dict:
 
 
 def sensor_dict(scene, width: int, height: int, spp: int, warn=None, sensor: str = "builtin",
-                scale: float = 1.0) -> dict:
+                scale: float = 1.0, sampler: str = "independent") -> dict:
     """The ``sensor`` entry of the scene dict: ``sensor="tachyon"`` gives the registered
-    sensor where no built-in is exact (:func:`inexact`), built-ins otherwise."""
+    sensor where no built-in is exact (:func:`inexact`), built-ins otherwise; ``sampler``:
+    one of :data:`SAMPLERS`."""
     film = {"type": "hdrfilm", "width": int(width), "height": int(height),
             "pixel_format": "rgba", "rfilter": {"type": "box"}, "sample_border": False}
     if sensor == "tachyon" and inexact(scene.camera, width, height):
@@ -140,7 +143,7 @@ def sensor_dict(scene, width: int, height: int, spp: int, warn=None, sensor: str
     else:
         s = builtin_dict(scene, width, height, warn, scale)
     s["film"] = film
-    s["sampler"] = {"type": "independent", "sample_count": int(spp)}
+    s["sampler"] = {"type": sampler, "sample_count": int(spp)}
     return s
 
 

@@ -37,7 +37,8 @@ class NativeOptions:
     camera, volpath) or off. ``sensor``: builtin (Mitsuba's own sensors, the nearest one
     with a warning where none is exact) or tachyon (the registered ``tachyon_camera``
     where no built-in is exact: FISHEYE, non-square pixels, PERSPECTIVE_DOF's lens;
-    :mod:`.sensors`).
+    :mod:`.sensors`). ``sampler``: the sensor's Mitsuba sampler (:data:`.camera.SAMPLERS`;
+    ``ldsampler`` halves the seed-to-seed spread of gradient renders, docs/native_gradients.md).
     """
     materials: str = "physical"
     lights: str = "physical"
@@ -50,13 +51,14 @@ class NativeOptions:
     #: scaled by ``world_scale`` (default: chosen, :mod:`.sphere_groups`)
     sphere_shapes: str = "auto"
     world_scale: Optional[float] = None
+    sampler: str = "independent"
 
     def check(self):
         from ..errors import SceneError
         from .sphere_groups import SPHERE_SHAPES, check_power_of_two
         for name, allowed in (("materials", MATERIALS), ("lights", LIGHTS), ("background", BACKGROUNDS),
                               ("fog", ("medium", "off")), ("sensor", SENSORS),
-                              ("sphere_shapes", SPHERE_SHAPES)):
+                              ("sphere_shapes", SPHERE_SHAPES), ("sampler", cammod.SAMPLERS)):
             v = getattr(self, name)
             if v not in allowed:
                 raise SceneError(f"native engine: {name}={v!r} is not one of {', '.join(allowed)}")
@@ -327,7 +329,8 @@ def build(scene: model.Scene, options: NativeOptions = NativeOptions(), warn=Non
     emit, linfo = lightmod.emitters(scene, options.lights, options.gradients)
     env, film_bg = lightmod.environment(scene, bg_mode)
     emit.update(env)
-    sensor = world_scale.scale_sensor(cammod.sensor_dict(scene, W, H, spp, warn, options.sensor), k or 1.0)
+    sensor = world_scale.scale_sensor(cammod.sensor_dict(scene, W, H, spp, warn, options.sensor,
+                                                                 sampler=options.sampler), k or 1.0)
     # shapes that move may enter the view from outside it (Mitsuba's projective integrators)
     sensor["film"]["sample_border"] = bool(options.gradients)
     medium = _fog(scene, options, warn)
