@@ -166,10 +166,10 @@ def test_table_from_markdown_keeps_rows_and_later_rows_replace(tmp_path):
     assert abs(rows[0]["rel_err"] - 0.0215) < 5e-4 and abs(rows[0]["ad"] + 7.127) < 1e-9
     log = tmp_path / "new.log"
     new = {**old, "ad": -7.0, "ad_spread": 0.01, "spp": 1024, "sppp": 64, "sppi": 256, "sampler": "ldsampler",
-           "h": 0.05, "fd_spp": 4096, "seeds": 24, "rel_err": 0.0033}
+           "h": 0.05, "fd_spp": 4096, "seeds": 24, "rel_err": 0.0033, "over_step": True}
     log.write_text("# command: python -m y\n" + G._line(new) + " [9 s]\n", encoding="utf-8")
     rows, cmds = G._rows_from_log(f"{md},{log}")
     assert cmds == ["python -m x --a", "python -m y"]
-    assert [(r["light"], r["spp"], r["sampler"], r["h"]) for r in rows] == \
-        [("spot", 256, "independent", 0.1), ("point", 1024, "ldsampler", 0.05)]
-    assert "| 1024 / 64 / 256 / 4096 / 24, ldsampler, h 0.05 |" in G.table(rows, "c", "cpu")
+    assert [(r["light"], r["spp"], r["sampler"], r["h"], r.get("over_step", False)) for r in rows] == \
+        [("spot", 256, "independent", 0.1, False), ("point", 1024, "ldsampler", 0.05, True)]
+    assert "| 1024 / 64 / 256 / 4096 / 24, ldsampler, h 0.05, AD over ±h |" in G.table(rows, "c", "cpu")

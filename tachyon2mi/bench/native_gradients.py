@@ -1,7 +1,8 @@
 """Gradients of the native engine against central finite differences.
 
 ``python -m tachyon2mi.bench.native_gradients [--res 32 24] [--spp 64] [--fd-spp 256]
-[--seeds 4] [--boundary 0.25] [--sppp N] [--sppi N] [--sampler ldsampler] [--h H] [--lights point ...] [--kinds ...] [--integrators ...]
+[--seeds 4] [--boundary 0.25] [--sppp N] [--sppi N] [--sampler ldsampler] [--h H] [--ad-over-step]
+[--lights point ...] [--kinds ...] [--integrators ...]
 [--without ...] [--md docs/native_gradients.md] [--table-from LOG,...]``
 measures, for each parameter kind (:data:`KINDS`), light kind
 (:data:`.gradient_scene.LIGHTS`) and integrator (``direct_projective``,
@@ -14,7 +15,9 @@ integrator's ``sppc``) and ``--boundary`` times as many for the visibility terms
 (``sppp``, ``sppi``; ``--sppp``/``--sppi`` set them directly); ``--sampler`` picks the
 sensor's Mitsuba sampler for both estimates (``ldsampler``: randomised low-discrepancy
 points, unbiased, a new scramble per seed); the differences use common random numbers (the
-same seed on both sides of the step) at ``--fd-spp``, with the kind's step h or ``--h``. Each estimate is averaged over ``--seeds`` seeds; the
+same seed on both sides of the step) at ``--fd-spp``, with the kind's step h or ``--h``;
+``--ad-over-step`` takes each seed's AD at a stratified uniform point of [−h, h] instead of
+at 0, so that both estimate the same secant. Each estimate is averaged over ``--seeds`` seeds; the
 table gives both means, their seed-to-seed spreads (standard error of the mean / |mean|)
 and |AD − FD| / |FD|. ``camera centre`` takes AD through :class:`..native.world_shift.WorldShift`
 (the world moves by −t) and differences through ``camera.center`` itself.
@@ -106,10 +109,13 @@ def product_loss(img, img2, target):
 
 def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=4, fd_spp=None,
             tri_y: float = -1.0, boundary: float = 0.25, h: float = None, guiding: str = "octree",
-            without=(), seed0: int = 0, sampler: str = "independent", sppp=None, sppi=None):
+            without=(), seed0: int = 0, sampler: str = "independent", sppp=None, sppi=None,
+            over_step: bool = False):
     """AD and FD of one row (a dict); ``without``: objects of the scene left out,
     ``seed0``: first seed (AD seeds 1000 + seed0 + s, FD seeds 2000 + seed0 + s);
-    ``sampler``: the sensor's sampler; ``sppp``/``sppi``: :func:`integrator_dict`."""
+    ``sampler``: the sensor's sampler; ``sppp``/``sppi``: :func:`integrator_dict`;
+    ``over_step``: take the AD of seed s at t = h·(2(s + u)/seeds − 1), u uniform, so that its
+    mean estimates the same secant as the differences (no O(h) or pixel-scale step bias)."""
     import drjit as dr
     import mitsuba as mi
     key, direction, h0 = KINDS[kind]
@@ -136,8 +142,11 @@ def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=
         p.update()
 
     ad, fd = [], []
+    offsets = np.random.default_rng(seed0 + 7).uniform(0.0, 1.0, seeds)
     for s in range(seeds):
-        t = mi.Float(0.0)
+        # AD at t = 0, or (spread) at a stratified uniform offset in [-h, h]: the mean of
+        # L'(t) over that interval is exactly the central difference (L(h) - L(-h)) / 2h
+        t = mi.Float(float(h * (2 * (s + offsets[s]) / seeds - 1)) if over_step else 0.0)
         dr.enable_grad(t)
         if shift is not None:
             shift.apply(mi.Vector3f(t, 0.0, 0.0) * mi.Vector3f(*direction))
@@ -160,7 +169,7 @@ def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=
             "fd": float(fd.mean()), "ad_spread": _spread(ad), "fd_spread": _spread(fd),
             "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30)),
             "spp": int(spp), "boundary": float(boundary), "fd_spp": int(fd_spp or spp * 4), "seeds": int(seeds),
-            "sppp": integ["sppp"], "sppi": integ["sppi"], "sampler": sampler, "h": float(h),
+            "sppp": integ["sppp"], "sppi": integ["sppi"], "sampler": sampler, "h": float(h), "over_step": bool(over_step),
             "ad_values": [float(x) for x in ad], "fd_values": [float(x) for x in fd]}
 
 
@@ -182,7 +191,8 @@ def _line(r) -> str:
     return (f"{r['light']:12s} {r['kind']:15s} {r['integrator']:18s} AD {r['ad']:+.5g} (±{100 * r['ad_spread']:.2f} %) "
             f"FD {r['fd']:+.5g} (±{100 * r['fd_spread']:.2f} %) err {100 * r['rel_err']:.1f} % "
             f"spp {r['spp']}x{r['boundary']:g} fd {r['fd_spp']} seeds {r['seeds']} "
-            f"sppp {r['sppp']} sppi {r['sppi']} sampler {r['sampler']} h {r['h']:g}")
+            f"sppp {r['sppp']} sppi {r['sppi']} sampler {r['sampler']} h {r['h']:g}"
+            + (" AD over the step" if r.get("over_step") else ""))
 
 
 def _settings(r) -> str:
@@ -190,7 +200,7 @@ def _settings(r) -> str:
     n = max(1, int(round(r["spp"] * r["boundary"])))
     cell = f"{r['spp']} / {r.get('sppp', n)} / {r.get('sppi', n)} / {r['fd_spp']} / {r['seeds']}"
     extra = [x for x in (r.get("sampler", "independent") != "independent" and r["sampler"],
-                         r.get("h") is not None and f"h {r['h']:g}") if x]
+                         r.get("h") is not None and f"h {r['h']:g}", r.get("over_step") and "AD over ±h") if x]
     return cell + (", " + ", ".join(extra) if extra else "")
 
 
@@ -239,6 +249,8 @@ def main(argv=None):
     ap.add_argument("--sampler", default="independent", choices=("independent", "ldsampler", "stratified", "multijitter"),
                     help="the sensor's Mitsuba sampler (both estimates)")
     ap.add_argument("--h", type=float, default=None, help="finite-difference step (default: the kind's, KINDS)")
+    ap.add_argument("--ad-over-step", action="store_true",
+                    help="AD at stratified uniform points of [-h, h] (its mean estimates the differences' secant)")
     ap.add_argument("--fd-spp", type=int, default=None, help="samples of each side of a difference (4 × --spp)")
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--lights", nargs="*", default=["point"])
@@ -270,7 +282,7 @@ def main(argv=None):
                     try:
                         r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y, a.boundary,
                                     guiding=a.guiding, without=tuple(a.without), h=a.h, sampler=a.sampler,
-                                    sppp=a.sppp, sppi=a.sppi)
+                                    sppp=a.sppp, sppi=a.sppi, over_step=a.ad_over_step)
                         if a.without:
                             r["kind"] += " (without " + ", ".join(a.without) + ")"
                     except Exception as e:          # a row that fails is reported, the rest go on
@@ -348,6 +360,8 @@ def _rows_from_md(path):
         for x in extra:
             if x.startswith("h "):
                 r["h"] = float(x[2:])
+            elif x == "AD over ±h":
+                r["over_step"] = True
             elif x:
                 r["sampler"] = x
         rows.append(_with_defaults(r))
@@ -359,7 +373,7 @@ def _rows_from_one_log(path):
     import re
     pat = re.compile(r"^(\S+)\s+(.+?)\s+(direct_projective|prb_projective)\s+AD (\S+) \(±(\S+) %\) "
                      r"FD (\S+) \(±(\S+) %\) err (\S+) % spp (\d+)x(\S+) fd (\d+) seeds (\d+)"
-                     r"(?: sppp (\d+) sppi (\d+) sampler (\S+) h (\S+))?")
+                     r"(?: sppp (\d+) sppi (\d+) sampler (\S+) h (\S+))?( AD over the step)?")
     rows, cmds = [], []
     for line in open(path, encoding="utf-8", errors="replace"):
         line = re.sub(r"\x1b\[[0-9;]*m", "", line)       # Mitsuba's coloured log lines
@@ -372,7 +386,7 @@ def _rows_from_one_log(path):
                  "ad_spread": float(m[5]) / 100, "fd_spread": float(m[7]) / 100, "spp": int(m[9]),
                  "boundary": float(m[10]), "fd_spp": int(m[11]), "seeds": int(m[12])}
             if m[13]:
-                r.update(sppp=int(m[13]), sppi=int(m[14]), sampler=m[15], h=float(m[16]))
+                r.update(sppp=int(m[13]), sppi=int(m[14]), sampler=m[15], h=float(m[16]), over_step=bool(m[17]))
             rows.append(_with_defaults(r))
     return rows, cmds
 
