@@ -167,9 +167,12 @@ def test_table_from_markdown_keeps_rows_and_later_rows_replace(tmp_path):
     log = tmp_path / "new.log"
     new = {**old, "ad": -7.0, "ad_spread": 0.01, "spp": 1024, "sppp": 64, "sppi": 256, "sampler": "ldsampler",
            "h": 0.05, "fd_spp": 4096, "seeds": 24, "rel_err": 0.0033, "over_step": True}
-    log.write_text("# command: python -m y\n" + G._line(new) + " [9 s]\n", encoding="utf-8")
+    log.write_text("# command: python -m y\n" + G._line({**new, "over_step": False}) + " [9 s]\n"
+                   + G._line(new) + " [9 s]\n", encoding="utf-8")
     rows, cmds = G._rows_from_log(f"{md},{log}")
     assert cmds == ["python -m x --a", "python -m y"]
+    # the AD-at-0 row takes the old one's place; the over-the-step row is a row of its own
     assert [(r["light"], r["spp"], r["sampler"], r["h"], r.get("over_step", False)) for r in rows] == \
-        [("spot", 256, "independent", 0.1, False), ("point", 1024, "ldsampler", 0.05, True)]
+        [("point", 1024, "ldsampler", 0.05, False), ("spot", 256, "independent", 0.1, False),
+         ("point", 1024, "ldsampler", 0.05, True)]
     assert "| 1024 / 64 / 256 / 4096 / 24, ldsampler, h 0.05, AD over ±h |" in G.table(rows, "c", "cpu")

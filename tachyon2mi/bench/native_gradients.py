@@ -3,7 +3,7 @@
 ``python -m tachyon2mi.bench.native_gradients [--res 32 24] [--spp 64] [--fd-spp 256]
 [--seeds 4] [--boundary 0.25] [--sppp N] [--sppi N] [--sampler ldsampler] [--h H] [--ad-over-step]
 [--lights point ...] [--kinds ...] [--integrators ...]
-[--without ...] [--md docs/native_gradients.md] [--table-from LOG,...]``
+[--without ...] [--light-radius R] [--md docs/native_gradients.md] [--table-from LOG,...]``
 measures, for each parameter kind (:data:`KINDS`), light kind
 (:data:`.gradient_scene.LIGHTS`) and integrator (``direct_projective``,
 ``prb_projective``), the derivative of a weighted image loss L = Σ w·I
@@ -28,7 +28,7 @@ integrators see. ``--md`` writes the table between the ``native-gradients-table`
 markers of that file (the whole file when it has none), with the command line and CPU;
 ``--table-from`` makes it from earlier runs' printed lines instead (a ``.md`` source: the
 rows and command of its table), a later source's row replacing an earlier source's row of
-the same light, parameter and integrator.
+the same light, parameter, integrator and AD point.
 """
 from __future__ import annotations
 
@@ -260,6 +260,8 @@ def main(argv=None):
                     help="height of the triangle's base edge (-1: resting on the floor)")
     ap.add_argument("--without", nargs="*", default=[], choices=("floor", "sphere", "triangle"),
                     help="leave these objects out of the scene")
+    ap.add_argument("--light-radius", type=float, default=None,
+                    help="radius of the gradient emitters, of the scene diagonal (native.lights.GRAD_LIGHT_RADIUS)")
     ap.add_argument("--md", default=None, help="write the table (Markdown) into this file")
     ap.add_argument("--table-from", default=None, metavar="LOG",
                     help="no measurement: make the --md table from the lines earlier runs printed (comma-separated logs)")
@@ -268,6 +270,9 @@ def main(argv=None):
     cmd = "python -m tachyon2mi.bench.native_gradients " + " ".join(
         f"'{x}'" if " " in x else x for x in args)
     rows = []
+    if a.light_radius is not None:
+        from ..native import lights as lightmod
+        lightmod.GRAD_LIGHT_RADIUS = float(a.light_radius)      # this process only
     if a.table_from:
         rows, cmds = _rows_from_log(a.table_from)
         cmd = "; ".join(cmds) or cmd
@@ -283,8 +288,10 @@ def main(argv=None):
                         r = measure(light, kind, integ, tuple(a.res), a.spp, a.seeds, a.fd_spp, a.tri_y, a.boundary,
                                     guiding=a.guiding, without=tuple(a.without), h=a.h, sampler=a.sampler,
                                     sppp=a.sppp, sppi=a.sppi, over_step=a.ad_over_step)
-                        if a.without:
-                            r["kind"] += " (without " + ", ".join(a.without) + ")"
+                        notes = (["without " + ", ".join(a.without)] if a.without else []) + \
+                            ([f"light radius {a.light_radius:g}"] if a.light_radius is not None else [])
+                        if notes:
+                            r["kind"] += " (" + "; ".join(notes) + ")"
                     except Exception as e:          # a row that fails is reported, the rest go on
                         msg = str(e).strip().splitlines()
                         r = {"light": light, "kind": kind, "integrator": integ,
@@ -300,20 +307,38 @@ def main(argv=None):
 
 
 def _key(r):
-    return (r["light"], r["kind"], r["integrator"])
+    """Rows of the same light, parameter, integrator and AD point replace each other."""
+    return (r["light"], r["kind"], r["integrator"], bool(r.get("over_step")))
 
 
 def _rows_from_log(paths):
     """Rows and command lines printed by earlier runs (comma-separated logs; a ``.md``
     file gives its table's rows and command). A row of a later source replaces the rows of
-    earlier sources with the same light, parameter and integrator; one source's rows all stay."""
+    earlier sources with the same light, parameter, integrator and AD point (at 0 or over the
+    step); one source's rows all stay."""
     rows, cmds = [], []
     for path in paths.split(","):
         new, c = _rows_from_md(path) if path.endswith(".md") else _rows_from_one_log(path)
-        keys = {_key(r) for r in new}
-        rows = [r for r in rows if _key(r) not in keys] + new
+        rows = _merged(rows, new)
         cmds += [x for x in c if x not in cmds]
     return rows, cmds
+
+
+def _merged(rows, new):
+    """``rows`` with each row of ``new`` put in place of the rows of its key (in the first
+    one's place); rows of new keys go at the end."""
+    by_key = {}
+    for r in new:
+        by_key.setdefault(_key(r), []).append(r)
+    out, done = [], set()
+    for r in rows:
+        k = _key(r)
+        if k not in by_key:
+            out.append(r)
+        elif k not in done:
+            out += by_key[k]
+            done.add(k)
+    return out + [r for r in new if _key(r) not in done]
 
 
 def _with_defaults(r):
