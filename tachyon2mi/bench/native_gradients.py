@@ -144,7 +144,7 @@ def measure(light: str, kind: str, integrator: str, res=(32, 24), spp=64, seeds=
     ad, fd = [], []
     offsets = np.random.default_rng(seed0 + 7).uniform(0.0, 1.0, seeds)
     for s in range(seeds):
-        # AD at t = 0, or (spread) at a stratified uniform offset in [-h, h]: the mean of
+        # AD at t = 0, or (over_step) at a stratified uniform point of [-h, h]: the mean of
         # L'(t) over that interval is exactly the central difference (L(h) - L(-h)) / 2h
         t = mi.Float(float(h * (2 * (s + offsets[s]) / seeds - 1)) if over_step else 0.0)
         dr.enable_grad(t)
