@@ -472,3 +472,49 @@ def set_block_size(lanes: int = LLVM_BLOCK_SIZE) -> bool:
     getter.argtypes, getter.restype = [], ctypes.c_uint32
     setter(int(lanes))
     return getter() == int(lanes)
+
+
+# LLVM turns a masked gather into a branch and a scalar load per lane on x86 CPUs whose
+# tuning lacks "fast-gather" (AMD's Zen, Intel's before Skylake), and Dr.Jit masks every
+# gather in a symbolic loop by the loop's lanes: the grid walk, the light loop and the
+# shading then branch on each lane of each table read. With the feature set, LLVM emits
+# the CPU's own gather instructions (same values, no branches). Measured on AMD EPYC
+# (Zen 2, AVX2, 8-wide): a masked gather in a loop of 0–7 trips a lane 16.5–17.8 → 6.2 ns
+# a lane; render CPU seconds, in-process A/B, balls 0.49 → 0.45, 820spheres 0.36 → 0.33,
+# lattice 0.89 → 0.80, dna 0.20 → 0.19, island 0.37 → 0.39 (docs/render-phase.md).
+# Only CPUs measured are listed.
+FAST_GATHER_CPUS = ("znver2",)
+
+
+def _core_lib():
+    import drjit
+    return ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
+
+
+def set_fast_gather(cpus=FAST_GATHER_CPUS) -> bool:
+    """Add ``+fast-gather`` to the features Dr.Jit's LLVM backend compiles for, where its
+    target CPU is one of ``cpus`` (``TACHYON2MI_FAST_GATHER=0`` leaves it as it is). Kernels
+    compiled before keep theirs; the kernel cache tells the two apart (the features are part
+    of each kernel's code). Returns whether the feature is on now."""
+    if os.environ.get("TACHYON2MI_FAST_GATHER", "") == "0":
+        return False
+    try:
+        lib = _core_lib()
+        get_cpu = lib._Z19jit_llvm_target_cpuv                # jit_llvm_target_cpu()
+        get_features = lib._Z24jit_llvm_target_featuresv      # jit_llvm_target_features()
+        get_width = lib._Z21jit_llvm_vector_widthv            # jit_llvm_vector_width()
+        set_target = lib._Z19jit_llvm_set_targetPKcS0_j       # jit_llvm_set_target(cpu, features, width)
+    except (OSError, AttributeError):
+        return False
+    get_cpu.restype = get_features.restype = ctypes.c_char_p
+    get_width.restype = ctypes.c_uint32
+    set_target.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    set_target.restype = None
+    cpu, features = get_cpu(), get_features()
+    if cpu is None or features is None or cpu.decode() not in cpus:
+        return False
+    names = features.decode().split(",")
+    if "+fast-gather" not in names:
+        names = [f for f in names if f != "-fast-gather"] + ["+fast-gather"]
+        set_target(cpu, ",".join(names).encode(), get_width())
+    return "+fast-gather" in get_features().decode().split(",")

@@ -71,6 +71,7 @@ def select_variant(name: str = "auto", stream=None) -> str:
         if name == "llvm_ad_rgb":
             from . import llvm
             llvm.set_block_size()
+            llvm.set_fast_gather()
     # the plugins register themselves for the active variant
     _register_plugins()
     return name

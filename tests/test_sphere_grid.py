@@ -199,10 +199,10 @@ def test_a_sphere_left_out_of_the_grid_changes_the_image():
     index = np.array(T["grid_index"])
     # the sphere the most pixels see (it lies in the middle of the view)
     lost = int(np.bincount(index).argmax())
-    start = np.array(T["grid_start"]).astype(np.int64)
+    ranges = np.array(T["grid_range"]).astype(np.int64)       # (first, end) per cell
     keep = index != lost
     T["grid_index"] = mi.UInt32(index[keep].astype(np.uint32))
-    T["grid_start"] = mi.UInt32(np.r_[0, np.cumsum(keep)][start].astype(np.uint32))
+    T["grid_range"] = mi.UInt32(np.r_[0, np.cumsum(keep)][ranges].astype(np.uint32))
     wrong = ts.numpy(ts.render())
     assert np.count_nonzero(np.abs(wrong - right).max(axis=2) > 0.01) > 10
 

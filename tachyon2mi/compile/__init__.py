@@ -473,8 +473,11 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
         "clip": I32((clip_col.astype(np.int32))), "aux": U(aux_col),
         "slot": U(table.slot),
         "has_spheres": len(built.sphere_center) > 0,
-        "sphere_center": P3(built.sphere_center),
-        "sphere_radius": F(built.sphere_radius if len(built.sphere_radius) else [0.0]),
+        # centre and radius side by side (x y z r ...): one 16-byte read per sphere test,
+        # which Dr.Jit makes a packet load (AMD EPYC, AVX2: 32 cycles a packet against
+        # 123–129 for four masked gathers; docs/render-phase.md)
+        "sphere_cr": F(np.c_[built.sphere_center, built.sphere_radius].ravel()
+                       if len(built.sphere_center) else np.zeros(4)),
         # the same in double, re-centred from the float64 model (see TachyonIntegrator.refine_t)
         "sphere_center64": F64(((scene.geometry.spheres.center - origin).ravel()
                                            if len(scene.geometry.spheres) else np.zeros(3))),
@@ -516,7 +519,9 @@ def compile_scene(scene: model.Scene, *, spp: Optional[int] = None, warn=None,
     # neighbour lists over the proxied primitives: spheres, then cylinders
     C = len(built.cyl_base)
     if grid is not None:
-        tables["grid_start"] = U(grid.start)
+        # each cell's list as the pair (first, end) of grid_index, side by side: the walk
+        # reads both in one branch-free packet load (backend.gather_pair)
+        tables["grid_range"] = U(np.stack([grid.start[:-1], grid.start[1:]], 1).ravel())
         tables["grid_index"] = U(grid.index if len(grid.index) else [0])
         tables["grid_outliers"] = U(grid.outliers if len(grid.outliers) else [0])
         tables["grid_geometry"] = dict(lo=grid.lo, hi=grid.lo + grid.cell * grid.dims, cell=grid.cell,

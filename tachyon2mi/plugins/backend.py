@@ -49,6 +49,35 @@ def gather(T, source, index, active=True):
     return T(*[float(v) for v in source[n * i:n * i + n]])
 
 
+def gather_pair(T, source, index, active=True):
+    """Entries 2·index and 2·index + 1 of a 32-bit column ``source``, as one packet read.
+    On an AVX2 CPU without fast gathers (AMD Zen 2) LLVM turns a masked gather into a
+    branch and a load per lane, and in a symbolic loop every gather is masked by the
+    loop; Dr.Jit's packet read of a pair points inactive lanes at a safe address
+    instead: no branch."""
+    if not dr.is_jit_v(T):
+        i = 2 * int(index)
+        return (gather(T, source, i, active), gather(T, source, i + 1, active))
+    p = dr.gather(_PAIRS[T], source, index, active)
+    return p[0], p[1]
+
+
+class _PairTypes(dict):
+    """T → Dr.Jit's 2-vector of T from the same backend module (a Mitsuba ``Vector2u``
+    is not read as a packet; the plain Dr.Jit array is)."""
+
+    def __missing__(self, T):
+        import importlib
+        mod = importlib.import_module(T.__module__)
+        name = {dr.VarType.UInt32: "Array2u", dr.VarType.Int32: "Array2i",
+                dr.VarType.Float32: "Array2f"}[dr.type_v(T)]
+        self[T] = getattr(mod, name)
+        return self[T]
+
+
+_PAIRS = _PairTypes()
+
+
 def column(values, dtype):
     """A table column: a Dr.Jit array of ``dtype`` (float32, float64, uint32, int32) under
     JIT variants, a flat numpy array under scalar ones; at least two entries (an unused zero

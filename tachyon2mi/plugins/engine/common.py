@@ -95,6 +95,14 @@ def opaque3(T, a):
     return T(opaque_float(a[0]), opaque_float(a[1]), opaque_float(a[2]))
 
 
+def sphere_cr(tables, k, active):
+    """Sphere k's centre (Point3f) and radius from the packed ``sphere_cr`` column (x y z r
+    per sphere): one aligned 16-byte read per lane, which Dr.Jit emits as a packet load
+    and transpose instead of four gathers."""
+    v = gather(mi.Vector4f, tables["sphere_cr"], k, active)
+    return mi.Point3f(v.x, v.y, v.z), v.w
+
+
 def sphere_roots(f, d, r):
     """Both distances where the line (centre + f) + t·d, |d| = 1, meets a sphere of radius r,
     and the discriminant (< 0: no hit). The perpendicular offset l is well conditioned where

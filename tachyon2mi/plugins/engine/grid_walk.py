@@ -14,14 +14,14 @@ import drjit as dr
 import mitsuba as mi
 
 from ...compile.geometry import K_SPHERE, OPAQUE
-from ..backend import NOT, gather
+from ..backend import NOT, gather, gather_pair
 from .common import opaque3, slab_roots
 from .primitives import Clipping, Primitives
 
 
 def grid_frame(tables: dict):
     """The grid's frame and flags as the walk reads them, or None without a grid."""
-    if "grid_start" not in tables:
+    if "grid_range" not in tables:
         return None
     g = tables["grid_geometry"]
     opi = lambda x: dr.opaque(mi.Int32, int(x))
@@ -82,8 +82,7 @@ class SphereGridWalk:
         """The cell's list as a range of ``grid_index`` (empty where not ``live``)."""
         dims = self.grid["dims"]
         c = mi.UInt32((cell[2] * dims[1] + cell[1]) * dims[0] + cell[0])
-        s0 = gather(mi.UInt32, self.t["grid_start"], c, live)
-        s1 = gather(mi.UInt32, self.t["grid_start"], c + 1, live)
+        s0, s1 = gather_pair(mi.UInt32, self.t["grid_range"], c, live)
         return s0, dr.select(live, s1, s0)
 
     @staticmethod

@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from ...compile.geometry import CYL_SELF, K_CYL, K_SPHERE
 from ..backend import NOT, gather
-from .common import NO_SPHERE
+from .common import NO_SPHERE, sphere_cr
 from .primitives import Clipping, Primitives
 
 
@@ -103,7 +103,7 @@ class Neighbours:
         sph = active & ((self_sph >> 30) == 0) & self_out
         A = dr.select(sph, self_sph, 0)
         sph &= gather(mi.UInt32, T[table], A, sph) != 0
-        c = gather(mi.Point3f, T["sphere_center"], A, sph)
+        c = sphere_cr(T, A, sph)[0]
         R = gather(mi.Float, T["sphere_reach"], A, sph)
         f = o - c
         b = dr.dot(f, d)

@@ -16,7 +16,8 @@ import mitsuba as mi
 from ...compile.geometry import CYL_SELF, K_BOX, K_CYL, K_RING, K_SPHERE
 from .. import backend
 from ..backend import NOT, gather
-from .common import FLAT_SELF, NO_SPHERE, opaque_float, slab_roots, sphere_roots, tube_roots
+from .common import (FLAT_SELF, NO_SPHERE, opaque_float, slab_roots, sphere_cr, sphere_roots,
+                     tube_roots)
 
 
 class Clipping:
@@ -79,8 +80,7 @@ class Primitives:
         """Exact ray/sphere distance along the original ray (robust form: the
         perpendicular offset, not the raw discriminant). A ray leaving its own sphere
         outward cannot meet it again; one entering it meets only the far side."""
-        c = gather(mi.Point3f, self.t["sphere_center"], aux, m)
-        r = gather(mi.Float, self.t["sphere_radius"], aux, m)
+        c, r = sphere_cr(self.t, aux, m)
         ta, tb, disc = sphere_roots(o - c, d, r)
         t0 = dr.minimum(ta, tb)
         t1 = dr.maximum(ta, tb)
