@@ -90,8 +90,26 @@ def column(values, dtype):
         a = np.concatenate([a, np.zeros(2 - a.size, a.dtype)])
     if scalar():
         return a
+    if a.ctypes.data % COLUMN_ALIGN:
+        a = _aligned_copy(a)
     return {np.dtype(np.float32): mi.Float, np.dtype(np.float64): mi.Float64,
             np.dtype(np.uint32): mi.UInt32, np.dtype(np.int32): mi.Int32}[np.dtype(dtype)](a)
+
+
+# Dr.Jit maps a numpy column's memory as it is, and reads several adjacent entries as one
+# packet (gather_pair, common.sphere_cr) only from memory aligned to its vector (32 bytes
+# here); from other memory it falls back to one gather per entry. Which of the two a kernel
+# holds then followed the allocator, and a camera path, whose tables are re-centred at
+# every view, recompiled its level kernels at random views (test_batch's camera paths).
+COLUMN_ALIGN = 64
+
+
+def _aligned_copy(a):
+    buf = np.empty(a.nbytes + COLUMN_ALIGN, np.uint8)
+    off = (-buf.ctypes.data) % COLUMN_ALIGN
+    out = buf[off:off + a.nbytes].view(a.dtype)
+    out[...] = a
+    return out
 
 
 def float_bits(x):
