@@ -75,27 +75,43 @@ def measure(light="area", clipped=True, integrator="prb_projective", axis="x", r
         img = render_ad(ts, it, seed) if n is None else ts.render(spp=n, seed=seed, integrator=it)
         return dr.sum(img * w, axis=None)
 
-    ad, fd = [], []
     n = fd_spp or 4 * spp
+    ad, fd = _ad_and_fd(at, lambda seed: loss(seed, None, integ), lambda seed: loss(seed, n, plain),
+                        seeds, seed0)
+    return _row(ad, fd, light=light, case="clipped" if clipped else "unclipped", integrator=integrator,
+                axis=axis, spp=spp, boundary=boundary, fd_spp=n)
+
+
+def _ad_and_fd(at, ad_loss, fd_loss, seeds, seed0):
+    """Per seed: dL/dt at t = 0 by ``dr.backward`` of ``ad_loss(seed)`` and the central
+    difference over ±H of ``fd_loss(seed)`` with one seed on both sides (common random
+    numbers); ``at(t)`` moves the sphere, and puts it back at 0 at the end."""
+    import drjit as dr
+    import mitsuba as mi
+    ad, fd = [], []
     for s in range(seeds):
         t = mi.Float(0.0)
         dr.enable_grad(t)
         at(t)
-        dr.backward(loss(1000 + seed0 + s, None, integ))
+        dr.backward(ad_loss(1000 + seed0 + s))
         ad.append(float(dr.grad(t)[0]))
         with dr.suspend_grad():
             at(mi.Float(H))
-            lp = float(np.asarray(loss(2000 + seed0 + s, n, plain)).ravel()[0])
+            lp = float(np.asarray(fd_loss(2000 + seed0 + s)).ravel()[0])
             at(mi.Float(-H))
-            lm = float(np.asarray(loss(2000 + seed0 + s, n, plain)).ravel()[0])
+            lm = float(np.asarray(fd_loss(2000 + seed0 + s)).ravel()[0])
         fd.append((lp - lm) / (2 * H))
     at(mi.Float(0.0))
-    ad, fd = np.array(ad), np.array(fd)
-    return {"light": light, "case": "clipped" if clipped else "unclipped", "integrator": integrator,
-            "axis": axis, "ad": float(ad.mean()), "fd": float(fd.mean()),
+    return np.array(ad), np.array(fd)
+
+
+def _row(ad, fd, *, spp, boundary, fd_spp, **fields) -> dict:
+    """A measured row: ``fields`` (light, case, integrator, axis), the means, spreads and
+    relative error of the per-seed estimates, the sample counts and the per-seed values."""
+    return {**fields, "ad": float(ad.mean()), "fd": float(fd.mean()),
             "ad_spread": _spread(ad), "fd_spread": _spread(fd),
             "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30)),
-            "spp": int(spp), "boundary": float(boundary), "fd_spp": int(n), "seeds": int(seeds),
+            "spp": int(spp), "boundary": float(boundary), "fd_spp": int(fd_spp), "seeds": len(ad),
             "ad_seeds": [float(x) for x in ad], "fd_seeds": [float(x) for x in fd]}
 
 
@@ -162,27 +178,12 @@ def measure_mesh(cut=True, integrator="prb_projective", res=(32, 24), spp=64, se
     def loss(img):
         return dr.sum(img[..., :3] * w, axis=None)
 
-    ad, fd = [], []
     n = fd_spp or 4 * spp
-    for s in range(seeds):
-        t = mi.Float(0.0)
-        dr.enable_grad(t)
-        at(t)
-        dr.backward(loss(mi.render(scene, params, integrator=integ, spp=0, seed=1000 + seed0 + s)))
-        ad.append(float(dr.grad(t)[0]))
-        with dr.suspend_grad():
-            at(mi.Float(H))
-            lp = float(np.asarray(loss(mi.render(scene, integrator=plain, spp=n, seed=2000 + seed0 + s))).ravel()[0])
-            at(mi.Float(-H))
-            lm = float(np.asarray(loss(mi.render(scene, integrator=plain, spp=n, seed=2000 + seed0 + s))).ravel()[0])
-        fd.append((lp - lm) / (2 * H))
-    ad, fd = np.array(ad), np.array(fd)
+    ad, fd = _ad_and_fd(at, lambda seed: loss(mi.render(scene, params, integrator=integ, spp=0, seed=seed)),
+                        lambda seed: loss(mi.render(scene, integrator=plain, spp=n, seed=seed)), seeds, seed0)
     case = ("cut_mesh" if cut else "full_mesh") + ("" if normals == "vertex" else " (face normals)")
-    return {"light": "area", "case": case, "integrator": integrator, "axis": "x",
-            "ad": float(ad.mean()), "fd": float(fd.mean()), "ad_spread": _spread(ad), "fd_spread": _spread(fd),
-            "rel_err": float(abs(ad.mean() - fd.mean()) / max(abs(fd.mean()), 1e-30)),
-            "spp": int(spp), "boundary": float(boundary), "fd_spp": int(n), "seeds": int(seeds),
-            "ad_seeds": [float(x) for x in ad], "fd_seeds": [float(x) for x in fd]}
+    return _row(ad, fd, light="area", case=case, integrator=integrator, axis="x",
+                spp=spp, boundary=boundary, fd_spp=n)
 
 
 def line(r) -> str:
