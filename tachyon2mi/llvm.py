@@ -448,6 +448,12 @@ if __name__ == "__main__":     # python -m tachyon2mi.llvm: show the decision
     print(describe())
 
 
+def _core_lib():
+    """drjit-core's shared library, for the C API calls drjit 1.5 does not wrap."""
+    import drjit
+    return ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
+
+
 # Dr.Jit's CPU backend cuts a kernel of more than 2·2·16384 lanes into blocks of 16384 and a
 # smaller one into one block per core. A level of mirror rays (balls.dat: 85,501 lanes,
 # six blocks) then leaves one of the two cores idle for a block, and a 45,061-lane level
@@ -462,8 +468,7 @@ def set_block_size(lanes: int = LLVM_BLOCK_SIZE) -> bool:
     drjit 1.5 exports but does not wrap in Python. Returns whether it took; a drjit without
     the symbol is left as it is."""
     try:
-        import drjit
-        lib = ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
+        lib = _core_lib()
         setter = lib._Z23jit_llvm_set_block_sizej        # jit_llvm_set_block_size(uint32_t)
         getter = lib._Z19jit_llvm_block_sizev            # jit_llvm_block_size()
     except (OSError, AttributeError):
@@ -484,11 +489,6 @@ def set_block_size(lanes: int = LLVM_BLOCK_SIZE) -> bool:
 # lattice 0.89 → 0.80, dna 0.20 → 0.19, island 0.37 → 0.39 (docs/render-phase.md).
 # Only CPUs measured are listed.
 FAST_GATHER_CPUS = ("znver2",)
-
-
-def _core_lib():
-    import drjit
-    return ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
 
 
 def set_fast_gather(cpus=FAST_GATHER_CPUS) -> bool:

@@ -162,9 +162,8 @@ def loop_counts(path, res=(256, 256), threads: int = 2) -> dict:
 def vector_width() -> int:
     """Lanes of Dr.Jit's LLVM packets (drjit-core's C API; no Python binding in 1.5)."""
     import ctypes
-    import drjit as dr
-    lib = ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
-    f = lib._Z21jit_llvm_vector_widthv
+    from ..llvm import _core_lib
+    f = _core_lib()._Z21jit_llvm_vector_widthv
     f.restype = ctypes.c_uint32
     return int(f())
 
